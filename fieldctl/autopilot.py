@@ -1,0 +1,162 @@
+"""Autopilots: from a commanded velocity vector to the vehicle's controls, inside the envelope.
+
+Every method in the toolkit commands a desired inertial velocity per UAV (the field's resultant
+force direction and a speed, a resolution velocity, a plan's velocity). The autopilot turns it
+into (V, chi, gamma) set-points (eqs. 2, 3, 20), protects the envelope in the set-points (speed
+band with a margin, vertical-rate limits, altitude floor and ceiling) and closes the loop with
+LQR gains designed by python-control on eq. 1 linearized about trimmed level flight, scheduled
+over the speed band. Its output is the virtual control u = (V', chi', gamma') that the safety
+filter may modify before :meth:`fieldctl.vehicle.FixedWing.controls_for_rates` inverts it.
+
+The paper notes that its theory/simulation mismatch comes from missing stabilization laws; this
+module is that layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from .vehicle import CHI, G0, GAMMA, H, V, FixedWing, Particle, polar_from_velocity, velocity_vectors, wrap_angle
+
+
+@dataclass(frozen=True)
+class AutopilotGains:
+    """LQR weights and envelope margins of the fixed-wing autopilot.
+
+    ``q_speed``, ``q_gamma``, ``q_heading`` weight the (V, gamma, chi) errors and ``r_thrust``,
+    ``r_load``, ``r_bank`` the (T, n, phi) deviations, in the units of eq. 1 (m/s, rad, N, g).
+    ``speed_margin`` keeps speed set-points inside the band, ``rate_margin`` scales the vertical
+    rate limits, ``altitude_margin`` and ``altitude_gain`` pull the set-point away from the
+    altitude floor and ceiling.
+    """
+
+    q_speed: float = 1.0
+    q_gamma: float = 200.0
+    q_heading: float = 6.0
+    r_thrust: float = 1.0
+    r_load: float = 5.0
+    r_bank: float = 1.0
+    speed_margin: float = 0.6
+    rate_margin: float = 0.9
+    altitude_margin: float = 3.0
+    altitude_gain: float = 0.5
+    guard_gain: float = 2.0
+
+
+def linearized_model(vehicle: FixedWing, speed: float):
+    """State-space model of eq. 1 about trimmed level flight at ``speed``.
+
+    States (dV, dgamma, dchi), inputs (dT, dn, dphi). At trim n = 1, phi = 0, gamma = 0, so
+    gamma' and chi' do not depend on V or gamma to first order, and
+    ``A = [[-D_V/m, -g, 0], [0, 0, 0], [0, 0, 0]]``,
+    ``B = [[1/m, -D_n/m, 0], [0, g/V, 0], [0, 0, g/V]]``.
+    """
+    m = vehicle.airframe.mass
+    d_v = float(vehicle.drag_speed_derivative(speed, 1.0))
+    eps = 1e-4
+    d_n = float((vehicle.drag(speed, 1.0 + eps) - vehicle.drag(speed, 1.0 - eps)) / (2 * eps))
+    a = np.array([[-d_v / m, -G0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    b = np.array([[1.0 / m, -d_n / m, 0.0], [0.0, G0 / speed, 0.0], [0.0, 0.0, G0 / speed]])
+    return control.ss(a, b, np.eye(3), np.zeros((3, 3)))
+
+
+class FixedWingAutopilot:
+    """Velocity-vector autopilot for :class:`~fieldctl.vehicle.FixedWing` (gain-scheduled LQR).
+
+    Parameters
+    ----------
+    vehicle : FixedWing
+    gains : AutopilotGains, optional
+    schedule_points : int
+        Number of speeds across the band at which the LQR is solved; gains are interpolated
+        linearly in speed between them.
+    """
+
+    def __init__(self, vehicle: FixedWing, gains: AutopilotGains | None = None, schedule_points: int = 6):
+        self.vehicle = vehicle
+        self.gains = gains or AutopilotGains()
+        env = vehicle.envelope
+        self.schedule_speeds = np.linspace(env.v_min, env.v_max, schedule_points)
+        g = self.gains
+        q = np.diag([g.q_speed, g.q_gamma, g.q_heading])
+        r = np.diag([g.r_thrust, g.r_load, g.r_bank])
+        self.schedule_gains = np.stack(
+            [control.lqr(linearized_model(vehicle, s), q, r)[0] for s in self.schedule_speeds]
+        )
+
+    def gain_matrix(self, speed: np.ndarray) -> np.ndarray:
+        """LQR gain K(V) per UAV, (N, 3, 3), interpolated over the schedule."""
+        sp = np.clip(speed, self.schedule_speeds[0], self.schedule_speeds[-1])
+        flat = self.schedule_gains.reshape(len(self.schedule_speeds), 9)
+        out = np.stack([np.interp(sp, self.schedule_speeds, flat[:, k]) for k in range(9)], axis=1)
+        return out.reshape(-1, 3, 3)
+
+    def setpoints(self, state: np.ndarray, v_des: np.ndarray):
+        """(V, gamma, chi) set-points from desired velocities, with the envelope protected."""
+        env, g = self.vehicle.envelope, self.gains
+        v_c, gam_c, chi_c = polar_from_velocity(v_des, state[:, CHI])
+        v_c = np.clip(v_c, env.v_min + g.speed_margin, env.v_max - g.speed_margin)
+        climb = g.rate_margin * env.climb_rate_max
+        descent = g.rate_margin * env.descent_rate_max
+        hdot = np.clip(v_c * np.sin(gam_c), -descent, climb)
+        h = state[:, H]
+        hdot = np.maximum(hdot, g.altitude_gain * (env.h_min + g.altitude_margin - h))
+        hdot = np.minimum(hdot, g.altitude_gain * (env.h_max - g.altitude_margin - h))
+        hdot = np.clip(hdot, -descent, climb)
+        gam_c = np.arcsin(np.clip(hdot / v_c, -1.0, 1.0))
+        return v_c, gam_c, chi_c
+
+    def controls(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+        """(phi, n, T) from desired velocities: trim plus the scheduled LQR correction."""
+        v_c, gam_c, chi_c = self.setpoints(state, v_des)
+        err = np.stack((v_c - state[:, V], gam_c - state[:, GAMMA], wrap_angle(chi_c - state[:, CHI])), axis=1)
+        delta = np.einsum("nij,nj->ni", self.gain_matrix(state[:, V]), err)
+        env = self.vehicle.envelope
+        phi = np.clip(delta[:, 2], -env.bank_max, env.bank_max)
+        n = np.cos(state[:, GAMMA]) / np.cos(phi) + delta[:, 1]
+        thrust = (self.vehicle.drag(state[:, V], n) + self.vehicle.airframe.mass * G0 * np.sin(state[:, GAMMA])
+                  + delta[:, 0])
+        return self.vehicle.clip_controls(np.stack((phi, n, thrust), axis=1))
+
+    def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+        """The autopilot's virtual control u_ref = (V', chi', gamma'), the safety filter's input.
+
+        The LQR's rates pass an envelope guard, a first-order barrier on each state limit:
+        ``k (V_min - V) <= V' <= k (V_max - V)`` and ``k (gamma_lo - gamma) <= gamma' <=
+        k (gamma_hi - gamma)`` with ``gamma_hi = asin(climb_max / V)`` and
+        ``gamma_lo = -asin(descent_max / V)``, and then the admissible box of
+        :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the result is always flyable.
+        """
+        u = self.vehicle.rates(state, self.controls(state, v_des))
+        env, k = self.vehicle.envelope, self.gains.guard_gain
+        v, gam = state[:, V], state[:, GAMMA]
+        vs = np.maximum(v, 1e-3)
+        gam_hi = np.arcsin(np.clip(env.climb_rate_max / vs, 0.0, 1.0))
+        gam_lo = -np.arcsin(np.clip(env.descent_rate_max / vs, 0.0, 1.0))
+        u[:, 0] = np.clip(u[:, 0], k * (env.v_min - v), k * (env.v_max - v))
+        u[:, 2] = np.clip(u[:, 2], k * (gam_lo - gam), k * (gam_hi - gam))
+        lo, hi = self.vehicle.rate_bounds(state)
+        return np.clip(u, lo, hi)
+
+
+class ParticleAutopilot:
+    """Velocity tracking for the particle: ``a = (v_des - v) / time_constant``, clipped."""
+
+    def __init__(self, vehicle: Particle, time_constant: float = 2.0):
+        self.vehicle = vehicle
+        self.time_constant = time_constant
+
+    def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+        sp = np.linalg.norm(v_des, axis=1, keepdims=True)
+        v_des = v_des * np.minimum(1.0, self.vehicle.limits.speed_max / np.maximum(sp, 1e-12))
+        return self.vehicle.clip_controls((v_des - velocity_vectors(state)) / self.time_constant)
+
+
+def autopilot_for(vehicle, gains: AutopilotGains | None = None):
+    """The autopilot that flies ``vehicle``."""
+    if isinstance(vehicle, FixedWing):
+        return FixedWingAutopilot(vehicle, gains)
+    return ParticleAutopilot(vehicle)

@@ -1,0 +1,194 @@
+"""The paper's artificial potential/vortex field (eqs. 4-20), as DESIGN.md interprets it.
+
+Per UAV i and each neighbour j it senses (the simulator's k-d tree graph), with r the spheroidal
+distance ``sqrt(dx^2 + dy^2 + (dh r_pr / h_pr)^2)`` and e_ij the unit vector from i towards j in
+those scaled coordinates:
+
+* attraction ``F+ = a G m_i m_j / r^alpha``                         (eq. 5)
+* repulsion  ``F- = b G m_i m_j r_cr^(beta - alpha) / r^beta``      (eq. 6; equilibrium at r_cr)
+* pair force on i: ``(F+ - F-) e_ij``                                (eqs. 7-8 in vector form, 17)
+
+With ``a == b`` the pair force vanishes exactly at ``r = r_cr`` (eqs. 4, 15); in general at
+``r_cr (b / a)^(1 / (beta - alpha))``. The destination only attracts, with the constant-magnitude
+pull P (eqs. 10-14); obstacles only repel, from their boundary, with the tangential (vortex) part
+of eq. 18: the repulsion vector is rotated by delta in the horizontal plane, clockwise for the
+left-side rule and counter-clockwise for the right-side rule, so the swarm circulates round the
+obstacle on one side instead of stopping where attraction and repulsion lie on one line.
+
+The resultant force gives the heading and flight-path angle (eq. 19); the commanded speed is the
+cruise speed scaled by ``|F| / P`` (our reading of eq. 20 for a vehicle that cannot stop: a UAV
+pulled back by its neighbours slows towards V_min, one pulled forward speeds up towards V_max).
+A UAV that has reached its destination loiters round it (a fixed-wing cannot hover).
+
+Every sum runs over the sensing graph's edges, so the controller is strictly decentralized and
+costs O(edges), not O(N^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .obstacles import obstacle_distances
+from .guidance import goal_velocity
+
+PRESETS: dict[str, dict[str, float]] = {
+    # alpha/beta sets the aggregate state (Sect. 4): a steep repulsion and a strong bond for a
+    # solid, a softer bond for a liquid, no bond at all for a gas (traffic, not a formation).
+    "solid": {"alpha": 2.0, "beta": 4.0, "a": 1.0, "b": 1.0},
+    "liquid": {"alpha": 2.0, "beta": 3.0, "a": 0.6, "b": 0.6},
+    "gas": {"alpha": 2.0, "beta": 3.0, "a": 0.0, "b": 1.0},
+}
+SIDE_RULES = ("none", "left", "right")
+
+
+@dataclass(frozen=True)
+class FieldParams:
+    """Parameters of the potential/vortex field. ``None`` means: take it from the preset.
+
+    Attributes
+    ----------
+    preset : {"solid", "liquid", "gas"}
+        Aggregate state (eq. 17); supplies alpha, beta, a, b unless they are given.
+    equilibrium_distance : float
+        r_cr [m], where attraction and repulsion balance (eq. 4). The paper ties it to the
+        protection radius; we default to twice r_pr so the equilibrium lies outside the zone.
+    gravity_constant : float or None
+        G of eqs. 5-6 [N m^alpha / kg^2]. ``None``: ``P r_cr^alpha / m^2``, so that a pair at
+        r_cr would feel the destination pull P from attraction alone.
+    destination_pull : float
+        P [N], the constant pull towards the destination (eqs. 10-14).
+    obstacle_gain : float
+        Obstacle repulsion at half the influence range, in units of P.
+    obstacle_range : float
+        Distance from an obstacle's boundary [m] beyond which it does not repel.
+    side_rule : {"none", "left", "right"}
+        Vortex direction (eq. 18): left turns the repulsion clockwise, right counter-clockwise.
+    vortex_angle_deg : float
+        delta of eq. 18 [deg]; used only with a side rule.
+    sensing_range : float
+        Range within which a UAV senses neighbours and obstacles [m].
+    cruise_speed : float or None
+        Speed at ``|F| = P`` [m/s]; ``None``: 40 % of the way up the speed band.
+    """
+
+    preset: str = "liquid"
+    alpha: float | None = None
+    beta: float | None = None
+    a: float | None = None
+    b: float | None = None
+    equilibrium_distance: float = 6.0
+    gravity_constant: float | None = None
+    destination_pull: float = 1.0
+    obstacle_gain: float = 2.0
+    obstacle_range: float = 40.0
+    side_rule: str = "none"
+    vortex_angle_deg: float = 60.0
+    sensing_range: float = 60.0
+    cruise_speed: float | None = None
+    max_neighbours: int | None = None
+
+    def resolved(self) -> "FieldParams":
+        """A copy with the preset's numbers filled in (what ``scenario.json`` records)."""
+        p = PRESETS[self.preset]
+        return replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v) for k, v in p.items()})
+
+
+def pair_force_magnitude(r, params: FieldParams, mass_i=1.0, mass_j=1.0):
+    """Signed pair force along e_ij: ``F+ - F-`` of eqs. 5-6 (positive attracts)."""
+    p = params.resolved()
+    g = p.gravity_constant
+    if g is None:
+        g = p.destination_pull * p.equilibrium_distance**p.alpha / (mass_i * mass_j)
+    gm = g * mass_i * mass_j
+    attract = p.a * gm / r**p.alpha
+    repel = p.b * gm * p.equilibrium_distance ** (p.beta - p.alpha) / r**p.beta
+    return attract - repel
+
+
+def rotate_horizontal(vectors: np.ndarray, angle) -> np.ndarray:
+    """Rotate the horizontal part of (M, 3) vectors counter-clockwise by ``angle``."""
+    c, s = np.cos(angle), np.sin(angle)
+    out = vectors.copy()
+    out[..., 0] = c * vectors[..., 0] - s * vectors[..., 1]
+    out[..., 1] = s * vectors[..., 0] + c * vectors[..., 1]
+    return out
+
+
+class FieldController:
+    """The potential/vortex field as a controller for the simulator (decentralized, vectorized).
+
+    Parameters
+    ----------
+    params : FieldParams
+    protection_radius, protection_height : float
+        r_pr and h_pr: the spheroidal scaling of the distance.
+    speed_band : (float, float)
+        (V_min, V_max) of the vehicle the command is for.
+    mass : float
+        Each UAV's mass in the virtual world [kg].
+    """
+
+    name = "field"
+
+    def __init__(self, params: FieldParams, protection_radius: float, protection_height: float,
+                 speed_band: tuple[float, float], mass: float = 1.0, loiter_radius: float = 30.0):
+        self.params = params.resolved()
+        self.h_scale = protection_radius / protection_height
+        self.v_min, self.v_max = speed_band
+        p = self.params
+        self.cruise = p.cruise_speed if p.cruise_speed is not None else self.v_min + 0.4 * (self.v_max - self.v_min)
+        self.mass = mass
+        self.loiter_radius = loiter_radius
+        sign = {"none": 0.0, "left": -1.0, "right": 1.0}[p.side_rule]
+        self.vortex = sign * np.radians(p.vortex_angle_deg)
+
+    def reset(self, scenario, rng) -> None:
+        """Nothing to reset: the field is memoryless."""
+
+    # -- forces ---------------------------------------------------------------------------
+    def neighbour_forces(self, positions: np.ndarray, graph) -> np.ndarray:
+        """Sum over sensed neighbours of ``(F+ - F-) e_ij`` (eqs. 5-8, 17), per UAV (N, 3)."""
+        if len(graph.src) == 0:
+            return np.zeros((len(positions), 3))
+        d = positions[graph.dst] - positions[graph.src]
+        d[:, 2] *= self.h_scale
+        r = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+        f = pair_force_magnitude(r, self.params, self.mass, self.mass)
+        vec = d * (f / r)[:, None]
+        vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
+        return graph.sum_per_uav(vec)
+
+    def obstacle_forces(self, positions: np.ndarray, obstacles, t: float) -> np.ndarray:
+        """Boundary repulsion with the vortex rotation of eq. 18, per UAV (N, 3)."""
+        if not obstacles:
+            return np.zeros((len(positions), 3))
+        p = self.params
+        dist, normal = obstacle_distances(obstacles, positions, t)
+        d0 = p.obstacle_range
+        sensed = (dist < min(d0, p.sensing_range))
+        d = np.maximum(dist, 1e-3)
+        mag = np.where(sensed, p.obstacle_gain * p.destination_pull * (d0 / d - 1.0), 0.0)
+        vec = normal * mag[..., None]
+        if self.vortex != 0.0:
+            vec = rotate_horizontal(vec, self.vortex)
+        return vec.sum(axis=1)
+
+    def destination_forces(self, positions, destinations, arrived) -> np.ndarray:
+        """The constant pull P towards the destination (eqs. 10-14); a loiter pull once arrived."""
+        return goal_velocity(positions, destinations, arrived, self.params.destination_pull, self.loiter_radius)
+
+    def resultant(self, view) -> np.ndarray:
+        """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""
+        pos = view.state[:, :3]
+        return (self.neighbour_forces(pos, view.neighbours)
+                + self.obstacle_forces(pos, view.obstacles, view.t)
+                + self.destination_forces(pos, view.destinations, view.arrived))
+
+    def command(self, view) -> np.ndarray:
+        """Desired velocity per UAV: along the resultant force, at ``cruise |F| / P`` (eqs. 19-20)."""
+        force = self.resultant(view)
+        mag = np.linalg.norm(force, axis=1, keepdims=True)
+        speed = np.clip(self.cruise * mag / self.params.destination_pull, self.v_min, self.v_max)
+        return force / np.maximum(mag, 1e-12) * speed

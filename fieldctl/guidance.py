@@ -1,0 +1,37 @@
+"""Go-to-goal guidance shared by every method: straight to the destination, loiter once there.
+
+A fixed-wing UAV cannot hover, so a UAV that has reached its destination zone holds a left-hand
+loiter circle round the destination centre (radius ``loiter_radius``, at the destination's
+altitude). The field scales this to its pull P; the baselines fly it at their cruise speed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.ndarray, speed,
+                  loiter_radius: float = 30.0) -> np.ndarray:
+    """Velocity (N, 3) of magnitude ``speed`` towards each destination, or round its loiter circle."""
+    to_dest = destinations - positions
+    dist = np.maximum(np.linalg.norm(to_dest, axis=1, keepdims=True), 1e-9)
+    v = to_dest / dist
+    if np.any(arrived):
+        rel = positions - destinations
+        rel[:, 2] = 0.0
+        rho = np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-9)
+        radial = rel / rho
+        tangent = np.stack((-radial[:, 1], radial[:, 0], np.zeros(len(rel))), axis=1)
+        loiter = tangent + np.clip((loiter_radius - rho) / loiter_radius, -1.0, 1.0) * radial
+        loiter[:, 2] = np.clip(to_dest[:, 2] / 10.0, -1.0, 1.0)
+        loiter /= np.maximum(np.linalg.norm(loiter, axis=1, keepdims=True), 1e-9)
+        v = np.where(np.asarray(arrived)[:, None], loiter, v)
+    return v * np.reshape(speed, (-1, 1)) if np.ndim(speed) else v * speed
+
+
+def cruise_speed(scenario) -> float:
+    """Cruise speed of go-to-goal commands: 40 % of the way up the speed band."""
+    if scenario.vehicle == "particle":
+        return 0.6 * scenario.particle.speed_max
+    env = scenario.envelope
+    return env.v_min + 0.4 * (env.v_max - env.v_min)

@@ -1,0 +1,167 @@
+"""Static and moving obstacles: vertical cylinders with a height, spheres, polygonal prisms.
+
+Every obstacle answers one question, vectorized over points: the signed distance from each point
+to the obstacle's *boundary* (negative inside) and the outward unit normal there (the gradient of
+the signed distance). The field controller repels from the boundary, not the centre (DESIGN.md,
+"The field"); the safety filter's keep-out barrier and the metrics use the same function, so the
+three can never disagree about where an obstacle is.
+
+A moving obstacle (a drifting bad-weather cell, another swarm's zone) translates with a constant
+``velocity``; its geometry at time ``t`` is its geometry at 0 shifted by ``velocity * t``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _extrude(q_r, e_r, h, base, top):
+    """Signed distance and normal of a vertical extrusion, from the 2-D footprint's distance.
+
+    ``q_r`` (N,) is the signed horizontal distance to the footprint, ``e_r`` (N, 2) its outward
+    unit gradient. The solid spans ``base <= h <= top``.
+    """
+    mid = 0.5 * (base + top)
+    half = 0.5 * (top - base)
+    dv = h - mid
+    q_v = np.abs(dv) - half
+    e_v = np.where(dv >= 0.0, 1.0, -1.0)
+    out_r = np.maximum(q_r, 0.0)
+    out_v = np.maximum(q_v, 0.0)
+    outside = np.hypot(out_r, out_v)
+    inside = np.minimum(np.maximum(q_r, q_v), 0.0)
+    dist = outside + inside
+    normal = np.zeros((len(h), 3))
+    is_out = outside > 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normal[:, 0] = np.where(is_out, out_r * e_r[:, 0] / outside, 0.0)
+        normal[:, 1] = np.where(is_out, out_r * e_r[:, 1] / outside, 0.0)
+        normal[:, 2] = np.where(is_out, out_v * e_v / outside, 0.0)
+    side_face = (~is_out) & (q_r >= q_v)
+    normal[side_face, 0] = e_r[side_face, 0]
+    normal[side_face, 1] = e_r[side_face, 1]
+    cap_face = (~is_out) & (q_r < q_v)
+    normal[cap_face, 2] = e_v[cap_face]
+    return dist, normal
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A vertical cylinder from ``base`` to ``height`` (a building, a bad-weather cell)."""
+
+    center: tuple[float, float]
+    radius: float
+    height: float = 1.0e4
+    base: float = 0.0
+    velocity: tuple[float, float] = (0.0, 0.0)
+    kind: str = field(default="cylinder", init=False)
+
+    def center_at(self, t: float) -> np.ndarray:
+        return np.asarray(self.center, float) + np.asarray(self.velocity, float) * t
+
+    def signed_distance(self, points: np.ndarray, t: float = 0.0):
+        c = self.center_at(t)
+        rel = points[:, :2] - c
+        rho = np.hypot(rel[:, 0], rel[:, 1])
+        safe = np.where(rho > 1e-12, rho, 1.0)
+        e_r = np.where(rho[:, None] > 1e-12, rel / safe[:, None], np.array([1.0, 0.0]))
+        return _extrude(rho - self.radius, e_r, points[:, 2], self.base, self.height)
+
+    def to_dict(self) -> dict:
+        return {"type": "cylinder", "center": list(self.center), "radius": self.radius,
+                "height": self.height, "base": self.base, "velocity": list(self.velocity)}
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A sphere (a point threat with a keep-out radius)."""
+
+    center: tuple[float, float, float]
+    radius: float
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    kind: str = field(default="sphere", init=False)
+
+    def center_at(self, t: float) -> np.ndarray:
+        return np.asarray(self.center, float) + np.asarray(self.velocity, float) * t
+
+    def signed_distance(self, points: np.ndarray, t: float = 0.0):
+        rel = points[:, :3] - self.center_at(t)
+        r = np.linalg.norm(rel, axis=1)
+        safe = np.where(r > 1e-12, r, 1.0)
+        normal = np.where(r[:, None] > 1e-12, rel / safe[:, None], np.array([1.0, 0.0, 0.0]))
+        return r - self.radius, normal
+
+    def to_dict(self) -> dict:
+        return {"type": "sphere", "center": list(self.center), "radius": self.radius,
+                "velocity": list(self.velocity)}
+
+
+@dataclass(frozen=True)
+class Prism:
+    """A polygonal prism from ``base`` to ``height`` (a restricted area). Vertices in order."""
+
+    vertices: tuple[tuple[float, float], ...]
+    height: float = 1.0e4
+    base: float = 0.0
+    velocity: tuple[float, float] = (0.0, 0.0)
+    kind: str = field(default="prism", init=False)
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """Vertex centroid (what the ``center`` key of ``scenario.json`` reports)."""
+        v = np.asarray(self.vertices, float)
+        return tuple(v.mean(axis=0).tolist())
+
+    @property
+    def radius(self) -> float:
+        """Circumscribed radius about :attr:`center`."""
+        v = np.asarray(self.vertices, float)
+        return float(np.max(np.linalg.norm(v - np.asarray(self.center), axis=1)))
+
+    def center_at(self, t: float) -> np.ndarray:
+        return np.asarray(self.center, float) + np.asarray(self.velocity, float) * t
+
+    def signed_distance(self, points: np.ndarray, t: float = 0.0):
+        verts = np.asarray(self.vertices, float) + np.asarray(self.velocity, float) * t
+        a = verts
+        b = np.roll(verts, -1, axis=0)
+        p = points[:, None, :2]
+        ab = b - a
+        tt = np.clip(np.einsum("nek,ek->ne", p - a, ab) / np.einsum("ek,ek->e", ab, ab), 0.0, 1.0)
+        closest = a + tt[..., None] * ab
+        diff = p - closest
+        d2 = np.einsum("nek,nek->ne", diff, diff)
+        k = np.argmin(d2, axis=1)
+        idx = np.arange(len(points))
+        dist = np.sqrt(d2[idx, k])
+        vec = diff[idx, k]
+        # Even-odd rule for inside; the gradient points away from the closest boundary point.
+        py, px = points[:, None, 1], points[:, None, 0]
+        crosses = ((a[:, 1] > py) != (b[:, 1] > py)) & (
+            px < (b[:, 0] - a[:, 0]) * (py - a[:, 1]) / np.where(ab[:, 1] == 0, 1e-300, ab[:, 1]) + a[:, 0]
+        )
+        inside = np.count_nonzero(crosses, axis=1) % 2 == 1
+        sign = np.where(inside, -1.0, 1.0)
+        safe = np.where(dist > 1e-12, dist, 1.0)
+        e_r = np.where(dist[:, None] > 1e-12, sign[:, None] * vec / safe[:, None], np.array([1.0, 0.0]))
+        return _extrude(sign * dist, e_r, points[:, 2], self.base, self.height)
+
+    def to_dict(self) -> dict:
+        return {"type": "prism", "vertices": [list(v) for v in self.vertices],
+                "center": list(self.center), "radius": self.radius,
+                "height": self.height, "base": self.base, "velocity": list(self.velocity)}
+
+
+Obstacle = Cylinder | Sphere | Prism
+
+
+def obstacle_distances(obstacles, points: np.ndarray, t: float = 0.0):
+    """Signed distances (N, K) and outward normals (N, K, 3) of N points to K obstacles."""
+    n, k = len(points), len(obstacles)
+    dist = np.full((n, k), np.inf)
+    normal = np.zeros((n, k, 3))
+    for j, ob in enumerate(obstacles):
+        dist[:, j], normal[:, j] = ob.signed_distance(points, t)
+    return dist, normal

@@ -1,0 +1,456 @@
+"""Scenarios: a validated description of one flight, loaded from TOML or from a built-in name.
+
+A :class:`Scenario` is checked once, at the edge (:func:`load_scenario`); everything after it can
+trust its numbers. Every problem a user can cause raises :class:`ScenarioError`, whose message
+names the offending field, what was given and what is allowed; the command line turns it into
+exit code 2 without a traceback.
+
+The TOML schema is documented in the README (section "Scenario files"). Built-in names:
+``paper-exp1``, ``paper-exp2``, ``paper-exp3`` (files in ``fieldctl/scenarios/``) and the
+generator ``circle-N`` (N UAVs evenly on a circle, each flying to the antipodal point).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import field as dc_field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .field import PRESETS, SIDE_RULES, FieldParams
+from .obstacles import Cylinder, Prism, Sphere, obstacle_distances
+from .vehicle import Airframe, Envelope, ParticleLimits
+
+VEHICLES = ("fixed-wing", "particle")
+BUILTIN_FILES = ("paper-exp1", "paper-exp2", "paper-exp3")
+CIRCLE_RE = re.compile(r"^circle-(\d+)$")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be flown; the message names the field and the allowed values."""
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Integration and logging: fixed step ``dt`` [s], time limit ``t_max`` [s], log every k-th step."""
+
+    dt: float = 0.05
+    t_max: float = 300.0
+    log_every: int = 1
+
+
+@dataclass(frozen=True)
+class Separation:
+    """The protection zone (Fig. 9): horizontal radius r_pr and vertical half-height h_pr [m]."""
+
+    protection_radius: float = 3.0
+    protection_height: float = 3.0
+
+
+@dataclass(frozen=True)
+class Destination:
+    """The shared destination zone of a swarm: a sphere-like zone of ``radius`` round ``center``."""
+
+    center: tuple[float, float, float]
+    radius: float = 30.0
+
+
+@dataclass(frozen=True)
+class UAVSpec:
+    """Initial state of one UAV, and its own destination when the scenario gives one per UAV."""
+
+    position: tuple[float, float, float]
+    speed: float
+    heading_deg: float = 0.0
+    destination: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """Seeded perturbation of the initial states: position std [m], heading std [deg]."""
+
+    position_std: float = 0.5
+    heading_std_deg: float = 2.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated flight: the vehicles, their envelope, the field, obstacles and destination."""
+
+    name: str
+    uavs: tuple[UAVSpec, ...]
+    vehicle: str = "fixed-wing"
+    description: str = ""
+    destination: Destination | None = None
+    destination_radius: float = 10.0
+    obstacles: tuple = ()
+    airframe: Airframe = dc_field(default_factory=Airframe)
+    envelope: Envelope = dc_field(default_factory=Envelope)
+    particle: ParticleLimits = dc_field(default_factory=ParticleLimits)
+    separation: Separation = dc_field(default_factory=Separation)
+    field_params: FieldParams = dc_field(default_factory=FieldParams)
+    simulation: SimulationSettings = dc_field(default_factory=SimulationSettings)
+    jitter: Jitter = dc_field(default_factory=Jitter)
+    methods: dict = dc_field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return len(self.uavs)
+
+    @property
+    def protection_radius(self) -> float:
+        return self.separation.protection_radius
+
+    @property
+    def protection_height(self) -> float:
+        return self.separation.protection_height
+
+    def destinations(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-UAV destination points (N, 3) and zone radii (N,)."""
+        n = self.count
+        if self.destination is not None:
+            pts = np.tile(np.asarray(self.destination.center, float), (n, 1))
+            rad = np.full(n, self.destination.radius)
+        else:
+            pts = np.array([u.destination for u in self.uavs], float)
+            rad = np.full(n, self.destination_radius)
+        return pts, rad
+
+    def initial_conditions(self, seed: int = 0):
+        """Initial positions (N, 3), speeds (N,) and headings (N, rad), perturbed by the seed's jitter."""
+        rng = np.random.default_rng(seed)
+        pos = np.array([u.position for u in self.uavs], float)
+        speed = np.array([u.speed for u in self.uavs], float)
+        heading = np.radians([u.heading_deg for u in self.uavs])
+        pos = pos + rng.normal(0.0, self.jitter.position_std, pos.shape) * np.array([1.0, 1.0, 0.2])
+        heading = heading + np.radians(rng.normal(0.0, self.jitter.heading_std_deg, len(heading)))
+        return pos, speed, heading
+
+    def to_dict(self, seed: int | None = None) -> dict:
+        """The scenario as flown, every default filled in (``scenario.json``)."""
+        d = {
+            "name": self.name,
+            "description": self.description,
+            "vehicle": self.vehicle,
+            "uav_count": self.count,
+            "uavs": [asdict(u) for u in self.uavs],
+            "destination": None if self.destination is None else asdict(self.destination),
+            "destination_radius": self.destination_radius,
+            "obstacles": [o.to_dict() for o in self.obstacles],
+            "airframe": asdict(self.airframe),
+            "envelope": asdict(self.envelope),
+            "particle": asdict(self.particle),
+            "separation": asdict(self.separation),
+            "protection_radius": self.protection_radius,
+            "protection_height": self.protection_height,
+            "v_min": self.envelope.v_min,
+            "v_max": self.envelope.v_max,
+            "bank_max_deg": self.envelope.bank_max_deg,
+            "field": asdict(self.field_params.resolved()),
+            "simulation": asdict(self.simulation),
+            "jitter": asdict(self.jitter),
+            "methods": self.methods,
+        }
+        if seed is not None:
+            pos, speed, heading = self.initial_conditions(seed)
+            d["seed"] = seed
+            d["initial_state"] = {"position": pos.tolist(), "speed": speed.tolist(),
+                                  "heading_deg": np.degrees(heading).tolist()}
+        return d
+
+    def digest(self) -> str:
+        """A short content hash of the scenario (provenance of results)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def with_overrides(self, **changes) -> "Scenario":
+        return replace(self, **changes)
+
+
+# --------------------------------------------------------------------------------------------
+# validation helpers
+def _fail(where: str, message: str):
+    raise ScenarioError(f"{where}: {message}")
+
+
+def _number(value, where: str, lo=None, hi=None, lo_open=False, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(where, f"must be a number, got {type(value).__name__} {value!r}")
+    if integer and not float(value).is_integer():
+        _fail(where, f"must be a whole number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        _fail(where, f"must be a finite number, got {value!r}")
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        rng = f"> {lo}" if lo_open else f">= {lo}"
+        _fail(where, f"must be {rng}" + (f" and <= {hi}" if hi is not None else "") + f", got {value!r}")
+    if hi is not None and x > hi:
+        _fail(where, f"must be <= {hi}" + (f" and >= {lo}" if lo is not None else "") + f", got {value!r}")
+    return int(x) if integer else x
+
+
+def _vector(value, where: str, length: tuple[int, ...]):
+    if not isinstance(value, (list, tuple)) or len(value) not in length:
+        want = " or ".join(str(n) for n in length)
+        _fail(where, f"must be a list of {want} numbers, got {value!r}")
+    return tuple(_number(v, f"{where}[{k}]") for k, v in enumerate(value))
+
+
+def _table(value, where: str) -> dict:
+    if not isinstance(value, dict):
+        _fail(where, f"must be a table, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _check_keys(table: dict, allowed, where: str):
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        _fail(f"{where}.{unknown[0]}" if where else unknown[0],
+              f"unknown key; allowed keys here: {', '.join(sorted(allowed))}")
+
+
+def _dataclass_table(cls, table, where: str, bounds: dict):
+    table = _table(table, where)
+    names = [f.name for f in fields(cls)]
+    _check_keys(table, names, where)
+    values = {}
+    for k, v in table.items():
+        lo, hi, lo_open = bounds.get(k, (None, None, False))
+        if v is None:
+            continue
+        values[k] = _number(v, f"{where}.{k}", lo, hi, lo_open)
+    return cls(**values)
+
+
+ENVELOPE_BOUNDS = {
+    "v_min": (0.0, None, True), "v_max": (0.0, None, True), "h_min": (0.0, None, False),
+    "h_max": (0.0, None, True), "n_min": (0.0, None, False), "n_max": (0.0, None, True),
+    "thrust_max": (0.0, None, True), "bank_max_deg": (0.0, 80.0, True),
+    "climb_rate_max": (0.0, None, True), "descent_rate_max": (0.0, None, True),
+    "roll_rate_max_deg": (0.0, None, True),
+}
+AIRFRAME_BOUNDS = {k: (0.0, None, True) for k in ("mass", "wing_area", "air_density")} | {
+    "cd0": (0.0, None, False), "induced_drag_k": (0.0, None, False)}
+PARTICLE_BOUNDS = {"speed_max": (0.0, None, True), "accel_max": (0.0, None, True)}
+SEPARATION_BOUNDS = {"protection_radius": (0.0, None, True), "protection_height": (0.0, None, True)}
+SIM_BOUNDS = {"dt": (0.0, 1.0, True), "t_max": (0.0, 1.0e6, True)}
+JITTER_BOUNDS = {"position_std": (0.0, None, False), "heading_std_deg": (0.0, 180.0, False)}
+FIELD_NUMBER_BOUNDS = {
+    "alpha": (1.0, 8.0, False), "beta": (1.0, 10.0, False), "a": (0.0, None, False), "b": (0.0, None, False),
+    "equilibrium_distance": (0.0, None, True), "gravity_constant": (0.0, None, True),
+    "destination_pull": (0.0, None, True), "obstacle_gain": (0.0, None, False),
+    "obstacle_range": (0.0, None, True), "vortex_angle_deg": (0.0, 90.0, False),
+    "sensing_range": (0.0, None, True), "cruise_speed": (0.0, None, True),
+}
+
+
+def _parse_field(table, where="field") -> FieldParams:
+    table = _table(table, where)
+    _check_keys(table, [f.name for f in fields(FieldParams)], where)
+    values = {}
+    for k, v in table.items():
+        if k == "preset":
+            if v not in PRESETS:
+                _fail(f"{where}.preset", f"must be one of {', '.join(PRESETS)}, got {v!r}")
+            values[k] = v
+        elif k == "side_rule":
+            if v not in SIDE_RULES:
+                _fail(f"{where}.side_rule", f"must be one of {', '.join(SIDE_RULES)}, got {v!r}")
+            values[k] = v
+        elif k == "max_neighbours":
+            values[k] = _number(v, f"{where}.{k}", 1, None, integer=True)
+        else:
+            lo, hi, lo_open = FIELD_NUMBER_BOUNDS[k]
+            values[k] = _number(v, f"{where}.{k}", lo, hi, lo_open)
+    params = FieldParams(**values)
+    r = params.resolved()
+    if r.beta <= r.alpha:
+        _fail(f"{where}.beta", f"must be greater than alpha ({r.alpha}) so that repulsion wins at short range, got {r.beta}")
+    return params
+
+
+def _parse_obstacle(table, where) -> object:
+    table = _table(table, where)
+    kind = table.get("type", "cylinder")
+    if kind == "cylinder":
+        _check_keys(table, ["type", "center", "radius", "height", "base", "velocity"], where)
+        center = _vector(table.get("center"), f"{where}.center", (2, 3))[:2]
+        return Cylinder(center=center, radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
+                        height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
+                        base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
+                        velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
+    if kind == "sphere":
+        _check_keys(table, ["type", "center", "radius", "velocity"], where)
+        return Sphere(center=_vector(table.get("center"), f"{where}.center", (3,)),
+                      radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
+                      velocity=_vector(table.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity", (3,)))
+    if kind == "prism":
+        _check_keys(table, ["type", "vertices", "height", "base", "velocity"], where)
+        verts = table.get("vertices")
+        if not isinstance(verts, list) or len(verts) < 3:
+            _fail(f"{where}.vertices", f"must be a list of at least 3 [x, y] points, got {verts!r}")
+        vs = tuple(_vector(v, f"{where}.vertices[{k}]", (2,)) for k, v in enumerate(verts))
+        return Prism(vertices=vs, height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
+                     base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
+                     velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
+    _fail(f"{where}.type", f"must be one of cylinder, sphere, prism, got {kind!r}")
+
+
+TOP_KEYS = ("name", "description", "vehicle", "uavs", "destination", "destination_radius", "obstacles",
+            "airframe", "envelope", "particle", "separation", "field", "simulation", "jitter", "methods")
+
+
+def scenario_from_dict(doc: dict, source: str = "scenario") -> Scenario:
+    """Validate a parsed scenario document and build the :class:`Scenario`."""
+    try:
+        return _scenario_from_dict(doc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def _scenario_from_dict(doc: dict) -> Scenario:
+    doc = _table(doc, "document")
+    _check_keys(doc, TOP_KEYS, "")
+    name = doc.get("name", "unnamed")
+    if not isinstance(name, str) or not name:
+        _fail("name", f"must be a non-empty string, got {name!r}")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        _fail("description", f"must be a string, got {description!r}")
+    vehicle = doc.get("vehicle", "fixed-wing")
+    if vehicle not in VEHICLES:
+        _fail("vehicle", f"must be one of {', '.join(VEHICLES)}, got {vehicle!r}")
+    envelope = _dataclass_table(Envelope, doc.get("envelope", {}), "envelope", ENVELOPE_BOUNDS)
+    if envelope.v_min >= envelope.v_max:
+        _fail("envelope.v_min", f"must be below envelope.v_max ({envelope.v_max}), got {envelope.v_min}")
+    if envelope.h_min >= envelope.h_max:
+        _fail("envelope.h_min", f"must be below envelope.h_max ({envelope.h_max}), got {envelope.h_min}")
+    if envelope.n_min >= 1.0 or envelope.n_max <= 1.0 / math.cos(envelope.bank_max):
+        _fail("envelope.n_max", f"must exceed 1/cos(bank_max) = {1 / math.cos(envelope.bank_max):.3f} "
+              f"(with n_min < 1) so that a level turn at full bank is possible, got n_min={envelope.n_min}, "
+              f"n_max={envelope.n_max}")
+    airframe = _dataclass_table(Airframe, doc.get("airframe", {}), "airframe", AIRFRAME_BOUNDS)
+    particle = _dataclass_table(ParticleLimits, doc.get("particle", {}), "particle", PARTICLE_BOUNDS)
+    separation = _dataclass_table(Separation, doc.get("separation", {}), "separation", SEPARATION_BOUNDS)
+    sim_table = _table(doc.get("simulation", {}), "simulation")
+    _check_keys(sim_table, ["dt", "t_max", "log_every"], "simulation")
+    simulation = SimulationSettings(
+        dt=_number(sim_table.get("dt", 0.05), "simulation.dt", *SIM_BOUNDS["dt"]),
+        t_max=_number(sim_table.get("t_max", 300.0), "simulation.t_max", *SIM_BOUNDS["t_max"]),
+        log_every=_number(sim_table.get("log_every", 1), "simulation.log_every", 1, 100000, integer=True))
+    jitter = _dataclass_table(Jitter, doc.get("jitter", {}), "jitter", JITTER_BOUNDS)
+    fparams = _parse_field(doc.get("field", {}))
+    methods = _table(doc.get("methods", {}), "methods")
+    for k, v in methods.items():
+        _table(v, f"methods.{k}")
+
+    destination = None
+    if "destination" in doc:
+        dt_ = _table(doc["destination"], "destination")
+        _check_keys(dt_, ["center", "radius"], "destination")
+        destination = Destination(center=_vector(dt_.get("center"), "destination.center", (3,)),
+                                  radius=_number(dt_.get("radius", 30.0), "destination.radius", 0.0, None, True))
+    dest_radius = _number(doc.get("destination_radius", 10.0), "destination_radius", 0.0, None, True)
+
+    uav_list = doc.get("uavs")
+    if not isinstance(uav_list, list) or not uav_list:
+        _fail("uavs", f"must be a non-empty list of tables ([[uavs]]), got {uav_list!r}")
+    if len(uav_list) > 100000:
+        _fail("uavs", f"at most 100000 UAVs, got {len(uav_list)}")
+    v_lo, v_hi = ((envelope.v_min, envelope.v_max) if vehicle == "fixed-wing" else (0.0, particle.speed_max))
+    uavs = []
+    for k, u in enumerate(uav_list):
+        where = f"uavs[{k}]"
+        u = _table(u, where)
+        _check_keys(u, ["position", "speed", "heading_deg", "destination"], where)
+        pos = _vector(u.get("position"), f"{where}.position", (3,))
+        if not envelope.h_min <= pos[2] <= envelope.h_max:
+            _fail(f"{where}.position[2]", f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
+        speed = _number(u.get("speed", v_lo if vehicle == "particle" else 0.5 * (v_lo + v_hi)), f"{where}.speed", v_lo, v_hi)
+        heading = _number(u.get("heading_deg", 0.0), f"{where}.heading_deg", -360.0, 360.0)
+        dest = u.get("destination")
+        if dest is not None:
+            dest = _vector(dest, f"{where}.destination", (3,))
+        elif destination is None:
+            _fail(f"{where}.destination", "each UAV needs a destination when the scenario has no shared [destination]")
+        uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest))
+
+    obstacles_raw = doc.get("obstacles", [])
+    if not isinstance(obstacles_raw, list):
+        _fail("obstacles", f"must be a list of tables ([[obstacles]]), got {obstacles_raw!r}")
+    obstacles = tuple(_parse_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(obstacles_raw))
+    scen = Scenario(name=name, description=description, vehicle=vehicle, uavs=tuple(uavs),
+                    destination=destination, destination_radius=dest_radius, obstacles=obstacles,
+                    airframe=airframe, envelope=envelope, particle=particle, separation=separation,
+                    field_params=fparams, simulation=simulation, jitter=jitter, methods=methods)
+    if obstacles:
+        pos = np.array([u.position for u in uavs], float)
+        dist, _ = obstacle_distances(obstacles, pos)
+        bad = np.argwhere(dist <= 0.0)
+        if len(bad):
+            i, j = bad[0]
+            _fail(f"uavs[{i}].position", f"starts inside obstacles[{j}] (signed distance {dist[i, j]:.2f} m); "
+                  "initial positions must lie outside every obstacle")
+    return scen
+
+
+def circle_scenario(count: int) -> Scenario:
+    """``circle-N``: N UAVs evenly on a circle at one altitude, each flying to its antipode.
+
+    The radius is ``max(150, 6 N)`` m so that neighbours start about 37 m or more apart along the
+    circle; they cruise at 15 m/s, so every pair meets near the centre: the super-conflict.
+    Destinations are per UAV (traffic, not a formation), so the field uses the ``gas`` preset.
+    """
+    if not 2 <= count <= 100000:
+        raise ScenarioError(f"circle-{count}: the number of UAVs must be between 2 and 100000, got {count}")
+    radius = max(150.0, 6.0 * count)
+    ang = 2.0 * np.pi * np.arange(count) / count
+    alt = 100.0
+    uavs = tuple(
+        UAVSpec(position=(float(radius * np.cos(a)), float(radius * np.sin(a)), alt), speed=15.0,
+                heading_deg=float(np.degrees(a + np.pi)),
+                destination=(float(-radius * np.cos(a)), float(-radius * np.sin(a)), alt))
+        for a in ang)
+    t_max = 2.0 * radius / 10.0 + 120.0
+    return Scenario(name=f"circle-{count}", uavs=uavs,
+                    description=f"{count} UAVs on a circle of radius {radius:.0f} m flying to antipodal points",
+                    destination_radius=15.0,
+                    field_params=FieldParams(preset="gas", equilibrium_distance=20.0, sensing_range=80.0),
+                    simulation=SimulationSettings(dt=0.05, t_max=t_max))
+
+
+def builtin_names() -> list[str]:
+    return list(BUILTIN_FILES) + ["circle-N (N = 2 ... 100000, e.g. circle-16)"]
+
+
+def _builtin_text(name: str) -> str:
+    return resources.files("fieldctl").joinpath("scenarios", f"{name}.toml").read_text()
+
+
+def load_scenario(spec: str) -> Scenario:
+    """A scenario from a built-in name or a TOML file path; raises :class:`ScenarioError`."""
+    m = CIRCLE_RE.match(spec)
+    if m:
+        return circle_scenario(int(m.group(1)))
+    if spec in BUILTIN_FILES:
+        return scenario_from_dict(tomllib.loads(_builtin_text(spec)), spec)
+    path = Path(spec)
+    if not path.exists():
+        raise ScenarioError(f"scenario {spec!r}: not a built-in name and no such file; built-in names: "
+                            f"{', '.join(builtin_names())}")
+    if path.is_dir():
+        raise ScenarioError(f"scenario {spec!r}: is a directory, expected a .toml file")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{spec}: not valid TOML: {exc}") from None
+    except (UnicodeDecodeError, OSError) as exc:
+        raise ScenarioError(f"{spec}: cannot be read as UTF-8 text: {exc}") from None
+    return scenario_from_dict(doc, spec)

@@ -1,0 +1,239 @@
+"""The simulator: flies a scenario with the controller (and optional safety filter) it is handed.
+
+The simulator never imports a method. It is handed objects that follow two small protocols:
+
+* a **controller**: ``reset(scenario, rng)`` and ``command(view) -> (N, 3)`` desired inertial
+  velocities, one row per UAV (rows of inactive UAVs are ignored);
+* optionally a **safety filter**: ``reset(scenario, vehicle)`` and
+  ``filter(view, u_ref) -> (u, FilterStepReport)``, which receives the autopilot's virtual
+  controls u_ref = (V', chi', gamma') and returns the ones to fly.
+
+Each step: build the sensing graph (k-d tree), ask the controller, run the autopilot, let the
+filter modify the virtual controls, invert them to (phi, n, T), integrate eq. 1 with RK4, latch
+arrivals, log. The run stops when every active UAV has arrived or at the time limit. A non-finite
+state stops the run with :class:`SimulationError` naming the UAV and the time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .autopilot import autopilot_for
+from .neighbours import NeighbourGraph
+from .scenario import Scenario
+from .vehicle import STATE_DIM, FixedWing, Particle
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot go on (a non-finite state, a filter that returned garbage)."""
+
+
+@dataclass(frozen=True)
+class SwarmView:
+    """What the UAVs know at one step, handed to the controller and the filter.
+
+    ``state`` rows are (x, y, h, V, gamma, chi). ``neighbours`` holds the sensing edges: a
+    decentralized method reads a neighbour's row only through them.
+    """
+
+    t: float
+    dt: float
+    state: np.ndarray
+    neighbours: NeighbourGraph
+    obstacles: tuple
+    destinations: np.ndarray
+    destination_radius: np.ndarray
+    arrived: np.ndarray
+    active: np.ndarray
+    scenario: Scenario
+
+
+@dataclass
+class FilterStepReport:
+    """What a safety filter did at one step, per UAV (arrays of length N).
+
+    ``active_barriers`` / ``violated_barriers`` name, per UAV, the barriers whose constraints
+    were active or violated (empty tuples when none); ``status`` is the solver's status text.
+    """
+
+    intervened: np.ndarray
+    infeasible: np.ndarray
+    fallback: np.ndarray
+    slack: np.ndarray
+    solve_time_s: np.ndarray
+    status: list = field(default_factory=list)
+    active_barriers: list = field(default_factory=list)
+    violated_barriers: list = field(default_factory=list)
+
+
+class Controller(Protocol):
+    name: str
+
+    def reset(self, scenario: Scenario, rng: np.random.Generator) -> None: ...
+
+    def command(self, view: SwarmView) -> np.ndarray: ...
+
+
+class SafetyFilter(Protocol):
+    def reset(self, scenario: Scenario, vehicle) -> None: ...
+
+    def filter(self, view: SwarmView, u_ref: np.ndarray) -> tuple[np.ndarray, FilterStepReport]: ...
+
+
+@dataclass
+class RunLog:
+    """Everything a run produced, as arrays over (logged step, UAV)."""
+
+    scenario: Scenario
+    seed: int
+    method: str
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    rates_ref: np.ndarray
+    rates: np.ndarray
+    arrival_time: np.ndarray
+    active: np.ndarray
+    steps: int
+    wall_time_s: float
+    controller_time_s: np.ndarray
+    filter_time_s: np.ndarray
+    filter_reports: dict = field(default_factory=dict)
+    error: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return self.states.shape[1]
+
+
+def make_vehicle(scenario: Scenario):
+    """The vehicle a scenario flies."""
+    if scenario.vehicle == "particle":
+        return Particle(scenario.particle)
+    return FixedWing(scenario.airframe, scenario.envelope)
+
+
+class Simulator:
+    """Flies one scenario with one controller and an optional safety filter.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : object following the controller protocol
+    safety_filter : object following the filter protocol, optional
+    seed : int
+        Seeds the initial-state jitter and the controller's random stream.
+    method : str
+        Name recorded in the log.
+    """
+
+    def __init__(self, scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = ""):
+        self.scenario = scenario
+        self.controller = controller
+        self.safety_filter = safety_filter
+        self.seed = seed
+        self.method = method or getattr(controller, "name", "controller")
+        self.vehicle = make_vehicle(scenario)
+        self.autopilot = autopilot_for(self.vehicle)
+        if safety_filter is not None and not getattr(self.vehicle, "supports_rates", False):
+            raise SimulationError(f"the {self.vehicle.name} vehicle has no virtual controls: a safety filter "
+                                  "needs the fixed-wing vehicle")
+
+    def run(self) -> RunLog:
+        sc = self.scenario
+        sim = sc.simulation
+        dt = sim.dt
+        rng = np.random.default_rng(self.seed)
+        pos, speed, heading = sc.initial_conditions(self.seed)
+        state = self.vehicle.initial_state(pos, speed, heading)
+        n = len(state)
+        destinations, dest_radius = sc.destinations()
+        arrival_time = np.full(n, np.nan)
+        active = np.ones(n, dtype=bool)
+        self.controller.reset(sc, rng)
+        if self.safety_filter is not None:
+            self.safety_filter.reset(sc, self.vehicle)
+        sensing = sc.field_params.sensing_range
+        cap = sc.field_params.max_neighbours
+        n_steps = int(np.ceil(sim.t_max / dt - 1e-9))
+
+        log_t, log_s, log_c, log_uref, log_u = [], [], [], [], []
+        ctrl_time, filt_time = [], []
+        reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": []}
+        zeros3 = np.zeros((n, 3))
+        error = None
+
+        def record(t, s, c, ur, u):
+            log_t.append(t)
+            log_s.append(s.copy())
+            log_c.append(c)
+            log_uref.append(ur)
+            log_u.append(u)
+
+        start = time.perf_counter()
+        step = 0
+        t = 0.0
+        arrived = np.zeros(n, dtype=bool)
+        record(0.0, state, zeros3 * np.nan, zeros3 * np.nan, zeros3 * np.nan)
+        while step < n_steps:
+            t = step * dt
+            graph = NeighbourGraph.build(state[:, :3], sensing, active, cap)
+            view = SwarmView(t=t, dt=dt, state=state, neighbours=graph, obstacles=sc.obstacles,
+                             destinations=destinations, destination_radius=dest_radius,
+                             arrived=arrived, active=active, scenario=sc)
+            t0 = time.perf_counter()
+            v_des = np.asarray(self.controller.command(view), float)
+            t1 = time.perf_counter()
+            ctrl_time.append(t1 - t0)
+            u_ref = self.autopilot.rates(state, v_des)
+            u = u_ref
+            if self.safety_filter is not None:
+                u, rep = self.safety_filter.filter(view, u_ref)
+                filt_time.append(time.perf_counter() - t1)
+                for k in reports:
+                    reports[k].append(np.asarray(getattr(rep, k)))
+                if not np.all(np.isfinite(u[active])):
+                    bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
+                    error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
+                    break
+            controls = self.vehicle.controls_for_rates(state, u)
+            new_state = self.vehicle.step(state, controls, dt)
+            new_state[~active] = state[~active]
+            step += 1
+            t = step * dt
+            if not np.all(np.isfinite(new_state[active])):
+                bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
+                error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
+                break
+            state = new_state
+            d = np.linalg.norm(state[:, :3] - destinations, axis=1)
+            newly = (d <= dest_radius) & ~arrived & active
+            arrival_time[newly] = t
+            arrived = arrived | newly
+            if step % sim.log_every == 0:
+                record(t, state, controls, u_ref, u)
+            if np.all(arrived[active]):
+                break
+        wall = time.perf_counter() - start
+        if log_t[-1] != t and error is None:
+            record(t, state, controls, u_ref, u)
+        rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
+        return RunLog(scenario=sc, seed=self.seed, method=self.method, t=np.array(log_t),
+                      states=np.stack(log_s), controls=np.stack(log_c), rates_ref=np.stack(log_uref),
+                      rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(), steps=step,
+                      wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
+                      filter_reports=rep_arrays, error=error)
+
+
+def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "") -> RunLog:
+    """Fly ``scenario`` once (see :class:`Simulator`)."""
+    return Simulator(scenario, controller, safety_filter, seed, method).run()
+
+
+__all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate",
+           "make_vehicle", "STATE_DIM"]
