@@ -125,19 +125,24 @@ class FixedWingAutopilot:
         """The autopilot's virtual control u_ref = (V', chi', gamma'), the safety filter's input.
 
         The LQR's rates pass an envelope guard, a first-order barrier on each state limit:
-        ``k (V_min - V) <= V' <= k (V_max - V)`` and ``k (gamma_lo - gamma) <= gamma' <=
-        k (gamma_hi - gamma)`` with ``gamma_hi = asin(climb_max / V)`` and
-        ``gamma_lo = -asin(descent_max / V)``, and then the admissible box of
+        ``k (V_min - V) <= V' <= k (V_max - V)`` and, for the vertical rate ``hdot = V sin(gamma)``
+        with ``b = climb_max - hdot`` (and ``descent_max + hdot``), ``b' >= -k b`` solved for
+        gamma' given V' (``b' = -V' sin(gamma) - V cos(gamma) gamma'``); then the admissible box of
         :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the result is always flyable.
         """
         u = self.vehicle.rates(state, self.controls(state, v_des))
         env, k = self.vehicle.envelope, self.gains.guard_gain
-        v, gam = state[:, V], state[:, GAMMA]
-        vs = np.maximum(v, 1e-3)
-        gam_hi = np.arcsin(np.clip(env.climb_rate_max / vs, 0.0, 1.0))
-        gam_lo = -np.arcsin(np.clip(env.descent_rate_max / vs, 0.0, 1.0))
+        v, gam = np.maximum(state[:, V], 1e-3), state[:, GAMMA]
         u[:, 0] = np.clip(u[:, 0], k * (env.v_min - v), k * (env.v_max - v))
-        u[:, 2] = np.clip(u[:, 2], k * (gam_lo - gam), k * (gam_hi - gam))
+        # Vertical rate hdot = V sin(gamma); with b = limit -/+ hdot, require b' >= -k b, given V'.
+        # 0.98: margin for the sampled-data effect of holding u over one step.
+        hdot = v * np.sin(gam)
+        b_climb = 0.98 * env.climb_rate_max - hdot
+        b_descent = 0.98 * env.descent_rate_max + hdot
+        vc = v * np.cos(gam)
+        gam_rate_hi = (k * b_climb - u[:, 0] * np.sin(gam)) / vc
+        gam_rate_lo = (-k * b_descent - u[:, 0] * np.sin(gam)) / vc
+        u[:, 2] = np.clip(u[:, 2], gam_rate_lo, np.maximum(gam_rate_hi, gam_rate_lo))
         lo, hi = self.vehicle.rate_bounds(state)
         return np.clip(u, lo, hi)
 

@@ -13,7 +13,9 @@ With ``a == b`` the pair force vanishes exactly at ``r = r_cr`` (eqs. 4, 15); in
 pull P (eqs. 10-14); obstacles only repel, from their boundary, with the tangential (vortex) part
 of eq. 18: the repulsion vector is rotated by delta in the horizontal plane, clockwise for the
 left-side rule and counter-clockwise for the right-side rule, so the swarm circulates round the
-obstacle on one side instead of stopping where attraction and repulsion lie on one line.
+obstacle on one side instead of stopping where attraction and repulsion lie on one line. Within
+half the obstacle's influence range the rotation fades linearly to zero at the boundary (our
+addition, for a vehicle that cannot stop: see :meth:`FieldController.obstacle_forces`).
 
 The resultant force gives the heading and flight-path angle (eq. 19); the commanded speed is the
 cruise speed scaled by ``|F| / P`` (our reading of eq. 20 for a vehicle that cannot stop: a UAV
@@ -32,6 +34,7 @@ import numpy as np
 
 from .obstacles import obstacle_distances
 from .guidance import goal_velocity
+from .vehicle import velocity_vectors
 
 PRESETS: dict[str, dict[str, float]] = {
     # alpha/beta sets the aggregate state (Sect. 4): a steep repulsion and a strong bond for a
@@ -71,6 +74,12 @@ class FieldParams:
         Range within which a UAV senses neighbours and obstacles [m].
     cruise_speed : float or None
         Speed at ``|F| = P`` [m/s]; ``None``: 40 % of the way up the speed band.
+    max_neighbours : int or None
+        Sense at most this many nearest neighbours (``None``: all within range).
+    pair_force_cap : float or None
+        Saturation of each pair force, in units of P. A fixed-wing turns at a bounded rate, so
+        a repulsion that grows without bound inside r_cr only saturates the bank; the cap keeps
+        the sum over several neighbours meaningful. ``None``: no cap (the paper's eqs. as they are).
     """
 
     preset: str = "liquid"
@@ -82,12 +91,13 @@ class FieldParams:
     gravity_constant: float | None = None
     destination_pull: float = 1.0
     obstacle_gain: float = 2.0
-    obstacle_range: float = 40.0
+    obstacle_range: float = 60.0
     side_rule: str = "none"
-    vortex_angle_deg: float = 60.0
+    vortex_angle_deg: float = 45.0
     sensing_range: float = 60.0
     cruise_speed: float | None = None
     max_neighbours: int | None = None
+    pair_force_cap: float | None = 2.0
 
     def resolved(self) -> "FieldParams":
         """A copy with the preset's numbers filled in (what ``scenario.json`` records)."""
@@ -156,6 +166,9 @@ class FieldController:
         d[:, 2] *= self.h_scale
         r = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
         f = pair_force_magnitude(r, self.params, self.mass, self.mass)
+        if self.params.pair_force_cap is not None:
+            cap = self.params.pair_force_cap * self.params.destination_pull
+            f = np.clip(f, -cap, cap)
         vec = d * (f / r)[:, None]
         vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
         return graph.sum_per_uav(vec)
@@ -172,7 +185,10 @@ class FieldController:
         mag = np.where(sensed, p.obstacle_gain * p.destination_pull * (d0 / d - 1.0), 0.0)
         vec = normal * mag[..., None]
         if self.vortex != 0.0:
-            vec = rotate_horizontal(vec, self.vortex)
+            # The vortex fades in the near field: delta * min(1, 2 d / d0). A fixed-wing that is
+            # already beside the obstacle cannot reverse to go round the other side; there the
+            # pure boundary repulsion keeps it out, while the far field still picks the side.
+            vec = rotate_horizontal(vec, self.vortex * np.clip(2.0 * d / d0, 0.0, 1.0))
         return vec.sum(axis=1)
 
     def destination_forces(self, positions, destinations, arrived) -> np.ndarray:
@@ -187,8 +203,15 @@ class FieldController:
                 + self.destination_forces(pos, view.destinations, view.arrived))
 
     def command(self, view) -> np.ndarray:
-        """Desired velocity per UAV: along the resultant force, at ``cruise |F| / P`` (eqs. 19-20)."""
+        """Desired velocity per UAV: along the resultant force (eq. 19), at a speed set by its
+        along-track part (our reading of eq. 20 for a vehicle that cannot stop).
+
+        ``V_des = clip(cruise (F . v_hat) / P, V_min, V_max)``: a UAV pulled forward by its
+        neighbours speeds up to catch the swarm, one pulled back or sideways slows towards
+        V_min, where its turn radius is smallest.
+        """
         force = self.resultant(view)
         mag = np.linalg.norm(force, axis=1, keepdims=True)
-        speed = np.clip(self.cruise * mag / self.params.destination_pull, self.v_min, self.v_max)
-        return force / np.maximum(mag, 1e-12) * speed
+        along = np.einsum("ij,ij->i", force, velocity_vectors(view.state)) / np.maximum(view.state[:, 3], 1e-6)
+        speed = np.clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
+        return force / np.maximum(mag, 1e-12) * speed[:, None]

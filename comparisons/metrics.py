@@ -1,0 +1,793 @@
+"""Metrics of one logged run, as DESIGN.md ("Metrics") defines them; one function per metric.
+
+Every function takes a :class:`fieldctl.simulator.RunLog` and returns a number;
+:func:`compute_metrics` gathers them under the flat keys of :data:`METRIC_KEYS` (the columns of
+``results.csv`` and the keys of ``metrics.json``). The research metrics follow the air-traffic
+literature that BlueSky's conflict-resolution studies use (REFERENCES.md, "BlueSky"): IPR, DEP,
+intrusion severity, route efficiency and work; the swarm metrics follow SwarmLab / Vasarhelyi
+et al. (REFERENCES.md, "Swarm metrics").
+
+Conventions (the choices where DESIGN.md is silent)
+---------------------------------------------------
+Undefined values
+    A metric that has no value for a run (no pair ever co-altitude, nothing arrived, no
+    obstacle, no filter solve, no reference run) is ``float('nan')`` in the dict, ``null`` in
+    JSON (:func:`to_jsonable`) and an empty cell in ``results.csv``. Never a sentinel number.
+Time weights
+    Logged sample ``k >= 1`` stands for the interval ``(t[k-1], t[k]]`` that ends at it (the
+    controls of row ``k`` are the ones held over that interval); sample 0 stands for no time.
+    Durations ("time in LoS", "time in violation") and integrals (work, control effort) use
+    these backward rectangle weights ``w[k] = t[k] - t[k-1]``, ``w[0] = 0``.
+Pairs
+    A pair is unordered and counted once. Pair searches use a k-d tree (scipy ``cKDTree``)
+    within the relevant radius per logged step, so no N x N array is built.
+Active UAVs
+    Only the UAVs flagged ``active`` in the log take part in any metric.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from fieldctl.obstacles import obstacle_distances
+from fieldctl.vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, velocity_vectors
+
+CONFLICT_LOOKAHEAD_S = 10.0
+"""Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
+
+At the 14-16 m/s cruise of the built-in scenarios that is 140-160 m, some 50 protection radii;
+BlueSky's 300 s for airliners with 5 NM zones is the same order of zone radii per look-ahead.
+"""
+
+CONFLICT_INTERVAL_S = 1.0
+"""Conflict detection runs every this much simulated time (BlueSky's ``dtasas`` default, 1 s)."""
+
+MAX_SWARM_SAMPLES = 200
+"""At most this many evenly spaced samples of the steady phase feed the swarm metrics."""
+
+ENVELOPE_LIMITS = ("V", "phi", "n", "T", "climb_rate", "descent_rate", "h")
+"""The envelope limits checked, in the order of the ``envelope_<limit>_*`` keys."""
+
+ENVELOPE_TOLERANCE = 1e-6
+"""Relative tolerance of the envelope check (of ``max(1, |limit|)``): rounding is not a violation."""
+
+METRIC_KEYS: tuple[str, ...] = (
+    "steps", "sim_time_s", "error",
+    "min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s",
+    "conflicts", "ipr", "dep", "intrusion_severity_max", "intrusion_severity_mean",
+    "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m",
+    "path_efficiency", "extra_distance_pct", "work_J", "control_effort",
+    "envelope_violations",
+    *[f"envelope_{lim}_{part}" for lim in ENVELOPE_LIMITS for part in ("count", "time_s", "excess")],
+    "filter_interventions", "filter_infeasible", "filter_fallbacks", "filter_slack_max",
+    "filter_solve_us_p50", "filter_solve_us_p99",
+    "swarm_order", "swarm_union", "formation_shape_error",
+    "compute_us_per_uav_step_p50", "compute_us_per_uav_step_p99", "wall_time_s",
+    "planner_solve_s", "planner_solve_max_s", "planner_solves",
+)
+"""Every key :func:`compute_metrics` returns, in column order."""
+
+TIMING_KEYS: tuple[str, ...] = (
+    "wall_time_s", "compute_us_per_uav_step_p50", "compute_us_per_uav_step_p99",
+    "filter_solve_us_p50", "filter_solve_us_p99", "planner_solve_s", "planner_solve_max_s",
+)
+"""Keys measured with the wall clock: they differ between repeated runs; every other key is
+a deterministic function of the scenario, the method and the seed."""
+
+NAN = float("nan")
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+def time_weights(t: np.ndarray) -> np.ndarray:
+    """Backward rectangle weights ``w[k] = t[k] - t[k-1]``, ``w[0] = 0`` (see module docstring)."""
+    t = np.asarray(t, float)
+    if len(t) == 0:
+        return np.zeros(0)
+    return np.diff(t, prepend=t[0])
+
+
+def _active_states(log) -> np.ndarray:
+    return np.asarray(log.states)[:, np.asarray(log.active, bool)]
+
+
+def _scaled(points: np.ndarray, r_pr: float, h_pr: float) -> np.ndarray:
+    """Coordinates in which the protection zone is a sphere: h scaled by r_pr / h_pr (DESIGN.md)."""
+    out = np.array(points[:, :3], float)
+    out[:, 2] *= r_pr / h_pr
+    return out
+
+
+def _pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
+    """Unordered pairs (M, 2), i < j, whose Euclidean distance is at most ``radius``."""
+    if len(points) < 2 or not radius > 0:
+        return np.zeros((0, 2), dtype=np.intp)
+    return cKDTree(points).query_pairs(radius, output_type="ndarray")
+
+
+@dataclass
+class PairScan:
+    """One pass over the logged steps: the pair facts that several metrics share.
+
+    Attributes
+    ----------
+    min_separation : float
+        Smallest horizontal distance of a pair with ``|dh| < h_pr`` (NaN if none ever).
+    min_scaled : float
+        Smallest spheroidal distance divided by r_pr (NaN with fewer than two UAVs).
+    los_keys, los_dist, los_weight : ndarray
+        One entry per (logged sample, pair in LoS): the pair key ``i * N + j`` (i < j, indices
+        among the active UAVs), its horizontal distance and the sample's time weight.
+    """
+
+    min_separation: float
+    min_scaled: float
+    los_keys: np.ndarray
+    los_dist: np.ndarray
+    los_weight: np.ndarray
+
+
+def scan_pairs(log) -> PairScan:
+    """Min separation, min scaled separation and the LoS samples of ``log`` in one pass.
+
+    The horizontal search radius per step shrinks to the best separation found so far (never
+    below r_pr, which LoS needs), starting from ``2 r_pr``; if no co-altitude pair is ever
+    within that start radius, the pass is repeated with an eight times larger one until the
+    radius covers the whole flown area. The result is exact: a closer co-altitude pair than
+    the one reported would have been inside the search radius.
+    """
+    sc = log.scenario
+    r_pr, h_pr = sc.protection_radius, sc.protection_height
+    states = _active_states(log)
+    k_steps, n = states.shape[:2]
+    w = time_weights(log.t)
+    if n < 2 or k_steps == 0:
+        empty = np.zeros(0)
+        return PairScan(NAN, NAN, empty.astype(np.int64), empty, empty)
+
+    min_scaled = np.inf
+    for k in range(k_steps):
+        pts = _scaled(states[k], r_pr, h_pr)
+        d, _ = cKDTree(pts).query(pts, k=2)
+        min_scaled = min(min_scaled, float(np.min(d[:, 1])))
+
+    xy = states[:, :, :2]
+    span = float(np.hypot(*(xy.reshape(-1, 2).max(axis=0) - xy.reshape(-1, 2).min(axis=0))))
+    start = 2.0 * r_pr
+    while True:
+        best = np.inf
+        keys, dists, weights = [], [], []
+        for k in range(k_steps):
+            radius = max(r_pr, min(best, start))
+            pairs = _pairs_within(xy[k], radius)
+            if len(pairs) == 0:
+                continue
+            i, j = pairs[:, 0], pairs[:, 1]
+            dh = np.abs(states[k, i, H] - states[k, j, H])
+            dxy = np.hypot(*(xy[k, i] - xy[k, j]).T)
+            co_alt = dh < h_pr
+            if np.any(co_alt):
+                best = min(best, float(np.min(dxy[co_alt])))
+            los = co_alt & (dxy < r_pr)
+            if np.any(los):
+                keys.append(np.minimum(i[los], j[los]).astype(np.int64) * n + np.maximum(i[los], j[los]))
+                dists.append(dxy[los])
+                weights.append(np.full(int(los.sum()), w[k]))
+        if np.isfinite(best) or start >= span:
+            break
+        start *= 8.0
+    cat = (lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype))
+    return PairScan(float(best) if np.isfinite(best) else NAN, float(min_scaled) / r_pr if n >= 2 else NAN,
+                    cat(keys, np.int64), cat(dists, float), cat(weights, float))
+
+
+def _scan(log, scan):
+    return scan if scan is not None else scan_pairs(log)
+
+
+# --------------------------------------------------------------------------------------------
+# separation
+def min_separation(log, scan: PairScan | None = None) -> float:
+    """Smallest horizontal distance [m] between two UAVs while their ``|dh| < h_pr`` (DESIGN.md).
+
+    NaN if no two UAVs are ever within h_pr of each other vertically (or fewer than two UAVs).
+    """
+    return _scan(log, scan).min_separation
+
+
+def min_scaled_separation(log, scan: PairScan | None = None) -> float:
+    """Smallest spheroidal distance ``sqrt(dx^2 + dy^2 + (dh r_pr / h_pr)^2)`` divided by r_pr.
+
+    Dimensionless: below 1 the spheroidal protection zone of Fig. 9 was entered. NaN with fewer
+    than two UAVs.
+    """
+    return _scan(log, scan).min_scaled
+
+
+def los_pairs(log, scan: PairScan | None = None) -> int:
+    """Unique pairs ever in loss of separation (horizontal < r_pr and vertical < h_pr)."""
+    return int(len(np.unique(_scan(log, scan).los_keys)))
+
+
+def los_time(log, scan: PairScan | None = None) -> float:
+    """Total LoS time [s]: the sum over pairs of the time each spent in LoS (pair-seconds)."""
+    return float(np.sum(_scan(log, scan).los_weight))
+
+
+def intrusion_severities(log, scan: PairScan | None = None) -> np.ndarray:
+    """Per LoS pair, ``(r_pr - d_min) / r_pr`` with d_min its smallest horizontal distance in LoS."""
+    s = _scan(log, scan)
+    if len(s.los_keys) == 0:
+        return np.zeros(0)
+    uniq, inv = np.unique(s.los_keys, return_inverse=True)
+    d_min = np.full(len(uniq), np.inf)
+    np.minimum.at(d_min, inv, s.los_dist)
+    r_pr = log.scenario.protection_radius
+    return (r_pr - d_min) / r_pr
+
+
+def intrusion_severity_max(log, scan: PairScan | None = None) -> float:
+    """Worst intrusion severity over the LoS pairs; 0 when no pair lost separation."""
+    sev = intrusion_severities(log, scan)
+    return float(sev.max()) if len(sev) else 0.0
+
+
+def intrusion_severity_mean(log, scan: PairScan | None = None) -> float:
+    """Mean intrusion severity over the LoS pairs; 0 when no pair lost separation."""
+    sev = intrusion_severities(log, scan)
+    return float(sev.mean()) if len(sev) else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# conflicts
+def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
+                       interval_s: float = CONFLICT_INTERVAL_S, scan: PairScan | None = None) -> np.ndarray:
+    """Keys ``i * N + j`` of the unique pairs ever in conflict.
+
+    State-based detection (REFERENCES.md, BlueSky ``statebased.py``) through
+    :func:`comparisons.conflicts.detect_conflicts`: at the first logged sample and then every
+    ``interval_s`` of simulated time, every pair's straight-line projection is checked for
+    entering the protection zone (horizontal r_pr and vertical h_pr) within ``lookahead_s``.
+    Candidates come from a k-d tree over the horizontal positions within
+    ``r_pr + lookahead_s * 2 max|v_h|``, the farthest two UAVs can close in the look-ahead.
+    A pair in LoS at any logged sample is in conflict by definition (its projection starts
+    inside the zone), so LoS pairs are added even if the detection samples missed them; this
+    keeps ``los_pairs <= conflicts`` and IPR in [0, 1].
+    """
+    from comparisons.conflicts import detect_conflicts
+
+    sc = log.scenario
+    r_pr, h_pr = sc.protection_radius, sc.protection_height
+    states = _active_states(log)
+    k_steps, n = states.shape[:2]
+    keys = [_scan(log, scan).los_keys]
+    t = np.asarray(log.t, float)
+    next_t = -np.inf
+    for k in range(k_steps if n >= 2 else 0):
+        if t[k] < next_t - 1e-9:
+            continue
+        next_t = t[k] + interval_s
+        s = states[k]
+        vel = velocity_vectors(s)
+        vmax = float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
+        pairs = _pairs_within(s[:, :2], r_pr + lookahead_s * 2.0 * vmax)
+        if len(pairs) == 0:
+            continue
+        cs = detect_conflicts(s[:, :3], vel, pairs[:, 0], pairs[:, 1], r_pr, h_pr, lookahead_s)
+        hit = np.asarray(cs.conflict, bool)
+        if np.any(hit):
+            i, j = pairs[hit, 0], pairs[hit, 1]
+            keys.append(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
+    return np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+
+
+def conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
+              scan: PairScan | None = None) -> int:
+    """Unique pairs ever in conflict (see :func:`conflict_pair_keys`)."""
+    return int(len(conflict_pair_keys(log, lookahead_s, interval_s, scan)))
+
+
+def ipr(n_conflicts: int, n_los: int) -> float:
+    """Intrusion prevention rate ``(conflicts - LoS) / conflicts``; NaN without conflicts."""
+    return (n_conflicts - n_los) / n_conflicts if n_conflicts > 0 else NAN
+
+
+def dep(n_conflicts: int, n_conflicts_reference) -> float:
+    """Domino effect parameter ``conflicts / conflicts(none) - 1`` (REFERENCES.md, BlueSky).
+
+    NaN without a reference, or when the reference had no conflict (0/0 or x/0 is undefined).
+    """
+    if n_conflicts_reference is None:
+        return NAN
+    ref = float(n_conflicts_reference)
+    if not math.isfinite(ref) or ref <= 0:
+        return NAN
+    return n_conflicts / ref - 1.0
+
+
+# --------------------------------------------------------------------------------------------
+# arrival and paths
+def arrived_fraction(log) -> float:
+    """Fraction of the active UAVs that reached their destination zone (latched by the simulator)."""
+    arr = np.asarray(log.arrival_time, float)[np.asarray(log.active, bool)]
+    return float(np.mean(np.isfinite(arr))) if len(arr) else NAN
+
+
+def time_to_destination(log) -> float:
+    """Time [s] at which the last active UAV arrived; NaN if not all arrived."""
+    arr = np.asarray(log.arrival_time, float)[np.asarray(log.active, bool)]
+    if len(arr) == 0 or not np.all(np.isfinite(arr)):
+        return NAN
+    return float(arr.max())
+
+
+def min_obstacle_clearance(log, chunk_points: int = 200_000) -> float:
+    """Smallest signed distance [m] of any UAV to any obstacle boundary over the run.
+
+    Uses :func:`fieldctl.obstacles.obstacle_distances`, the function the field and the filter
+    use, at each logged sample's time (moving obstacles move). Negative: a UAV was inside.
+    NaN for a scenario without obstacles.
+    """
+    obstacles = log.scenario.obstacles
+    if not obstacles:
+        return NAN
+    states = _active_states(log)
+    k_steps, n = states.shape[:2]
+    if n == 0 or k_steps == 0:
+        return NAN
+    moving = any(np.any(np.asarray(ob.velocity, float) != 0.0) for ob in obstacles)
+    best = np.inf
+    if moving:
+        for k in range(k_steps):
+            d, _ = obstacle_distances(obstacles, states[k, :, :3], float(log.t[k]))
+            best = min(best, float(d.min()))
+    else:
+        pts = states[:, :, :3].reshape(-1, 3)
+        for lo in range(0, len(pts), chunk_points):
+            d, _ = obstacle_distances(obstacles, pts[lo:lo + chunk_points])
+            best = min(best, float(d.min()))
+    return best
+
+
+def path_lengths(log) -> tuple[np.ndarray, np.ndarray]:
+    """Flown and straight-line distances [m] of the active UAVs that arrived.
+
+    Flown: the polyline through the logged positions from the start to the first logged sample
+    at or after the arrival time. Straight: from the start to the destination zone's edge
+    (``|destination - start| - zone radius``), the shortest path that counts as arriving.
+    UAVs that start inside their zone are left out.
+    """
+    active = np.asarray(log.active, bool)
+    states = np.asarray(log.states)[:, active]
+    arr = np.asarray(log.arrival_time, float)[active]
+    dest, rad = log.scenario.destinations()
+    dest, rad = dest[active], rad[active]
+    t = np.asarray(log.t, float)
+    if len(t) == 0:
+        return np.zeros(0), np.zeros(0)
+    seg = np.linalg.norm(np.diff(states[:, :, :3], axis=0), axis=2)  # (K-1, n)
+    flown, straight = [], []
+    for u in np.flatnonzero(np.isfinite(arr)):
+        s = float(np.linalg.norm(dest[u] - states[0, u, :3]) - rad[u])
+        if s <= 1e-9:
+            continue
+        last = int(np.searchsorted(t, arr[u] - 1e-9))  # first sample with t >= arrival
+        last = min(last, len(t) - 1)
+        flown.append(float(seg[:last, u].sum()))
+        straight.append(s)
+    return np.array(flown), np.array(straight)
+
+
+def path_efficiency(log) -> float:
+    """Flown distance / straight-line distance over the arrived UAVs (ratio of the sums).
+
+    1 is a straight flight to the zone edge; a ratio of sums weights each UAV by its trip.
+    NaN if no UAV arrived.
+    """
+    flown, straight = path_lengths(log)
+    return float(flown.sum() / straight.sum()) if len(flown) else NAN
+
+
+def extra_distance_pct(log) -> float:
+    """Extra distance flown, in % of the straight-line distance: ``100 (path_efficiency - 1)``."""
+    eff = path_efficiency(log)
+    return 100.0 * (eff - 1.0) if math.isfinite(eff) else NAN
+
+
+# --------------------------------------------------------------------------------------------
+# work and control effort
+def work(log) -> float:
+    """Propulsive work ``sum over UAVs of integral T V dt`` [J] (REFERENCES.md, BlueSky metrics).
+
+    Thrust of row k is held over ``(t[k-1], t[k]]``; V over that interval is the mean of the
+    end samples (trapezoid). NaN for the particle vehicle, which has no thrust.
+    """
+    if log.scenario.vehicle == "particle":
+        return NAN
+    active = np.asarray(log.active, bool)
+    c = np.asarray(log.controls)[:, active]
+    s = np.asarray(log.states)[:, active]
+    if len(c) < 2:
+        return 0.0
+    w = time_weights(log.t)[1:]
+    thrust = c[1:, :, THRUST]
+    speed = 0.5 * (s[1:, :, V] + s[:-1, :, V])
+    ok = np.isfinite(thrust)
+    return float(np.sum(np.where(ok, thrust * speed, 0.0) * w[:, None]))
+
+
+def control_effort(log) -> float:
+    """``sum over UAVs of integral |u - u_ref|^2 dt`` on the virtual controls (V', chi', gamma').
+
+    u_ref is the autopilot's command before the safety filter, u what was flown; zero without
+    a filter. Units are mixed as in the filter's QP objective ((m/s^2)^2 + (rad/s)^2 + (rad/s)^2)
+    times s. Rows without a control (row 0) carry no weight.
+    """
+    active = np.asarray(log.active, bool)
+    u = np.asarray(log.rates)[:, active]
+    ur = np.asarray(log.rates_ref)[:, active]
+    if len(u) < 2:
+        return 0.0
+    w = time_weights(log.t)
+    sq = np.sum((u - ur) ** 2, axis=2)
+    return float(np.sum(np.where(np.isfinite(sq), sq, 0.0) * w[:, None]))
+
+
+# --------------------------------------------------------------------------------------------
+# flight envelope
+def envelope_excess(log) -> dict[str, np.ndarray | None]:
+    """Per limit, the excess beyond it (K, n) in the limit's units (<= 0 inside), or None.
+
+    Limits (fixed-wing): V in [v_min, v_max] [m/s]; |phi| <= bank_max [rad];
+    n in [n_min, n_max] [g]; T in [0, thrust_max] [N]; climb rate ``V sin(gamma)`` <=
+    climb_rate_max and descent rate ``-V sin(gamma)`` <= descent_rate_max [m/s];
+    h in [h_min, h_max] [m]. The particle has no bank, load factor, thrust or vertical-rate
+    limits (None: not applicable); its speed is checked against ``[0, speed_max]`` and its
+    altitude against the envelope's floor and ceiling. Control rows without a control (row 0)
+    are -inf (never a violation).
+    """
+    sc = log.scenario
+    env = sc.envelope
+    active = np.asarray(log.active, bool)
+    s = np.asarray(log.states)[:, active]
+    c = np.asarray(log.controls)[:, active]
+    out: dict[str, np.ndarray | None] = {}
+    speed, h = s[:, :, V], s[:, :, H]
+    out["h"] = np.maximum(env.h_min - h, h - env.h_max)
+    if sc.vehicle == "particle":
+        out["V"] = speed - sc.particle.speed_max
+        for lim in ("phi", "n", "T", "climb_rate", "descent_rate"):
+            out[lim] = None
+        return {k: out[k] for k in ENVELOPE_LIMITS}
+    out["V"] = np.maximum(env.v_min - speed, speed - env.v_max)
+    vs = speed * np.sin(s[:, :, GAMMA])
+    out["climb_rate"] = vs - env.climb_rate_max
+    out["descent_rate"] = -vs - env.descent_rate_max
+
+    def ctrl(x):
+        return np.where(np.isfinite(x), x, -np.inf)
+
+    out["phi"] = ctrl(np.abs(c[:, :, PHI]) - env.bank_max)
+    out["n"] = ctrl(np.maximum(env.n_min - c[:, :, N_LOAD], c[:, :, N_LOAD] - env.n_max))
+    out["T"] = ctrl(np.maximum(-c[:, :, THRUST], c[:, :, THRUST] - env.thrust_max))
+    return {k: out[k] for k in ENVELOPE_LIMITS}
+
+
+def _limit_scale(log, lim: str) -> float:
+    env = log.scenario.envelope
+    scale = {"V": env.v_max, "phi": env.bank_max, "n": env.n_max, "T": env.thrust_max,
+             "climb_rate": env.climb_rate_max, "descent_rate": env.descent_rate_max, "h": env.h_max}[lim]
+    return max(1.0, abs(scale))
+
+
+def envelope_violations(log) -> dict[str, float]:
+    """Per limit: ``count`` of (logged sample, UAV) in violation, total ``time_s`` in violation
+    (UAV-seconds, backward weights) and worst ``excess`` (0 if none; NaN if not applicable);
+    plus ``total``, the count over all limits.
+
+    A value beyond its limit by more than ``ENVELOPE_TOLERANCE * max(1, |limit|)`` violates it.
+    """
+    w = time_weights(log.t)
+    res: dict[str, float] = {}
+    total = 0
+    for lim, ex in envelope_excess(log).items():
+        if ex is None:
+            res[f"{lim}_count"], res[f"{lim}_time_s"], res[f"{lim}_excess"] = 0, 0.0, NAN
+            continue
+        bad = ex > ENVELOPE_TOLERANCE * _limit_scale(log, lim)
+        cnt = int(bad.sum())
+        res[f"{lim}_count"] = cnt
+        res[f"{lim}_time_s"] = float(np.sum(bad * w[:, None]))
+        finite = ex[np.isfinite(ex)]
+        res[f"{lim}_excess"] = float(max(0.0, finite.max())) if cnt and len(finite) else 0.0
+        total += cnt
+    res["total"] = total
+    return res
+
+
+# --------------------------------------------------------------------------------------------
+# safety filter
+def _filter_array(log, key: str) -> np.ndarray:
+    arr = np.asarray(log.filter_reports.get(key, np.zeros((0, len(log.active)))))
+    if arr.ndim == 2 and arr.shape[1] == len(log.active):
+        arr = arr[:, np.asarray(log.active, bool)]
+    return arr
+
+
+def filter_count(log, key: str) -> int:
+    """Sum over (step, UAV) of a boolean filter report (``intervened``, ``infeasible``,
+    ``fallback``); 0 without a filter."""
+    return int(np.count_nonzero(_filter_array(log, key)))
+
+
+def filter_slack_max(log) -> float:
+    """Largest slack the filter used at any step; 0 without a filter."""
+    s = _filter_array(log, "slack").astype(float)
+    s = s[np.isfinite(s)]
+    return float(s.max()) if s.size else 0.0
+
+
+def filter_solve_us(log, q: float) -> float:
+    """Percentile ``q`` of the filter's per-UAV QP solve time [us]; NaN without a filter."""
+    s = _filter_array(log, "solve_time_s").astype(float)
+    s = s[np.isfinite(s)]
+    return float(np.percentile(s, q) * 1e6) if s.size else NAN
+
+
+# --------------------------------------------------------------------------------------------
+# swarm
+def steady_samples(log, max_samples: int = MAX_SWARM_SAMPLES) -> np.ndarray:
+    """Indices of the steady phase's logged samples.
+
+    The steady phase is the second half of the transit: ``t_first / 2 <= t <= t_first``, with
+    t_first the first arrival (the end of the run if no UAV arrived). This leaves out the
+    aggregation transient of the start and the loiter round the destination, where no
+    formation is held. If that window holds no sample, every sample. At most ``max_samples``
+    evenly spaced samples are kept.
+    """
+    t = np.asarray(log.t, float)
+    arr = np.asarray(log.arrival_time, float)[np.asarray(log.active, bool)]
+    t_first = float(np.nanmin(arr)) if np.any(np.isfinite(arr)) else (float(t[-1]) if len(t) else 0.0)
+    idx = np.flatnonzero((t >= 0.5 * t_first - 1e-9) & (t <= t_first + 1e-9))
+    if len(idx) == 0:
+        idx = np.arange(len(t))
+    if len(idx) > max_samples:
+        idx = idx[np.round(np.linspace(0, len(idx) - 1, max_samples)).astype(int)]
+    return idx
+
+
+def _sensing_edges(points: np.ndarray, sensing_range: float) -> np.ndarray:
+    return _pairs_within(points, sensing_range)
+
+
+def swarm_order(log, samples: np.ndarray | None = None) -> float:
+    """Order: mean over UAVs of the mean cosine between its velocity and its neighbours'.
+
+    Neighbours are the UAVs within the scenario's sensing range (3-D distance, no neighbour
+    cap); UAVs without a neighbour or at zero speed are left out of a sample's mean.
+    Time-averaged over the steady phase (:func:`steady_samples`). NaN if no sample has a pair.
+    (REFERENCES.md, "Swarm metrics".)
+    """
+    states = _active_states(log)
+    rng = log.scenario.field_params.sensing_range
+    vals = []
+    for k in (steady_samples(log) if samples is None else samples):
+        s = states[k]
+        vel = velocity_vectors(s)
+        speed = np.linalg.norm(vel, axis=1)
+        pairs = _sensing_edges(s[:, :3], rng)
+        pairs = pairs[(speed[pairs[:, 0]] > 1e-9) & (speed[pairs[:, 1]] > 1e-9)] if len(pairs) else pairs
+        if len(pairs) == 0:
+            continue
+        unit = vel / np.where(speed > 1e-9, speed, 1.0)[:, None]
+        cos = np.einsum("ij,ij->i", unit[pairs[:, 0]], unit[pairs[:, 1]])
+        src = np.concatenate((pairs[:, 0], pairs[:, 1]))
+        cc = np.concatenate((cos, cos))
+        deg = np.bincount(src, minlength=len(s))
+        tot = np.bincount(src, weights=cc, minlength=len(s))
+        has = deg > 0
+        vals.append(float(np.mean(tot[has] / deg[has])))
+    return float(np.mean(vals)) if vals else NAN
+
+
+def swarm_union(log, samples: np.ndarray | None = None) -> float:
+    """Union: ``(N - components) / (N - 1)`` of the sensing graph, time-averaged over the steady
+    phase; 1 is one connected swarm, 0 every UAV alone. NaN with fewer than two UAVs."""
+    states = _active_states(log)
+    n = states.shape[1]
+    if n < 2:
+        return NAN
+    rng = log.scenario.field_params.sensing_range
+    vals = []
+    for k in (steady_samples(log) if samples is None else samples):
+        pairs = _sensing_edges(states[k, :, :3], rng)
+        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
+            coo_matrix((n, n))
+        comps, _ = connected_components(g, directed=False)
+        vals.append((n - comps) / (n - 1))
+    return float(np.mean(vals)) if vals else NAN
+
+
+def equilibrium_distance(scenario) -> float:
+    """Distance where the pair force of eqs. 5-6 vanishes: ``r_cr (b / a)^(1 / (beta - alpha))``.
+
+    Equal to r_cr when a == b (eq. 4). NaN when a or b is zero (the ``gas`` preset has no
+    attraction, hence no lattice).
+    """
+    p = scenario.field_params.resolved()
+    if not (p.a and p.b) or p.a <= 0 or p.b <= 0:
+        return NAN
+    return float(p.equilibrium_distance * (p.b / p.a) ** (1.0 / (p.beta - p.alpha)))
+
+
+def formation_shape_error(log, samples: np.ndarray | None = None) -> float:
+    """Mean relative deviation of each UAV's nearest-neighbour distance from the equilibrium.
+
+    Against the equilibrium lattice of the field (every UAV's nearest neighbour at the
+    equilibrium distance r_eq of :func:`equilibrium_distance`): per steady-phase sample, the
+    mean over UAVs of ``|d_nn - r_eq| / r_eq`` with d_nn the spheroidal nearest-neighbour
+    distance the field itself uses; then the mean over the samples. 0 is a perfect lattice.
+    NaN without a lattice (gas preset) or with fewer than two UAVs.
+    """
+    r_eq = equilibrium_distance(log.scenario)
+    states = _active_states(log)
+    if not math.isfinite(r_eq) or states.shape[1] < 2:
+        return NAN
+    r_pr, h_pr = log.scenario.protection_radius, log.scenario.protection_height
+    vals = []
+    for k in (steady_samples(log) if samples is None else samples):
+        pts = _scaled(states[k], r_pr, h_pr)
+        d, _ = cKDTree(pts).query(pts, k=2)
+        vals.append(float(np.mean(np.abs(d[:, 1] - r_eq) / r_eq)))
+    return float(np.mean(vals)) if vals else NAN
+
+
+# --------------------------------------------------------------------------------------------
+# compute time
+def compute_us_per_uav_step(log, q: float) -> float:
+    """Percentile ``q`` over steps of (controller + filter wall time) / active UAVs [us]."""
+    ctrl = np.asarray(log.controller_time_s, float)
+    filt = np.asarray(log.filter_time_s, float)
+    if len(ctrl) == 0:
+        return NAN
+    per_step = ctrl + (filt if len(filt) == len(ctrl) else 0.0)
+    n = max(1, int(np.count_nonzero(log.active)))
+    return float(np.percentile(per_step, q) / n * 1e6)
+
+
+def planner_solve_times(log) -> np.ndarray | None:
+    """The planner's solve times [s], which the runner copies into ``log.extra``; None if none."""
+    st = log.extra.get("planner_solve_times_s") if isinstance(log.extra, dict) else None
+    return None if st is None else np.asarray(st, float).ravel()
+
+
+# --------------------------------------------------------------------------------------------
+def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD_S) -> dict:
+    """All metrics of one run, flat keys in the order of :data:`METRIC_KEYS`.
+
+    Parameters
+    ----------
+    log : RunLog
+    reference : RunLog or mapping, optional
+        The ``none`` run on the same scenario and seed (or its metrics, a mapping with a
+        ``conflicts`` entry), for DEP. Without it DEP is NaN.
+    lookahead_s : float
+        Look-ahead of the conflict metric.
+
+    Returns
+    -------
+    dict
+        Integers for counts, floats (NaN when undefined, see the module docstring) otherwise,
+        and ``error`` (the simulator's error text or None). Filter figures without a filter:
+        interventions, infeasible, fallbacks and slack 0, solve times NaN. Planner figures
+        without a planner: solve times NaN and 0 solves.
+    """
+    scan = scan_pairs(log)
+    n_los = los_pairs(log, scan)
+    n_conf = conflicts(log, lookahead_s, scan=scan)
+    if reference is None:
+        ref_conf = None
+    elif isinstance(reference, dict):
+        ref_conf = reference.get("conflicts")
+    else:
+        ref_conf = conflicts(reference, lookahead_s)
+    env = envelope_violations(log)
+    samples = steady_samples(log)
+    st = planner_solve_times(log)
+    m = {
+        "steps": int(log.steps),
+        "sim_time_s": float(log.t[-1]) if len(log.t) else 0.0,
+        "error": log.error,
+        "min_separation_m": min_separation(log, scan),
+        "min_scaled_separation": min_scaled_separation(log, scan),
+        "los_pairs": n_los,
+        "los_time_s": los_time(log, scan),
+        "conflicts": n_conf,
+        "ipr": ipr(n_conf, n_los),
+        "dep": dep(n_conf, ref_conf),
+        "intrusion_severity_max": intrusion_severity_max(log, scan),
+        "intrusion_severity_mean": intrusion_severity_mean(log, scan),
+        "arrived_fraction": arrived_fraction(log),
+        "time_to_destination_s": time_to_destination(log),
+        "min_obstacle_clearance_m": min_obstacle_clearance(log),
+        "path_efficiency": path_efficiency(log),
+        "extra_distance_pct": extra_distance_pct(log),
+        "work_J": work(log),
+        "control_effort": control_effort(log),
+        "envelope_violations": env["total"],
+    }
+    for lim in ENVELOPE_LIMITS:
+        for part in ("count", "time_s", "excess"):
+            m[f"envelope_{lim}_{part}"] = env[f"{lim}_{part}"]
+    m.update({
+        "filter_interventions": filter_count(log, "intervened"),
+        "filter_infeasible": filter_count(log, "infeasible"),
+        "filter_fallbacks": filter_count(log, "fallback"),
+        "filter_slack_max": filter_slack_max(log),
+        "filter_solve_us_p50": filter_solve_us(log, 50),
+        "filter_solve_us_p99": filter_solve_us(log, 99),
+        "swarm_order": swarm_order(log, samples),
+        "swarm_union": swarm_union(log, samples),
+        "formation_shape_error": formation_shape_error(log, samples),
+        "compute_us_per_uav_step_p50": compute_us_per_uav_step(log, 50),
+        "compute_us_per_uav_step_p99": compute_us_per_uav_step(log, 99),
+        "wall_time_s": float(log.wall_time_s),
+        "planner_solve_s": float(st.sum()) if st is not None and st.size else NAN,
+        "planner_solve_max_s": float(st.max()) if st is not None and st.size else NAN,
+        "planner_solves": int(st.size) if st is not None else 0,
+    })
+    return {k: m[k] for k in METRIC_KEYS}
+
+
+def empty_metrics(error: str, **known) -> dict:
+    """The metrics row of a run that produced no log (an exception, a timeout).
+
+    Every key is NaN, counts included (nothing was measured, so not even a zero is claimed);
+    ``error`` is set and any ``known`` values (e.g. the wall time spent) are filled in.
+    """
+    m = {k: NAN for k in METRIC_KEYS}
+    m["error"] = error
+    m.update(known)
+    return m
+
+
+def to_jsonable(metrics: dict) -> dict:
+    """A copy for JSON: NaN and infinities become None (``null``), numpy scalars Python ones."""
+    out = {}
+    for k, v in metrics.items():
+        if isinstance(v, (np.integer,)):
+            v = int(v)
+        elif isinstance(v, (np.floating, float)):
+            v = float(v) if math.isfinite(v) else None
+        elif isinstance(v, np.bool_):
+            v = bool(v)
+        out[k] = v
+    return out
+
+
+def from_jsonable(doc: dict) -> dict:
+    """Inverse of :func:`to_jsonable` for the metric keys: ``null`` numbers become NaN."""
+    out = dict(doc)
+    for k, v in doc.items():
+        if v is None and k != "error":
+            out[k] = NAN
+    return out
+
+
+__all__ = [
+    "METRIC_KEYS", "TIMING_KEYS", "ENVELOPE_LIMITS", "CONFLICT_LOOKAHEAD_S", "CONFLICT_INTERVAL_S",
+    "compute_metrics", "empty_metrics", "to_jsonable", "from_jsonable", "scan_pairs", "PairScan",
+    "time_weights", "min_separation", "min_scaled_separation", "los_pairs", "los_time",
+    "intrusion_severities", "intrusion_severity_max", "intrusion_severity_mean", "conflicts",
+    "conflict_pair_keys", "ipr", "dep", "arrived_fraction", "time_to_destination",
+    "min_obstacle_clearance", "path_lengths", "path_efficiency", "extra_distance_pct", "work",
+    "control_effort", "envelope_excess", "envelope_violations", "filter_count", "filter_slack_max",
+    "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
+    "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times",
+]
