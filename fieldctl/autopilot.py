@@ -88,11 +88,12 @@ class FixedWingAutopilot:
         )
 
     def gain_matrix(self, speed: np.ndarray) -> np.ndarray:
-        """LQR gain K(V) per UAV, (N, 3, 3), interpolated over the schedule."""
-        sp = np.clip(speed, self.schedule_speeds[0], self.schedule_speeds[-1])
-        flat = self.schedule_gains.reshape(len(self.schedule_speeds), 9)
-        out = np.stack([np.interp(sp, self.schedule_speeds, flat[:, k]) for k in range(9)], axis=1)
-        return out.reshape(-1, 3, 3)
+        """LQR gain K(V) per UAV, (N, 3, 3), interpolated linearly over the schedule."""
+        grid = self.schedule_speeds
+        sp = np.clip(speed, grid[0], grid[-1])
+        i = np.clip(np.searchsorted(grid, sp) - 1, 0, len(grid) - 2)
+        w = ((sp - grid[i]) / (grid[i + 1] - grid[i]))[:, None, None]
+        return (1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1]
 
     def setpoints(self, state: np.ndarray, v_des: np.ndarray):
         """(V, gamma, chi) set-points from desired velocities, with the envelope protected."""

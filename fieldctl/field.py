@@ -107,14 +107,22 @@ class FieldParams:
 
 def pair_force_magnitude(r, params: FieldParams, mass_i=1.0, mass_j=1.0):
     """Signed pair force along e_ij: ``F+ - F-`` of eqs. 5-6 (positive attracts)."""
+    attract, repel = pair_force_coefficients(params.resolved(), mass_i, mass_j)
+    p = params.resolved()
+    return attract / r**p.alpha - repel / r**p.beta
+
+
+def pair_force_coefficients(params: FieldParams, mass_i=1.0, mass_j=1.0) -> tuple[float, float]:
+    """``(a G m_i m_j, b G m_i m_j r_cr^(beta - alpha))``: the numerators of eqs. 5 and 6.
+
+    ``G`` defaults to ``P r_cr^alpha / (m_i m_j)`` (see :class:`FieldParams`).
+    """
     p = params.resolved()
     g = p.gravity_constant
     if g is None:
         g = p.destination_pull * p.equilibrium_distance**p.alpha / (mass_i * mass_j)
     gm = g * mass_i * mass_j
-    attract = p.a * gm / r**p.alpha
-    repel = p.b * gm * p.equilibrium_distance ** (p.beta - p.alpha) / r**p.beta
-    return attract - repel
+    return p.a * gm, p.b * gm * p.equilibrium_distance ** (p.beta - p.alpha)
 
 
 def rotate_horizontal(vectors: np.ndarray, angle) -> np.ndarray:
@@ -153,6 +161,7 @@ class FieldController:
         self.loiter_radius = loiter_radius
         sign = {"none": 0.0, "left": -1.0, "right": 1.0}[p.side_rule]
         self.vortex = sign * np.radians(p.vortex_angle_deg)
+        self._attract, self._repel = pair_force_coefficients(p, mass, mass)
 
     def reset(self, scenario, rng) -> None:
         """Nothing to reset: the field is memoryless."""
@@ -165,7 +174,7 @@ class FieldController:
         d = positions[graph.dst] - positions[graph.src]
         d[:, 2] *= self.h_scale
         r = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
-        f = pair_force_magnitude(r, self.params, self.mass, self.mass)
+        f = self._attract / r**self.params.alpha - self._repel / r**self.params.beta
         if self.params.pair_force_cap is not None:
             cap = self.params.pair_force_cap * self.params.destination_pull
             f = np.clip(f, -cap, cap)

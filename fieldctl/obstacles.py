@@ -12,16 +12,19 @@ A moving obstacle (a drifting bad-weather cell, another swarm's zone) translates
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 
 def _extrude(q_r, e_r, h, base, top):
-    """Signed distance and normal of a vertical extrusion, from the 2-D footprint's distance.
+    """Signed distance and normal of vertical extrusions, from the footprints' 2-D distances.
 
-    ``q_r`` (N,) is the signed horizontal distance to the footprint, ``e_r`` (N, 2) its outward
-    unit gradient. The solid spans ``base <= h <= top``.
+    ``q_r`` (...,) is the signed horizontal distance to a footprint, ``e_r`` (..., 2) its outward
+    unit gradient, ``h`` the altitude broadcast against ``q_r``. The solid spans
+    ``base <= h <= top``. Outside, the distance is the Euclidean distance to the closest point
+    of the solid; inside, minus the distance to the nearest face.
     """
     mid = 0.5 * (base + top)
     half = 0.5 * (top - base)
@@ -31,20 +34,23 @@ def _extrude(q_r, e_r, h, base, top):
     out_r = np.maximum(q_r, 0.0)
     out_v = np.maximum(q_v, 0.0)
     outside = np.hypot(out_r, out_v)
-    inside = np.minimum(np.maximum(q_r, q_v), 0.0)
-    dist = outside + inside
-    normal = np.zeros((len(h), 3))
+    dist = outside + np.minimum(np.maximum(q_r, q_v), 0.0)
     is_out = outside > 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normal[:, 0] = np.where(is_out, out_r * e_r[:, 0] / outside, 0.0)
-        normal[:, 1] = np.where(is_out, out_r * e_r[:, 1] / outside, 0.0)
-        normal[:, 2] = np.where(is_out, out_v * e_v / outside, 0.0)
-    side_face = (~is_out) & (q_r >= q_v)
-    normal[side_face, 0] = e_r[side_face, 0]
-    normal[side_face, 1] = e_r[side_face, 1]
-    cap_face = (~is_out) & (q_r < q_v)
-    normal[cap_face, 2] = e_v[cap_face]
+    inv = np.where(is_out, 1.0 / np.where(is_out, outside, 1.0), 0.0)
+    side_face = ~is_out & (q_r >= q_v)
+    w_r = np.where(side_face, 1.0, out_r * inv)
+    w_v = np.where(~is_out & ~side_face, 1.0, out_v * inv)
+    normal = np.stack((w_r * e_r[..., 0], w_r * e_r[..., 1], w_v * e_v), axis=-1)
     return dist, normal
+
+
+def _radial(points_xy, centers):
+    """Horizontal distance (N, K) and unit direction (N, K, 2) from K centres to N points."""
+    rel = points_xy[:, None, :] - centers[None, :, :]
+    rho = np.hypot(rel[..., 0], rel[..., 1])
+    ok = rho > 1e-12
+    e_r = np.where(ok[..., None], rel / np.where(ok, rho, 1.0)[..., None], np.array([1.0, 0.0]))
+    return rho, e_r
 
 
 @dataclass(frozen=True)
@@ -62,12 +68,9 @@ class Cylinder:
         return np.asarray(self.center, float) + np.asarray(self.velocity, float) * t
 
     def signed_distance(self, points: np.ndarray, t: float = 0.0):
-        c = self.center_at(t)
-        rel = points[:, :2] - c
-        rho = np.hypot(rel[:, 0], rel[:, 1])
-        safe = np.where(rho > 1e-12, rho, 1.0)
-        e_r = np.where(rho[:, None] > 1e-12, rel / safe[:, None], np.array([1.0, 0.0]))
-        return _extrude(rho - self.radius, e_r, points[:, 2], self.base, self.height)
+        rho, e_r = _radial(points[:, :2], self.center_at(t)[None, :])
+        d, n = _extrude(rho[:, 0] - self.radius, e_r[:, 0], points[:, 2], self.base, self.height)
+        return d, n
 
     def to_dict(self) -> dict:
         return {"type": "cylinder", "center": list(self.center), "radius": self.radius,
@@ -157,9 +160,26 @@ class Prism:
 Obstacle = Cylinder | Sphere | Prism
 
 
+@functools.lru_cache(maxsize=64)
+def _cylinder_arrays(cylinders: tuple):
+    c = np.array([o.center for o in cylinders], float)
+    v = np.array([o.velocity for o in cylinders], float)
+    r = np.array([o.radius for o in cylinders], float)
+    base = np.array([o.base for o in cylinders], float)
+    top = np.array([o.height for o in cylinders], float)
+    return c, v, r, base, top
+
+
 def obstacle_distances(obstacles, points: np.ndarray, t: float = 0.0):
-    """Signed distances (N, K) and outward normals (N, K, 3) of N points to K obstacles."""
+    """Signed distances (N, K) and outward normals (N, K, 3) of N points to K obstacles.
+
+    Cylinders, the common case, are evaluated together in one vectorized pass.
+    """
     n, k = len(points), len(obstacles)
+    if k and all(o.kind == "cylinder" for o in obstacles):
+        c, v, r, base, top = _cylinder_arrays(tuple(obstacles))
+        rho, e_r = _radial(points[:, :2], c + v * t)
+        return _extrude(rho - r, e_r, points[:, 2:3], base, top)
     dist = np.full((n, k), np.inf)
     normal = np.zeros((n, k, 3))
     for j, ob in enumerate(obstacles):

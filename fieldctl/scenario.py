@@ -431,7 +431,7 @@ def builtin_names() -> list[str]:
 
 
 def _builtin_text(name: str) -> str:
-    return resources.files("fieldctl").joinpath("scenarios", f"{name}.toml").read_text()
+    return resources.files("fieldctl").joinpath("scenarios").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
 def load_scenario(spec: str) -> Scenario:

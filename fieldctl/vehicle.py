@@ -133,6 +133,9 @@ class FixedWing:
     def __init__(self, airframe: Airframe | None = None, envelope: Envelope | None = None):
         self.airframe = airframe or Airframe()
         self.envelope = envelope or Envelope()
+        e = self.envelope
+        self._control_lo = np.array([-e.bank_max, e.n_min, 0.0])
+        self._control_hi = np.array([e.bank_max, e.n_max, e.thrust_max])
 
     # -- aerodynamics ---------------------------------------------------------------------
     def drag(self, speed, load_factor):
@@ -152,36 +155,45 @@ class FixedWing:
 
     # -- equations of motion --------------------------------------------------------------
     def clip_controls(self, controls: np.ndarray) -> np.ndarray:
-        e = self.envelope
-        out = np.empty_like(controls)
-        out[:, PHI] = np.clip(controls[:, PHI], -e.bank_max, e.bank_max)
-        out[:, N_LOAD] = np.clip(controls[:, N_LOAD], e.n_min, e.n_max)
-        out[:, THRUST] = np.clip(controls[:, THRUST], 0.0, e.thrust_max)
-        return out
+        return np.minimum(np.maximum(controls, self._control_lo), self._control_hi)
 
     def derivatives(self, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Time derivative of the state under (phi, n, T): eq. 1, row for row."""
-        m = self.airframe.mass
+        return self._derivatives(state, *self._control_terms(controls))
+
+    def _control_terms(self, controls):
+        """Per-UAV constants of eq. 1 under held controls: (g n cos phi, g n sin phi, T/m, n^2 k_i)."""
+        a = self.airframe
+        n = controls[:, N_LOAD]
+        gn = G0 * n
+        # induced drag per unit mass: K CL^2 q S / m = K (n m g)^2 / (q S m)
+        induced = a.induced_drag_k * (n * a.mass * G0) ** 2 / (0.5 * a.air_density * a.wing_area * a.mass)
+        return gn * np.cos(controls[:, PHI]), gn * np.sin(controls[:, PHI]), controls[:, THRUST] / a.mass, induced
+
+    def _derivatives(self, state, gn_cos, gn_sin, thrust_per_mass, induced):
+        a = self.airframe
         v = np.maximum(state[:, V], 1e-3)
         gam, chi = state[:, GAMMA], state[:, CHI]
-        phi, n, thrust = controls[:, PHI], controls[:, N_LOAD], controls[:, THRUST]
-        cg = np.cos(gam)
+        cg, sg = np.cos(gam), np.sin(gam)
+        vcg = v * cg
+        v2 = v * v
         d = np.empty_like(state)
-        d[:, X] = v * cg * np.cos(chi)
-        d[:, Y] = v * cg * np.sin(chi)
-        d[:, H] = v * np.sin(gam)
-        d[:, V] = (thrust - self.drag(v, n)) / m - G0 * np.sin(gam)
-        d[:, GAMMA] = G0 * (n * np.cos(phi) - cg) / v
-        d[:, CHI] = G0 * n * np.sin(phi) / (v * cg)
+        d[:, X] = vcg * np.cos(chi)
+        d[:, Y] = vcg * np.sin(chi)
+        d[:, H] = v * sg
+        parasite = (0.5 * a.air_density * a.wing_area * a.cd0 / a.mass) * v2
+        d[:, V] = thrust_per_mass - parasite - induced / v2 - G0 * sg
+        d[:, GAMMA] = (gn_cos - G0 * cg) / v
+        d[:, CHI] = gn_sin / vcg
         return d
 
     def step(self, state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
         """One RK4 step of eq. 1 with the (clipped) controls held over ``dt``."""
-        c = self.clip_controls(controls)
-        k1 = self.derivatives(state, c)
-        k2 = self.derivatives(state + 0.5 * dt * k1, c)
-        k3 = self.derivatives(state + 0.5 * dt * k2, c)
-        k4 = self.derivatives(state + dt * k3, c)
+        terms = self._control_terms(self.clip_controls(controls))
+        k1 = self._derivatives(state, *terms)
+        k2 = self._derivatives(state + 0.5 * dt * k1, *terms)
+        k3 = self._derivatives(state + 0.5 * dt * k2, *terms)
+        k4 = self._derivatives(state + dt * k3, *terms)
         out = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         out[:, CHI] = wrap_angle(out[:, CHI])
         return out

@@ -1,0 +1,217 @@
+"""The ``fieldctl`` command line. It sits on top of every package and may import all of them.
+
+Sub-commands::
+
+    fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot] [--animate]
+    fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
+    fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
+    fieldctl scenarios
+    fieldctl methods
+
+Every error a user can cause (an unknown scenario, method or option, a bad number) prints one
+line ``fieldctl: error: ...`` naming what was wrong and what is allowed, and exits with code 2,
+before anything is written. A run that fails while flying (a solver error, a non-finite state)
+still writes its ``metrics.json`` with the ``error`` key and exits with code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .scenario import ScenarioError, builtin_names, load_scenario
+
+
+class UsageError(ValueError):
+    """A command-line value that is not allowed."""
+
+
+def _csv_list(text: str, what: str) -> list[str]:
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise UsageError(f"--{what}: expected a comma-separated list without empty items, got {text!r}")
+    if len(set(items)) != len(items):
+        raise UsageError(f"--{what}: an item is repeated in {text!r}")
+    return items
+
+
+def _int(text, what: str, lo: int, hi: int | None = None) -> int:
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        raise UsageError(f"--{what}: expected a whole number, got {text!r}") from None
+    if value < lo or (hi is not None and value > hi):
+        raise UsageError(f"--{what}: must be between {lo} and {hi if hi is not None else 'any'}, got {value}")
+    return value
+
+
+def _out_dir(text: str) -> Path:
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out: {text!r} exists and is not a directory")
+    return path
+
+
+def _methods(names: list[str]) -> list[str]:
+    from comparisons.methods import get_method
+
+    for name in names:
+        get_method(name)
+    return names
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fieldctl", description="Decentralized fixed-wing UAV swarm flight control.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="fly one scenario with one method and write its files")
+    r.add_argument("scenario", help="a built-in name (see `fieldctl scenarios`) or a TOML file")
+    r.add_argument("--method", default="field", help="method name (see `fieldctl methods`); default field")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--seed", default="0", help="seed of the initial-state jitter (whole number >= 0)")
+    r.add_argument("--plot", action="store_true", help="also write the figures (PNG)")
+    r.add_argument("--animate", action="store_true", help="with --plot, also write an animated GIF")
+
+    c = sub.add_parser("compare", help="run a grid of scenarios x methods x seeds and write the tables")
+    c.add_argument("--scenarios", required=True)
+    c.add_argument("--methods", required=True)
+    c.add_argument("--seeds", default="3", help="number of seeds (0 .. K-1)")
+    c.add_argument("--out", required=True)
+    c.add_argument("--workers", default="2", help="worker processes")
+    c.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    s = sub.add_parser("scaling", help="time methods against the number of UAVs (circle-N)")
+    s.add_argument("--methods", required=True)
+    s.add_argument("--sizes", default="2,4,8,16,32")
+    s.add_argument("--out", required=True)
+    s.add_argument("--seeds", default="1")
+    s.add_argument("--time-limit", default="120", help="per-run wall-time limit [s]; larger N is skipped past it")
+    s.add_argument("--workers", default="1")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    sub.add_parser("methods", help="list the registered methods")
+    return p
+
+
+def _cmd_run(args) -> int:
+    from comparisons.methods import get_method
+    from comparisons.runner import run_one
+
+    from .output import write_json, write_trajectory_csv
+
+    scenario = load_scenario(args.scenario)
+    spec = get_method(args.method)
+    seed = _int(args.seed, "seed", 0, 2**31 - 1)
+    out = _out_dir(args.out)
+    try:
+        spec.build(scenario, seed)  # options are checked here, before anything is written
+    except ValueError as exc:
+        raise UsageError(f"method {args.method!r}: {exc}") from None
+    log, metrics = run_one(scenario, args.method, seed)
+    out.mkdir(parents=True, exist_ok=True)
+    if log is not None:
+        write_trajectory_csv(log, out / "trajectory.csv")
+    write_json(out / "scenario.json", scenario.to_dict(seed=seed))
+    written = ["trajectory.csv"] if log is not None else []
+    if args.plot and log is not None:
+        from .plots import save_run_figures
+
+        written += [p.name for p in save_run_figures(log, out, animate=args.animate)]
+    write_json(out / "metrics.json", metrics)
+    written += ["scenario.json", "metrics.json"]
+    _print_summary(scenario.name, args.method, seed, metrics, out, written)
+    return 1 if metrics.get("error") else 0
+
+
+def _print_summary(name, method, seed, m, out, written):
+    def f(key, fmt="{:.2f}"):
+        v = m.get(key)
+        return "n/a" if v is None or v != v else fmt.format(v)
+
+    print(f"{name} / {method} / seed {seed}: arrived {f('arrived_fraction')}, time to destination "
+          f"{f('time_to_destination_s', '{:.1f}')} s, min separation {f('min_separation_m')} m, "
+          f"LoS pairs {f('los_pairs', '{:d}')}, envelope violations {f('envelope_violations', '{:d}')}, "
+          f"wall {f('wall_time_s')} s")
+    if m.get("error"):
+        print(f"run failed: {m['error']}", file=sys.stderr)
+    print(f"wrote {', '.join(written)} in {out}")
+
+
+def _cmd_compare(args) -> int:
+    from comparisons.runner import run_sweep
+    from comparisons.tables import write_tables
+
+    scenarios = _csv_list(args.scenarios, "scenarios")
+    for s in scenarios:
+        load_scenario(s)
+    methods = _methods(_csv_list(args.methods, "methods"))
+    seeds = _int(args.seeds, "seeds", 1, 10000)
+    workers = _int(args.workers, "workers", 1, 512)
+    out = _out_dir(args.out)
+    run_sweep(scenarios, methods, seeds, out, workers=workers, scheduler=args.scheduler,
+              progress=not args.no_progress)
+    paths = write_tables(out)
+    print(f"wrote {', '.join(p.name for p in paths)} in {out}")
+    return 0
+
+
+def _cmd_scaling(args) -> int:
+    from comparisons.scaling import run_scaling
+
+    methods = _methods(_csv_list(args.methods, "methods"))
+    sizes = [_int(s, "sizes", 2, 100000) for s in _csv_list(args.sizes, "sizes")]
+    out = _out_dir(args.out)
+    seeds = _int(args.seeds, "seeds", 1, 1000)
+    try:
+        limit = float(args.time_limit)
+    except ValueError:
+        raise UsageError(f"--time-limit: expected a number of seconds, got {args.time_limit!r}") from None
+    if not limit > 0:
+        raise UsageError(f"--time-limit: must be > 0, got {args.time_limit!r}")
+    workers = _int(args.workers, "workers", 1, 512)
+    path = run_scaling(methods, sizes, out, seeds=seeds, time_limit_s=limit, workers=workers)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_scenarios(args) -> int:
+    for name in builtin_names():
+        if name.startswith("circle-N"):
+            print(f"{name:28s} generator: N UAVs on a circle, each flying to its antipode")
+        else:
+            print(f"{name:28s} {load_scenario(name).description}")
+    return 0
+
+
+def _cmd_methods(args) -> int:
+    from comparisons.methods import REGISTRY, method_names
+
+    for name in method_names():
+        spec = REGISTRY[name]
+        kind = "centralized" if spec.centralized else "decentralized"
+        print(f"{name:10s} {kind:14s} {spec.description}")
+    return 0
+
+
+COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "scaling": _cmd_scaling,
+            "scenarios": _cmd_scenarios, "methods": _cmd_methods}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from comparisons.methods import UnknownMethodError
+
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (ScenarioError, UnknownMethodError, UsageError) as exc:
+        print(f"fieldctl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fieldctl: interrupted; finished runs are kept in the output store", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""Run output files, written atomically: ``trajectory.csv``, ``metrics.json``, ``scenario.json``.
+
+Every file is written to a temporary name in the same folder and renamed into place
+(:func:`os.replace` is atomic on POSIX), so a reader never sees half a file and an interrupted
+run leaves either the old file or the new one, never a torn one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, X, Y
+
+TRAJECTORY_COLUMNS = ("t", "uav", "x", "y", "h", "V", "chi", "gamma", "phi", "n", "T", "arrived")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _json_safe(value):
+    """NaN and infinities become ``null`` (JSON has no such numbers); numpy scalars become Python ones."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, obj) -> Path:
+    text = json.dumps(_json_safe(obj), indent=2, sort_keys=False, allow_nan=False)
+    return atomic_write_bytes(path, (text + "\n").encode())
+
+
+def trajectory_table(log) -> np.ndarray:
+    """One row per UAV per logged step, in :data:`TRAJECTORY_COLUMNS` order."""
+    k, n = log.states.shape[:2]
+    t = np.repeat(log.t, n)
+    uav = np.tile(np.arange(n), k)
+    s = log.states.reshape(k * n, -1)
+    c = log.controls.reshape(k * n, -1)
+    arrived = (np.isfinite(log.arrival_time)[None, :] & (log.arrival_time[None, :] <= log.t[:, None] + 1e-9))
+    return np.column_stack((t, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
+                            c[:, PHI], c[:, N_LOAD], c[:, THRUST], arrived.reshape(-1)))
+
+
+def write_trajectory_csv(log, path: Path) -> Path:
+    """``trajectory.csv``: SI units and radians; controls are empty at t = 0 (none has acted yet)."""
+    buf = io.StringIO()
+    table = trajectory_table(log)
+    fmt = ["%.4f", "%d"] + ["%.6g"] * 9 + ["%d"]
+    np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(TRAJECTORY_COLUMNS), comments="")
+    text = buf.getvalue().replace(",nan", ",")
+    return atomic_write_bytes(path, text.encode())
+
+
+def read_trajectory_csv(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a ``trajectory.csv`` by name (empty cells read as NaN)."""
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+    return {name: np.asarray(data[name]) for name in data.dtype.names}

@@ -1,0 +1,122 @@
+"""Scenario loading and validation: every bad input names its field and the allowed range."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fieldctl.scenario import BUILTIN_FILES, ScenarioError, circle_scenario, load_scenario, scenario_from_dict
+
+
+def base_doc():
+    return {
+        "name": "t",
+        "destination": {"center": [500.0, 0.0, 50.0], "radius": 20.0},
+        "uavs": [{"position": [0.0, 0.0, 50.0], "speed": 15.0}, {"position": [0.0, 20.0, 50.0], "speed": 15.0}],
+        "obstacles": [{"type": "cylinder", "center": [200.0, 0.0], "radius": 6.0, "height": 80.0}],
+    }
+
+
+@pytest.mark.parametrize("name", BUILTIN_FILES)
+def test_builtins_load(name):
+    sc = load_scenario(name)
+    assert sc.count == 8
+    assert sc.protection_radius == 3.0
+    assert len(sc.obstacles) == 2 and all(o.radius == 6.0 for o in sc.obstacles)
+    assert sc.airframe.mass == 1.0
+
+
+def test_paper_presets_and_rules():
+    assert load_scenario("paper-exp1").field_params.preset == "liquid"
+    e2, e3 = load_scenario("paper-exp2"), load_scenario("paper-exp3")
+    assert (e2.field_params.preset, e2.field_params.side_rule) == ("solid", "left")
+    assert (e3.field_params.preset, e3.field_params.side_rule) == ("solid", "right")
+    # experiment 3 has an obstacle lower than the cruise altitude: vertical resolution
+    assert min(o.height for o in e3.obstacles) < e3.uavs[0].position[2]
+
+
+def test_circle_generator_geometry():
+    sc = circle_scenario(16)
+    pos = np.array([u.position for u in sc.uavs])
+    dest = np.array([u.destination for u in sc.uavs])
+    np.testing.assert_allclose(dest, -pos * [1, 1, -1] * [1, 1, 0] + [0, 0, 100], atol=1e-9)
+    np.testing.assert_allclose(np.hypot(pos[:, 0], pos[:, 1]), 150.0)
+    assert load_scenario("circle-32").count == 32
+    with pytest.raises(ScenarioError, match="between 2 and"):
+        load_scenario("circle-1")
+
+
+def test_to_dict_has_the_contract_keys():
+    d = load_scenario("paper-exp1").to_dict(seed=3)
+    for key in ("protection_radius", "protection_height", "v_min", "v_max", "bank_max_deg", "obstacles"):
+        assert key in d
+    assert {"center", "radius", "height"} <= set(d["obstacles"][0])
+    assert d["seed"] == 3 and len(d["initial_state"]["position"]) == 8
+    assert d["field"]["alpha"] == 2.0  # preset numbers filled in
+
+
+def test_seeded_jitter_is_reproducible():
+    sc = load_scenario("paper-exp1")
+    a, b, c = sc.initial_conditions(1), sc.initial_conditions(1), sc.initial_conditions(2)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.allclose(a[0], c[0])
+
+
+@pytest.mark.parametrize("mutate, field, allowed", [
+    (lambda d: d.update(colour="red"), "colour", "allowed keys"),
+    (lambda d: d["uavs"][0].update(speed="fast"), "uavs[0].speed", "must be a number"),
+    (lambda d: d.update(envelope={"v_min": 30.0, "v_max": 25.0}), "envelope.v_min", "below envelope.v_max"),
+    (lambda d: d["obstacles"][0].update(radius=-1.0), "obstacles[0].radius", "> 0.0"),
+    (lambda d: d["uavs"][1].update(position=[200.0, 0.0, 50.0]), "uavs[1].position", "inside obstacles[0]"),
+    (lambda d: d["uavs"][0].update(position=[0.0, math.nan, 50.0]), "uavs[0].position[1]", "finite"),
+    (lambda d: d["uavs"][0].update(speed=40.0), "uavs[0].speed", "<= 25.0"),
+    (lambda d: d.update(field={"preset": "plasma"}), "field.preset", "solid, liquid, gas"),
+    (lambda d: d.update(field={"side_rule": "up"}), "field.side_rule", "none, left, right"),
+    (lambda d: d.update(field={"alpha": 3.0, "beta": 3.0}), "field.beta", "greater than alpha"),
+    (lambda d: d.update(simulation={"dt": 0.0}), "simulation.dt", "> 0.0"),
+    (lambda d: d.update(uavs=[]), "uavs", "non-empty list"),
+    (lambda d: d["obstacles"][0].update(type="cone"), "obstacles[0].type", "cylinder, sphere, prism"),
+    (lambda d: d.pop("destination"), "uavs[0].destination", "needs a destination"),
+    (lambda d: d["uavs"][0].update(position=[0.0, 0.0]), "uavs[0].position", "list of 3 numbers"),
+    (lambda d: d.update(envelope={"bank_max_deg": 30.0, "n_max": 1.1}), "envelope.n_max", "1/cos(bank_max)"),
+    (lambda d: d.update(envelope={"bank_max_deg": True}), "envelope.bank_max_deg", "must be a number"),
+])
+def test_bad_input_names_field_and_range(mutate, field, allowed):
+    doc = base_doc()
+    mutate(doc)
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(doc, "my.toml")
+    msg = str(err.value)
+    assert msg.startswith("my.toml: ") and field in msg and allowed in msg, msg
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="not a built-in name and no such file"):
+        load_scenario(str(tmp_path / "missing.toml"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = [unclosed")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(str(bad))
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ScenarioError, match="UTF-8"):
+        load_scenario(str(binary))
+    with pytest.raises(ScenarioError, match="directory"):
+        load_scenario(str(tmp_path))
+
+
+def test_toml_nan_literal_is_rejected(tmp_path):
+    p = tmp_path / "nan.toml"
+    p.write_text('name = "x"\n[destination]\ncenter = [100.0, 0.0, 50.0]\n[[uavs]]\nposition = [0.0, nan, 50.0]\n')
+    with pytest.raises(ScenarioError, match=r"uavs\[0\]\.position\[1\]: must be a finite number"):
+        load_scenario(str(p))
+
+
+def test_other_obstacle_shapes_parse():
+    doc = base_doc()
+    doc["obstacles"] = [{"type": "sphere", "center": [100, 50, 60], "radius": 10},
+                        {"type": "prism", "vertices": [[300, -10], [320, -10], [310, 10]], "height": 40,
+                         "velocity": [1.0, 0.0]}]
+    sc = scenario_from_dict(doc)
+    assert [o.kind for o in sc.obstacles] == ["sphere", "prism"]
+    assert sc.obstacles[1].center_at(10.0)[0] == pytest.approx(320.0)

@@ -1,0 +1,127 @@
+"""The simulator: the logged trajectory obeys eq. 1, arrivals stop the run, the hooks are honoured."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fieldctl.field import FieldController
+from fieldctl.output import read_trajectory_csv, write_trajectory_csv
+from fieldctl.scenario import load_scenario, scenario_from_dict
+from fieldctl.simulator import FilterStepReport, SimulationError, Simulator, simulate
+from fieldctl.vehicle import G0
+
+
+def short(name="paper-exp1", t_max=20.0):
+    sc = load_scenario(name)
+    return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=t_max))
+
+
+def field_for(sc):
+    return FieldController(sc.field_params, sc.protection_radius, sc.protection_height,
+                           (sc.envelope.v_min, sc.envelope.v_max))
+
+
+def test_logged_trajectory_obeys_eq1(tmp_path):
+    sc = short(t_max=30.0)
+    log = simulate(sc, field_for(sc))
+    path = write_trajectory_csv(log, tmp_path / "trajectory.csv")
+    col = read_trajectory_csv(path)
+    n = sc.count
+    k = len(col["t"]) // n
+    r = {c: col[c].reshape(k, n) for c in col}
+    dt = np.diff(r["t"][:, 0])[:, None]
+    # position increments against the midpoint of V cos(gamma) cos(chi) etc. (trapezoidal rule)
+    def mid(a):
+        return 0.5 * (a[1:] + a[:-1])
+
+    vx = r["V"] * np.cos(r["gamma"]) * np.cos(r["chi"])
+    vy = r["V"] * np.cos(r["gamma"]) * np.sin(r["chi"])
+    vh = r["V"] * np.sin(r["gamma"])
+    for pos, vel in (("x", vx), ("y", vy), ("h", vh)):
+        err = np.abs(np.diff(r[pos], axis=0) - mid(vel) * dt)
+        assert err.max() < 2e-3 * dt.max() * 25, (pos, err.max())
+    # turn rate: chi' = g n sin(phi) / (V cos(gamma)) with the controls held over the step
+    chi_rate = np.angle(np.exp(1j * np.diff(r["chi"], axis=0))) / dt
+    pred = G0 * r["n"][1:] * np.sin(r["phi"][1:]) / (mid(r["V"]) * np.cos(mid(r["gamma"])))
+    assert np.abs(chi_rate - pred).max() < 2e-3
+    assert np.isnan(r["phi"][0]).all()  # no control has acted at t = 0
+
+
+def test_stops_when_all_arrived():
+    sc = load_scenario("paper-exp1")
+    log = simulate(sc, field_for(sc))
+    assert np.isfinite(log.arrival_time).all()
+    assert log.t[-1] == pytest.approx(np.nanmax(log.arrival_time))
+    assert log.t[-1] < sc.simulation.t_max
+
+
+def test_time_limit():
+    sc = short(t_max=5.0)
+    log = simulate(sc, field_for(sc))
+    assert log.t[-1] == pytest.approx(5.0)
+    assert log.steps == 100
+
+
+def test_log_decimation():
+    sc = short(t_max=5.0)
+    sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, log_every=10))
+    log = simulate(sc, field_for(sc))
+    np.testing.assert_allclose(log.t, np.arange(0, 5.01, 0.5))
+
+
+class RecordingFilter:
+    """A filter that slows every UAV down: proves the hook's output is what flies."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def reset(self, scenario, vehicle):
+        self.vehicle = vehicle
+
+    def filter(self, view, u_ref):
+        self.calls += 1
+        u = u_ref.copy()
+        u[:, 0] = -0.5
+        n = len(u)
+        z = np.zeros(n)
+        return u, FilterStepReport(intervened=np.ones(n, bool), infeasible=z.astype(bool), fallback=z.astype(bool),
+                                   slack=z, solve_time_s=z + 1e-6)
+
+
+def test_filter_hook_output_is_flown():
+    sc = short(t_max=4.0)
+    filt = RecordingFilter()
+    log = simulate(sc, field_for(sc), filt)
+    assert filt.calls == log.steps == 80
+    assert log.filter_reports["intervened"].shape == (80, sc.count)
+    np.testing.assert_allclose(log.rates[1:, :, 0], -0.5)
+    assert (log.states[-1, :, 3] < log.states[0, :, 3]).all()
+
+
+class NaNController:
+    name = "nan"
+
+    def reset(self, scenario, rng):
+        pass
+
+    def command(self, view):
+        v = np.tile([10.0, 0.0, 0.0], (len(view.state), 1))
+        if view.t >= 1.0:
+            v[3] = np.nan
+        return v
+
+
+def test_non_finite_state_stops_the_run_with_an_error():
+    sc = short(t_max=5.0)
+    log = simulate(sc, NaNController())
+    assert log.error is not None and "UAV 3" in log.error and "t = 1.05" in log.error
+    assert np.isfinite(log.states).all()
+
+
+def test_filter_refused_for_the_particle():
+    doc = {"name": "p", "vehicle": "particle", "destination": {"center": [100, 0, 50]},
+           "uavs": [{"position": [0, 0, 50], "speed": 0.0}]}
+    sc = scenario_from_dict(doc)
+    with pytest.raises(SimulationError, match="needs the fixed-wing vehicle"):
+        Simulator(sc, field_for(sc), RecordingFilter())
