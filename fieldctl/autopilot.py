@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from .vehicle import CHI, G0, GAMMA, H, V, FixedWing, Particle, polar_from_velocity, velocity_vectors, wrap_angle
+from .vehicle import CHI, G0, GAMMA, H, V, FixedWing, clip, Particle, polar_from_velocity, velocity_vectors, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -90,8 +90,8 @@ class FixedWingAutopilot:
     def gain_matrix(self, speed: np.ndarray) -> np.ndarray:
         """LQR gain K(V) per UAV, (N, 3, 3), interpolated linearly over the schedule."""
         grid = self.schedule_speeds
-        sp = np.clip(speed, grid[0], grid[-1])
-        i = np.clip(np.searchsorted(grid, sp) - 1, 0, len(grid) - 2)
+        sp = clip(speed, grid[0], grid[-1])
+        i = clip(np.searchsorted(grid, sp) - 1, 0, len(grid) - 2)
         w = ((sp - grid[i]) / (grid[i + 1] - grid[i]))[:, None, None]
         return (1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1]
 
@@ -99,28 +99,34 @@ class FixedWingAutopilot:
         """(V, gamma, chi) set-points from desired velocities, with the envelope protected."""
         env, g = self.vehicle.envelope, self.gains
         v_c, gam_c, chi_c = polar_from_velocity(v_des, state[:, CHI])
-        v_c = np.clip(v_c, env.v_min + g.speed_margin, env.v_max - g.speed_margin)
+        v_c = clip(v_c, env.v_min + g.speed_margin, env.v_max - g.speed_margin)
         climb = g.rate_margin * env.climb_rate_max
         descent = g.rate_margin * env.descent_rate_max
-        hdot = np.clip(v_c * np.sin(gam_c), -descent, climb)
+        hdot = clip(v_c * np.sin(gam_c), -descent, climb)
         h = state[:, H]
         hdot = np.maximum(hdot, g.altitude_gain * (env.h_min + g.altitude_margin - h))
         hdot = np.minimum(hdot, g.altitude_gain * (env.h_max - g.altitude_margin - h))
-        hdot = np.clip(hdot, -descent, climb)
-        gam_c = np.arcsin(np.clip(hdot / v_c, -1.0, 1.0))
+        hdot = clip(hdot, -descent, climb)
+        gam_c = np.arcsin(clip(hdot / v_c, -1.0, 1.0))
         return v_c, gam_c, chi_c
 
     def controls(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
         """(phi, n, T) from desired velocities: trim plus the scheduled LQR correction."""
+        return self._controls(state, v_des, np.cos(state[:, GAMMA]), np.sin(state[:, GAMMA]))
+
+    def _controls(self, state, v_des, cos_gamma, sin_gamma):
         v_c, gam_c, chi_c = self.setpoints(state, v_des)
-        err = np.stack((v_c - state[:, V], gam_c - state[:, GAMMA], wrap_angle(chi_c - state[:, CHI])), axis=1)
+        err = np.empty((len(state), 3))
+        err[:, 0] = v_c - state[:, V]
+        err[:, 1] = gam_c - state[:, GAMMA]
+        err[:, 2] = wrap_angle(chi_c - state[:, CHI])
         delta = np.einsum("nij,nj->ni", self.gain_matrix(state[:, V]), err)
         env = self.vehicle.envelope
-        phi = np.clip(delta[:, 2], -env.bank_max, env.bank_max)
-        n = np.cos(state[:, GAMMA]) / np.cos(phi) + delta[:, 1]
-        thrust = (self.vehicle.drag(state[:, V], n) + self.vehicle.airframe.mass * G0 * np.sin(state[:, GAMMA])
-                  + delta[:, 0])
-        return self.vehicle.clip_controls(np.stack((phi, n, thrust), axis=1))
+        out = np.empty((len(state), 3))
+        out[:, 0] = phi = clip(delta[:, 2], -env.bank_max, env.bank_max)
+        out[:, 1] = n = cos_gamma / np.cos(phi) + delta[:, 1]
+        out[:, 2] = self.vehicle.drag(state[:, V], n) + self.vehicle.airframe.mass * G0 * sin_gamma + delta[:, 0]
+        return self.vehicle.clip_controls(out)
 
     def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
         """The autopilot's virtual control u_ref = (V', chi', gamma'), the safety filter's input.
@@ -131,21 +137,22 @@ class FixedWingAutopilot:
         gamma' given V' (``b' = -V' sin(gamma) - V cos(gamma) gamma'``); then the admissible box of
         :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the result is always flyable.
         """
-        u = self.vehicle.rates(state, self.controls(state, v_des))
+        gam = state[:, GAMMA]
+        cg, sg = np.cos(gam), np.sin(gam)
+        u = self.vehicle.rates(state, self._controls(state, v_des, cg, sg))
         env, k = self.vehicle.envelope, self.gains.guard_gain
-        v, gam = np.maximum(state[:, V], 1e-3), state[:, GAMMA]
-        u[:, 0] = np.clip(u[:, 0], k * (env.v_min - v), k * (env.v_max - v))
+        v = np.maximum(state[:, V], 1e-3)
+        u[:, 0] = clip(u[:, 0], k * (env.v_min - v), k * (env.v_max - v))
         # Vertical rate hdot = V sin(gamma); with b = limit -/+ hdot, require b' >= -k b, given V'.
         # 0.98: margin for the sampled-data effect of holding u over one step.
-        hdot = v * np.sin(gam)
-        b_climb = 0.98 * env.climb_rate_max - hdot
-        b_descent = 0.98 * env.descent_rate_max + hdot
-        vc = v * np.cos(gam)
-        gam_rate_hi = (k * b_climb - u[:, 0] * np.sin(gam)) / vc
-        gam_rate_lo = (-k * b_descent - u[:, 0] * np.sin(gam)) / vc
-        u[:, 2] = np.clip(u[:, 2], gam_rate_lo, np.maximum(gam_rate_hi, gam_rate_lo))
+        hdot = v * sg
+        vc = v * cg
+        vdot_sg = u[:, 0] * sg
+        gam_rate_hi = (k * (0.98 * env.climb_rate_max - hdot) - vdot_sg) / vc
+        gam_rate_lo = (-k * (0.98 * env.descent_rate_max + hdot) - vdot_sg) / vc
+        u[:, 2] = clip(u[:, 2], gam_rate_lo, np.maximum(gam_rate_hi, gam_rate_lo))
         lo, hi = self.vehicle.rate_bounds(state)
-        return np.clip(u, lo, hi)
+        return clip(u, lo, hi)
 
 
 class ParticleAutopilot:

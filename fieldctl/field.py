@@ -34,7 +34,7 @@ import numpy as np
 
 from .obstacles import obstacle_distances
 from .guidance import goal_velocity
-from .vehicle import velocity_vectors
+from .vehicle import clip, velocity_vectors
 
 PRESETS: dict[str, dict[str, float]] = {
     # alpha/beta sets the aggregate state (Sect. 4): a steep repulsion and a strong bond for a
@@ -177,7 +177,7 @@ class FieldController:
         f = self._attract / r**self.params.alpha - self._repel / r**self.params.beta
         if self.params.pair_force_cap is not None:
             cap = self.params.pair_force_cap * self.params.destination_pull
-            f = np.clip(f, -cap, cap)
+            f = clip(f, -cap, cap)
         vec = d * (f / r)[:, None]
         vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
         return graph.sum_per_uav(vec)
@@ -197,7 +197,7 @@ class FieldController:
             # The vortex fades in the near field: delta * min(1, 2 d / d0). A fixed-wing that is
             # already beside the obstacle cannot reverse to go round the other side; there the
             # pure boundary repulsion keeps it out, while the far field still picks the side.
-            vec = rotate_horizontal(vec, self.vortex * np.clip(2.0 * d / d0, 0.0, 1.0))
+            vec = rotate_horizontal(vec, self.vortex * clip(2.0 * d / d0, 0.0, 1.0))
         return vec.sum(axis=1)
 
     def destination_forces(self, positions, destinations, arrived) -> np.ndarray:
@@ -222,5 +222,5 @@ class FieldController:
         force = self.resultant(view)
         mag = np.linalg.norm(force, axis=1, keepdims=True)
         along = np.einsum("ij,ij->i", force, velocity_vectors(view.state)) / np.maximum(view.state[:, 3], 1e-6)
-        speed = np.clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
+        speed = clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
         return force / np.maximum(mag, 1e-12) * speed[:, None]

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .vehicle import clip
+
 
 def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.ndarray, speed,
                   loiter_radius: float = 30.0) -> np.ndarray:
@@ -22,8 +24,8 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
         rho = np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-9)
         radial = rel / rho
         tangent = np.stack((-radial[:, 1], radial[:, 0], np.zeros(len(rel))), axis=1)
-        loiter = tangent + np.clip((loiter_radius - rho) / loiter_radius, -1.0, 1.0) * radial
-        loiter[:, 2] = np.clip(to_dest[:, 2] / 10.0, -1.0, 1.0)
+        loiter = tangent + clip((loiter_radius - rho) / loiter_radius, -1.0, 1.0) * radial
+        loiter[:, 2] = clip(to_dest[:, 2] / 10.0, -1.0, 1.0)
         loiter /= np.maximum(np.linalg.norm(loiter, axis=1, keepdims=True), 1e-9)
         v = np.where(np.asarray(arrived)[:, None], loiter, v)
     return v * np.reshape(speed, (-1, 1)) if np.ndim(speed) else v * speed

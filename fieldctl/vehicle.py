@@ -86,6 +86,11 @@ class Envelope:
         return float(v**2 / (G0 * np.tan(self.bank_max)))
 
 
+def clip(x, lo, hi):
+    """``np.clip`` without its dispatch overhead (a measurable share of a small swarm's step)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def wrap_angle(angle):
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
@@ -201,8 +206,17 @@ class FixedWing:
     # -- virtual controls u = (V', chi', gamma') ------------------------------------------
     def rates(self, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Virtual controls (V', chi', gamma') produced by (phi, n, T): the last three rows of eq. 1."""
-        d = self.derivatives(state, controls)
-        return np.stack((d[:, V], d[:, CHI], d[:, GAMMA]), axis=1)
+        gn_cos, gn_sin, thrust_per_mass, induced = self._control_terms(controls)
+        a = self.airframe
+        v = np.maximum(state[:, V], 1e-3)
+        gam = state[:, GAMMA]
+        cg = np.cos(gam)
+        out = np.empty((len(state), 3))
+        out[:, 0] = (thrust_per_mass - (0.5 * a.air_density * a.wing_area * a.cd0 / a.mass) * v * v
+                     - induced / (v * v) - G0 * np.sin(gam))
+        out[:, 1] = gn_sin / (v * cg)
+        out[:, 2] = (gn_cos - G0 * cg) / v
+        return out
 
     def controls_for_rates(self, state: np.ndarray, rates: np.ndarray) -> np.ndarray:
         """Exact inverse of eq. 1's dynamic rows: the (phi, n, T) that produce (V', chi', gamma').
@@ -218,8 +232,11 @@ class FixedWing:
         b = v * np.cos(gam) * rates[:, 1] / G0
         n = np.hypot(a, b)
         phi = np.arctan2(b, np.maximum(a, 1e-6))
-        thrust = m * (rates[:, 0] + G0 * np.sin(gam)) + self.drag(v, n)
-        return self.clip_controls(np.stack((phi, n, thrust), axis=1))
+        out = np.empty((len(state), 3))
+        out[:, PHI] = phi
+        out[:, N_LOAD] = n
+        out[:, THRUST] = m * (rates[:, 0] + G0 * np.sin(gam)) + self.drag(v, n)
+        return self.clip_controls(out)
 
     def rate_bounds(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A box of virtual controls that maps into the control limits, per UAV.
@@ -251,8 +268,10 @@ class FixedWing:
         d_hi = self.drag(v, n_worst)
         vdot_lo = -d_lo / m - G0 * np.sin(gam)
         vdot_hi = (e.thrust_max - d_hi) / m - G0 * np.sin(gam)
-        lower = np.stack((vdot_lo, -chi_rate, gam_lo), axis=1)
-        upper = np.stack((vdot_hi, chi_rate, gam_hi), axis=1)
+        lower = np.empty((len(state), 3))
+        upper = np.empty((len(state), 3))
+        lower[:, 0], lower[:, 1], lower[:, 2] = vdot_lo, -chi_rate, gam_lo
+        upper[:, 0], upper[:, 1], upper[:, 2] = vdot_hi, chi_rate, gam_hi
         return lower, upper
 
     def initial_state(self, positions, speeds, headings, gammas=None) -> np.ndarray:
@@ -316,5 +335,5 @@ class Particle:
 __all__ = [
     "G0", "X", "Y", "H", "V", "GAMMA", "CHI", "STATE_DIM", "STATE_NAMES", "CONTROL_NAMES",
     "PHI", "N_LOAD", "THRUST", "Airframe", "Envelope", "FixedWing", "Particle", "ParticleLimits",
-    "velocity_vectors", "polar_from_velocity", "wrap_angle",
+    "velocity_vectors", "polar_from_velocity", "wrap_angle", "clip",
 ]

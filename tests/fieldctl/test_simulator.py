@@ -60,14 +60,14 @@ def test_time_limit():
     sc = short(t_max=5.0)
     log = simulate(sc, field_for(sc))
     assert log.t[-1] == pytest.approx(5.0)
-    assert log.steps == 100
+    assert log.steps == round(5.0 / sc.simulation.dt)
 
 
 def test_log_decimation():
     sc = short(t_max=5.0)
     sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, log_every=10))
     log = simulate(sc, field_for(sc))
-    np.testing.assert_allclose(log.t, np.arange(0, 5.01, 0.5))
+    np.testing.assert_allclose(log.t, np.arange(0, 5.0 + 1e-9, 10 * sc.simulation.dt))
 
 
 class RecordingFilter:
@@ -93,8 +93,9 @@ def test_filter_hook_output_is_flown():
     sc = short(t_max=4.0)
     filt = RecordingFilter()
     log = simulate(sc, field_for(sc), filt)
-    assert filt.calls == log.steps == 80
-    assert log.filter_reports["intervened"].shape == (80, sc.count)
+    steps = round(4.0 / sc.simulation.dt)
+    assert filt.calls == log.steps == steps
+    assert log.filter_reports["intervened"].shape == (steps, sc.count)
     np.testing.assert_allclose(log.rates[1:, :, 0], -0.5)
     assert (log.states[-1, :, 3] < log.states[0, :, 3]).all()
 
@@ -115,7 +116,8 @@ class NaNController:
 def test_non_finite_state_stops_the_run_with_an_error():
     sc = short(t_max=5.0)
     log = simulate(sc, NaNController())
-    assert log.error is not None and "UAV 3" in log.error and "t = 1.05" in log.error
+    first_bad = 1.0 + sc.simulation.dt  # the NaN command of t = 1.0 acts over the next step
+    assert log.error is not None and "UAV 3" in log.error and f"t = {first_bad:.2f}" in log.error
     assert np.isfinite(log.states).all()
 
 
