@@ -162,19 +162,31 @@ class FieldController:
         sign = {"none": 0.0, "left": -1.0, "right": 1.0}[p.side_rule]
         self.vortex = sign * np.radians(p.vortex_angle_deg)
         self._attract, self._repel = pair_force_coefficients(p, mass, mass)
+        self.swarm_ids = None
 
     def reset(self, scenario, rng) -> None:
-        """Nothing to reset: the field is memoryless."""
+        """The field is memoryless; it only reads which swarm each UAV belongs to."""
+        ids = scenario.swarm_ids()
+        self.swarm_ids = ids if len(np.unique(ids)) > 1 else None
 
     # -- forces ---------------------------------------------------------------------------
-    def neighbour_forces(self, positions: np.ndarray, graph) -> np.ndarray:
-        """Sum over sensed neighbours of ``(F+ - F-) e_ij`` (eqs. 5-8, 17), per UAV (N, 3)."""
+    def neighbour_forces(self, positions: np.ndarray, graph, heard: np.ndarray | None = None) -> np.ndarray:
+        """Sum over sensed neighbours of ``(F+ - F-) e_ij`` (eqs. 5-8, 17), per UAV (N, 3).
+
+        ``positions`` are each UAV's own; ``heard`` the neighbours' positions as received
+        (default: the same). UAVs of different swarms (``reset`` reads the scenario's swarm ids)
+        repel but do not attract: a swarm holds together, two swarms pass each other as a gas.
+        """
         if len(graph.src) == 0:
             return np.zeros((len(positions), 3))
-        d = positions[graph.dst] - positions[graph.src]
+        heard = positions if heard is None else heard
+        d = heard[graph.dst] - positions[graph.src]
         d[:, 2] *= self.h_scale
         r = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
-        f = self._attract / r**self.params.alpha - self._repel / r**self.params.beta
+        attract = self._attract / r**self.params.alpha
+        if self.swarm_ids is not None:
+            attract = np.where(self.swarm_ids[graph.src] == self.swarm_ids[graph.dst], attract, 0.0)
+        f = attract - self._repel / r**self.params.beta
         if self.params.pair_force_cap is not None:
             cap = self.params.pair_force_cap * self.params.destination_pull
             f = clip(f, -cap, cap)
@@ -207,7 +219,7 @@ class FieldController:
     def resultant(self, view) -> np.ndarray:
         """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""
         pos = view.state[:, :3]
-        return (self.neighbour_forces(pos, view.neighbours)
+        return (self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
                 + self.obstacle_forces(pos, view.obstacles, view.t)
                 + self.destination_forces(pos, view.destinations, view.arrived))
 

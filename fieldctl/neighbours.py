@@ -52,6 +52,10 @@ class NeighbourGraph:
             dst = nb[ok]
         return cls(idx[src].astype(np.intp), idx[dst].astype(np.intp), n)
 
+    def subset(self, keep: np.ndarray) -> "NeighbourGraph":
+        """The edges where ``keep`` is True (e.g. the messages that got through)."""
+        return NeighbourGraph(self.src[keep], self.dst[keep], self.count)
+
     def degree(self) -> np.ndarray:
         return np.bincount(self.src, minlength=self.count)
 

@@ -8,6 +8,9 @@ three can never disagree about where an obstacle is.
 
 A moving obstacle (a drifting bad-weather cell, another swarm's zone) translates with a constant
 ``velocity``; its geometry at time ``t`` is its geometry at 0 shifted by ``velocity * t``.
+A non-cooperative manned aircraft on a straight level track is a moving cylinder too: its own
+protection zone (radius r_pr, from ``h - h_pr`` to ``h + h_pr``), labelled ``manned-K``; it does
+not react to anyone, so the UAVs carry the whole responsibility for the separation.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ class Cylinder:
     height: float = 1.0e4
     base: float = 0.0
     velocity: tuple[float, float] = (0.0, 0.0)
+    label: str = ""
     kind: str = field(default="cylinder", init=False)
 
     def center_at(self, t: float) -> np.ndarray:
@@ -74,7 +78,7 @@ class Cylinder:
 
     def to_dict(self) -> dict:
         return {"type": "cylinder", "center": list(self.center), "radius": self.radius,
-                "height": self.height, "base": self.base, "velocity": list(self.velocity)}
+                "height": self.height, "base": self.base, "velocity": list(self.velocity), "label": self.label}
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,7 @@ class Sphere:
     center: tuple[float, float, float]
     radius: float
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    label: str = ""
     kind: str = field(default="sphere", init=False)
 
     def center_at(self, t: float) -> np.ndarray:
@@ -98,7 +103,7 @@ class Sphere:
 
     def to_dict(self) -> dict:
         return {"type": "sphere", "center": list(self.center), "radius": self.radius,
-                "velocity": list(self.velocity)}
+                "velocity": list(self.velocity), "label": self.label}
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,7 @@ class Prism:
     height: float = 1.0e4
     base: float = 0.0
     velocity: tuple[float, float] = (0.0, 0.0)
+    label: str = ""
     kind: str = field(default="prism", init=False)
 
     @property
@@ -154,7 +160,7 @@ class Prism:
     def to_dict(self) -> dict:
         return {"type": "prism", "vertices": [list(v) for v in self.vertices],
                 "center": list(self.center), "radius": self.radius,
-                "height": self.height, "base": self.base, "velocity": list(self.velocity)}
+                "height": self.height, "base": self.base, "velocity": list(self.velocity), "label": self.label}
 
 
 Obstacle = Cylinder | Sphere | Prism
@@ -168,6 +174,11 @@ def _cylinder_arrays(cylinders: tuple):
     base = np.array([o.base for o in cylinders], float)
     top = np.array([o.height for o in cylinders], float)
     return c, v, r, base, top
+
+
+def is_manned(obstacle) -> bool:
+    """True for the moving zone of a non-cooperative manned aircraft (label ``manned-...``)."""
+    return obstacle.label.startswith("manned")
 
 
 def obstacle_distances(obstacles, points: np.ndarray, t: float = 0.0):

@@ -70,6 +70,50 @@ class UAVSpec:
     speed: float
     heading_deg: float = 0.0
     destination: tuple[float, float, float] | None = None
+    swarm: int = 0
+
+
+@dataclass(frozen=True)
+class UAVLoss:
+    """UAV ``uav`` is lost (removed from the flight) at time ``time`` [s]."""
+
+    uav: int
+    time: float
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Injected faults (the paper's future work): UAV losses, communication faults, sensor noise.
+
+    Attributes
+    ----------
+    losses : tuple of UAVLoss
+        UAVs removed at given times; the rest must re-form and go on.
+    drop_probability : float
+        Probability that one neighbour message is lost in one step (each directed link, each step,
+        independently): the receiver does not hear that neighbour in that step.
+    latency_s : float
+        Age of every neighbour message: UAV i hears UAV j's state of ``latency_s`` ago (rounded to
+        whole steps). Own states are current.
+    comm_range : float or None
+        Range of the neighbour links [m], below the sensing range (``None``: the sensing range).
+    position_noise_std, speed_noise_std, heading_noise_std_deg : float
+        Zero-mean Gaussian noise on each UAV's estimate of its own state; neighbours hear the
+        noisy estimate. The autopilot's inner loop flies on the true state.
+    """
+
+    losses: tuple = ()
+    drop_probability: float = 0.0
+    latency_s: float = 0.0
+    comm_range: float | None = None
+    position_noise_std: float = 0.0
+    speed_noise_std: float = 0.0
+    heading_noise_std_deg: float = 0.0
+
+    @property
+    def any(self) -> bool:
+        return bool(self.losses or self.drop_probability or self.latency_s or self.comm_range is not None
+                    or self.position_noise_std or self.speed_noise_std or self.heading_noise_std_deg)
 
 
 @dataclass(frozen=True)
@@ -98,6 +142,7 @@ class Scenario:
     field_params: FieldParams = dc_field(default_factory=FieldParams)
     simulation: SimulationSettings = dc_field(default_factory=SimulationSettings)
     jitter: Jitter = dc_field(default_factory=Jitter)
+    faults: Faults = dc_field(default_factory=Faults)
     methods: dict = dc_field(default_factory=dict)
 
     @property
@@ -156,6 +201,7 @@ class Scenario:
             "field": asdict(self.field_params.resolved()),
             "simulation": asdict(self.simulation),
             "jitter": asdict(self.jitter),
+            "faults": asdict(self.faults),
             "methods": self.methods,
         }
         if seed is not None:
@@ -169,6 +215,10 @@ class Scenario:
         """A short content hash of the scenario (provenance of results)."""
         blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def swarm_ids(self) -> np.ndarray:
+        """Swarm index of each UAV (two swarms crossing have ids 0 and 1)."""
+        return np.array([u.swarm for u in self.uavs], dtype=int)
 
     def with_overrides(self, **changes) -> "Scenario":
         return replace(self, **changes)
@@ -276,35 +326,82 @@ def _parse_field(table, where="field") -> FieldParams:
     return params
 
 
+def _label(table, where) -> str:
+    label = table.get("label", "")
+    if not isinstance(label, str):
+        _fail(f"{where}.label", f"must be a string, got {label!r}")
+    return label
+
+
+def _parse_intruder(table, where, k) -> Cylinder:
+    """A non-cooperative manned aircraft: a moving cylinder of its own protection zone."""
+    table = _table(table, where)
+    _check_keys(table, ["position", "velocity", "protection_radius", "protection_height"], where)
+    pos = _vector(table.get("position"), f"{where}.position", (3,))
+    vel = _vector(table.get("velocity"), f"{where}.velocity", (2, 3))
+    if len(vel) == 3 and vel[2] != 0.0:
+        _fail(f"{where}.velocity[2]", f"a manned aircraft flies a level track: must be 0, got {vel[2]}")
+    r = _number(table.get("protection_radius", 30.0), f"{where}.protection_radius", 0.0, None, True)
+    hh = _number(table.get("protection_height", 15.0), f"{where}.protection_height", 0.0, None, True)
+    return Cylinder(center=pos[:2], radius=r, base=max(pos[2] - hh, 0.0), height=pos[2] + hh,
+                    velocity=vel[:2], label=f"manned-{k}")
+
+
+def _parse_faults(table) -> Faults:
+    table = _table(table, "faults")
+    _check_keys(table, ["losses", "drop_probability", "latency_s", "comm_range", "position_noise_std",
+                        "speed_noise_std", "heading_noise_std_deg"], "faults")
+    losses_raw = table.get("losses", [])
+    if not isinstance(losses_raw, list):
+        _fail("faults.losses", f"must be a list of {{uav, time}} tables, got {losses_raw!r}")
+    losses = []
+    for k, item in enumerate(losses_raw):
+        item = _table(item, f"faults.losses[{k}]")
+        _check_keys(item, ["uav", "time"], f"faults.losses[{k}]")
+        losses.append(UAVLoss(uav=_number(item.get("uav"), f"faults.losses[{k}].uav", 0, None, integer=True),
+                              time=_number(item.get("time"), f"faults.losses[{k}].time", 0.0)))
+    comm = table.get("comm_range")
+    return Faults(
+        losses=tuple(losses),
+        drop_probability=_number(table.get("drop_probability", 0.0), "faults.drop_probability", 0.0, 1.0),
+        latency_s=_number(table.get("latency_s", 0.0), "faults.latency_s", 0.0, 60.0),
+        comm_range=None if comm is None else _number(comm, "faults.comm_range", 0.0, None, True),
+        position_noise_std=_number(table.get("position_noise_std", 0.0), "faults.position_noise_std", 0.0, 1000.0),
+        speed_noise_std=_number(table.get("speed_noise_std", 0.0), "faults.speed_noise_std", 0.0, 100.0),
+        heading_noise_std_deg=_number(table.get("heading_noise_std_deg", 0.0), "faults.heading_noise_std_deg",
+                                      0.0, 180.0))
+
+
 def _parse_obstacle(table, where) -> object:
     table = _table(table, where)
     kind = table.get("type", "cylinder")
     if kind == "cylinder":
-        _check_keys(table, ["type", "center", "radius", "height", "base", "velocity"], where)
+        _check_keys(table, ["type", "center", "radius", "height", "base", "velocity", "label"], where)
         center = _vector(table.get("center"), f"{where}.center", (2, 3))[:2]
-        return Cylinder(center=center, radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
+        return Cylinder(label=_label(table, where),center=center, radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
                         height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
                         base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
                         velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     if kind == "sphere":
-        _check_keys(table, ["type", "center", "radius", "velocity"], where)
-        return Sphere(center=_vector(table.get("center"), f"{where}.center", (3,)),
+        _check_keys(table, ["type", "center", "radius", "velocity", "label"], where)
+        return Sphere(label=_label(table, where),center=_vector(table.get("center"), f"{where}.center", (3,)),
                       radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
                       velocity=_vector(table.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity", (3,)))
     if kind == "prism":
-        _check_keys(table, ["type", "vertices", "height", "base", "velocity"], where)
+        _check_keys(table, ["type", "vertices", "height", "base", "velocity", "label"], where)
         verts = table.get("vertices")
         if not isinstance(verts, list) or len(verts) < 3:
             _fail(f"{where}.vertices", f"must be a list of at least 3 [x, y] points, got {verts!r}")
         vs = tuple(_vector(v, f"{where}.vertices[{k}]", (2,)) for k, v in enumerate(verts))
-        return Prism(vertices=vs, height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
+        return Prism(label=_label(table, where), vertices=vs, height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
                      base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
                      velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     _fail(f"{where}.type", f"must be one of cylinder, sphere, prism, got {kind!r}")
 
 
 TOP_KEYS = ("name", "description", "vehicle", "uavs", "destination", "destination_radius", "obstacles",
-            "airframe", "envelope", "particle", "separation", "field", "simulation", "jitter", "methods")
+            "intruders", "airframe", "envelope", "particle", "separation", "field", "simulation", "jitter",
+            "faults", "methods")
 
 
 def scenario_from_dict(doc: dict, source: str = "scenario") -> Scenario:
@@ -369,7 +466,7 @@ def _scenario_from_dict(doc: dict) -> Scenario:
     for k, u in enumerate(uav_list):
         where = f"uavs[{k}]"
         u = _table(u, where)
-        _check_keys(u, ["position", "speed", "heading_deg", "destination"], where)
+        _check_keys(u, ["position", "speed", "heading_deg", "destination", "swarm"], where)
         pos = _vector(u.get("position"), f"{where}.position", (3,))
         if not envelope.h_min <= pos[2] <= envelope.h_max:
             _fail(f"{where}.position[2]", f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
@@ -380,13 +477,25 @@ def _scenario_from_dict(doc: dict) -> Scenario:
             dest = _vector(dest, f"{where}.destination", (3,))
         elif destination is None:
             _fail(f"{where}.destination", "each UAV needs a destination when the scenario has no shared [destination]")
-        uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest))
+        swarm = _number(u.get("swarm", 0), f"{where}.swarm", 0, 1000, integer=True)
+        uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest, swarm=swarm))
 
     obstacles_raw = doc.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
         _fail("obstacles", f"must be a list of tables ([[obstacles]]), got {obstacles_raw!r}")
     obstacles = tuple(_parse_obstacle(o, f"obstacles[{k}]") for k, o in enumerate(obstacles_raw))
-    scen = Scenario(name=name, description=description, vehicle=vehicle, uavs=tuple(uavs),
+    intruders_raw = doc.get("intruders", [])
+    if not isinstance(intruders_raw, list):
+        _fail("intruders", f"must be a list of tables ([[intruders]]), got {intruders_raw!r}")
+    obstacles += tuple(_parse_intruder(o, f"intruders[{k}]", k) for k, o in enumerate(intruders_raw))
+    faults = _parse_faults(doc.get("faults", {}))
+    for k, loss in enumerate(faults.losses):
+        if loss.uav >= len(uavs):
+            _fail(f"faults.losses[{k}].uav", f"must index a UAV (0 .. {len(uavs) - 1}), got {loss.uav}")
+    if faults.comm_range is not None and faults.comm_range > fparams.sensing_range:
+        _fail("faults.comm_range", f"must not exceed field.sensing_range ({fparams.sensing_range}), "
+              f"got {faults.comm_range}")
+    scen = Scenario(faults=faults, name=name, description=description, vehicle=vehicle, uavs=tuple(uavs),
                     destination=destination, destination_radius=dest_radius, obstacles=obstacles,
                     airframe=airframe, envelope=envelope, particle=particle, separation=separation,
                     field_params=fparams, simulation=simulation, jitter=jitter, methods=methods)

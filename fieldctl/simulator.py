@@ -25,7 +25,7 @@ import numpy as np
 from .autopilot import autopilot_for
 from .neighbours import NeighbourGraph
 from .scenario import Scenario
-from .vehicle import STATE_DIM, FixedWing, Particle
+from .vehicle import STATE_DIM, FixedWing, Particle, wrap_angle
 
 
 class SimulationError(RuntimeError):
@@ -36,8 +36,11 @@ class SimulationError(RuntimeError):
 class SwarmView:
     """What the UAVs know at one step, handed to the controller and the filter.
 
-    ``state`` rows are (x, y, h, V, gamma, chi). ``neighbours`` holds the sensing edges: a
-    decentralized method reads a neighbour's row only through them.
+    ``state`` rows are (x, y, h, V, gamma, chi): each UAV's estimate of its own state (the true
+    state unless sensor noise is injected). ``neighbours`` holds the links heard this step; a
+    decentralized method reads a neighbour only through them, and reads it from
+    :attr:`others` (``others[j]`` is what UAV j broadcast, ``latency_s`` old when latency is
+    injected), not from ``state``.
     """
 
     t: float
@@ -50,6 +53,12 @@ class SwarmView:
     arrived: np.ndarray
     active: np.ndarray
     scenario: Scenario
+    broadcast: np.ndarray | None = None
+
+    @property
+    def others(self) -> np.ndarray:
+        """The neighbour states as heard (N, 6): index with ``neighbours.dst``."""
+        return self.state if self.broadcast is None else self.broadcast
 
 
 @dataclass
@@ -86,7 +95,12 @@ class SafetyFilter(Protocol):
 
 @dataclass
 class RunLog:
-    """Everything a run produced, as arrays over (logged step, UAV)."""
+    """Everything a run produced, as arrays over (logged step, UAV).
+
+    ``removal_time`` (N,) is the time each lost UAV was removed (NaN: never; ``None``: a log
+    built without fault support, where every UAV flies throughout). A lost UAV's rows after
+    its removal repeat its last state: use :meth:`alive` to mask them out.
+    """
 
     scenario: Scenario
     seed: int
@@ -105,10 +119,18 @@ class RunLog:
     filter_reports: dict = field(default_factory=dict)
     error: str | None = None
     extra: dict = field(default_factory=dict)
+    removal_time: np.ndarray | None = None
 
     @property
     def count(self) -> int:
         return self.states.shape[1]
+
+    def alive(self) -> np.ndarray:
+        """(K, N) mask: UAV flying at each logged time (False once it has been lost)."""
+        if self.removal_time is None:
+            return np.ones(self.states.shape[:2], dtype=bool)
+        removed = np.isfinite(self.removal_time)[None, :] & (self.t[:, None] >= self.removal_time[None, :] - 1e-9)
+        return ~removed
 
 
 def make_vehicle(scenario: Scenario):
@@ -149,18 +171,24 @@ class Simulator:
         sim = sc.simulation
         dt = sim.dt
         rng = np.random.default_rng(self.seed)
+        fault_rng = np.random.default_rng([self.seed, 0xFA17])  # its own stream: faults never shift the controller's
         pos, speed, heading = sc.initial_conditions(self.seed)
         state = self.vehicle.initial_state(pos, speed, heading)
         n = len(state)
         destinations, dest_radius = sc.destinations()
         arrival_time = np.full(n, np.nan)
+        removal_time = np.full(n, np.nan)
         active = np.ones(n, dtype=bool)
         self.controller.reset(sc, rng)
         if self.safety_filter is not None:
             self.safety_filter.reset(sc, self.vehicle)
-        sensing = sc.field_params.sensing_range
+        faults = sc.faults
+        link_range = sc.field_params.sensing_range if faults.comm_range is None else faults.comm_range
         cap = sc.field_params.max_neighbours
         n_steps = int(np.ceil(sim.t_max / dt - 1e-9))
+        losses = sorted(faults.losses, key=lambda loss: loss.time)
+        lag_steps = int(round(faults.latency_s / dt))
+        history = [state] * (lag_steps + 1)
 
         log_t, log_s, log_c, log_uref, log_u = [], [], [], [], []
         ctrl_time, filt_time = [], []
@@ -182,10 +210,22 @@ class Simulator:
         record(0.0, state, zeros3 * np.nan, zeros3 * np.nan, zeros3 * np.nan)
         while step < n_steps:
             t = step * dt
-            graph = NeighbourGraph.build(state[:, :3], sensing, active, cap)
-            view = SwarmView(t=t, dt=dt, state=state, neighbours=graph, obstacles=sc.obstacles,
+            while losses and losses[0].time <= t + 1e-9:
+                lost = losses.pop(0).uav
+                if active[lost]:
+                    active[lost] = False
+                    removal_time[lost] = t
+            if not active.any():
+                break
+            own = self._estimate(state, faults, fault_rng) if faults.any else state
+            heard = history[0] if lag_steps else own
+            graph = NeighbourGraph.build(state[:, :3], link_range, active, cap)
+            if faults.drop_probability > 0.0:
+                graph = graph.subset(fault_rng.random(len(graph.src)) >= faults.drop_probability)
+            view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=sc.obstacles,
                              destinations=destinations, destination_radius=dest_radius,
-                             arrived=arrived, active=active, scenario=sc)
+                             arrived=arrived, active=active, scenario=sc,
+                             broadcast=None if heard is own else heard)
             t0 = time.perf_counter()
             v_des = np.asarray(self.controller.command(view), float)
             t1 = time.perf_counter()
@@ -211,6 +251,8 @@ class Simulator:
                 error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
                 break
             state = new_state
+            if lag_steps:
+                history = history[1:] + [self._estimate(state, faults, fault_rng) if faults.any else state]
             d = np.linalg.norm(state[:, :3] - destinations, axis=1)
             newly = (d <= dest_radius) & ~arrived & active
             arrival_time[newly] = t
@@ -225,9 +267,25 @@ class Simulator:
         rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
         return RunLog(scenario=sc, seed=self.seed, method=self.method, t=np.array(log_t),
                       states=np.stack(log_s), controls=np.stack(log_c), rates_ref=np.stack(log_uref),
-                      rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(), steps=step,
+                      rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(),
+                      removal_time=removal_time, steps=step,
                       wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
                       filter_reports=rep_arrays, error=error)
+
+    @staticmethod
+    def _estimate(state, faults, rng):
+        """Each UAV's noisy estimate of its own state (sensor noise of the fault model)."""
+        if not (faults.position_noise_std or faults.speed_noise_std or faults.heading_noise_std_deg):
+            return state
+        est = state.copy()
+        n = len(state)
+        if faults.position_noise_std:
+            est[:, :3] += rng.normal(0.0, faults.position_noise_std, (n, 3))
+        if faults.speed_noise_std:
+            est[:, 3] = np.maximum(est[:, 3] + rng.normal(0.0, faults.speed_noise_std, n), 0.0)
+        if faults.heading_noise_std_deg:
+            est[:, 5] = wrap_angle(est[:, 5] + np.radians(rng.normal(0.0, faults.heading_noise_std_deg, n)))
+        return est
 
 
 def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "") -> RunLog:

@@ -109,7 +109,7 @@ def test_command_direction_and_speed():
     from types import SimpleNamespace
 
     state = np.array([[0.0, 0.0, 50.0, 12.0, 0.0, 0.0]])
-    view = SimpleNamespace(state=state, neighbours=NeighbourGraph.build(state[:, :3], 60.0), obstacles=(),
+    view = SimpleNamespace(state=state, others=state, neighbours=NeighbourGraph.build(state[:, :3], 60.0), obstacles=(),
                            destinations=np.array([[1000.0, 0.0, 50.0]]), arrived=np.zeros(1, bool), t=0.0)
     v = c.command(view)
     np.testing.assert_allclose(v, [[12.0, 0.0, 0.0]])  # F = P along the velocity: cruise speed
@@ -151,3 +151,19 @@ def test_two_particles_from_rest_settle_at_equilibrium_distance():
     log = simulate(sc, PairOnly(params, 3, 3, (0.0, 25.0)))
     d = np.linalg.norm(log.states[-1, 0, :3] - log.states[-1, 1, :3])
     assert d == pytest.approx(12.0, rel=0.02)
+
+
+def test_two_swarms_repel_but_do_not_attract():
+    c = controller(pair_force_cap=None)
+    c.swarm_ids = np.array([0, 1])
+    pos = np.array([[0.0, 0.0, 100.0], [12.0, 0.0, 100.0]])
+    f = c.neighbour_forces(pos, NeighbourGraph.build(pos, 60.0))
+    np.testing.assert_allclose(f[0], [-36 * 6 / 12**3, 0, 0])  # repulsion only: -0.125
+
+
+def test_heard_positions_are_used_for_neighbours():
+    c = controller(pair_force_cap=None)
+    own = np.array([[0.0, 0.0, 100.0], [12.0, 0.0, 100.0]])
+    heard = own + [[0.0, 0.0, 0.0], [-6.0, 0.0, 0.0]]  # UAV 1's broadcast is 6 m behind its position
+    f = c.neighbour_forces(own, NeighbourGraph.build(own, 60.0), heard)
+    np.testing.assert_allclose(f[0], [0.0, 0.0, 0.0], atol=1e-12)  # UAV 0 hears it at r_cr

@@ -127,3 +127,74 @@ def test_filter_refused_for_the_particle():
     sc = scenario_from_dict(doc)
     with pytest.raises(SimulationError, match="needs the fixed-wing vehicle"):
         Simulator(sc, field_for(sc), RecordingFilter())
+
+
+class Spy:
+    """Records what the simulator lets a controller know, and flies straight ahead."""
+
+    name = "spy"
+
+    def __init__(self):
+        self.views = []
+
+    def reset(self, scenario, rng):
+        pass
+
+    def command(self, view):
+        self.views.append(view)
+        from fieldctl.vehicle import velocity_vectors
+
+        return velocity_vectors(view.state)
+
+
+def with_faults(**faults):
+    sc = short(t_max=3.0)
+    return dataclasses.replace(sc, faults=dataclasses.replace(sc.faults, **faults))
+
+
+def test_uav_loss_removes_it_from_the_flight_and_the_links():
+    from fieldctl.scenario import UAVLoss
+
+    sc = with_faults(losses=(UAVLoss(uav=2, time=1.0),))
+    spy = Spy()
+    log = simulate(sc, spy)
+    assert log.removal_time[2] == pytest.approx(1.0) and np.isnan(log.removal_time[[0, 1, 3]]).all()
+    late = [v for v in spy.views if v.t >= 1.0]
+    assert all(2 not in v.neighbours.src and 2 not in v.neighbours.dst and not v.active[2] for v in late)
+    alive = log.alive()
+    assert alive[log.t < 1.0 - 1e-9, 2].all() and not alive[log.t >= 1.0, 2].any()
+    frozen = log.states[log.t >= 1.0, 2]
+    np.testing.assert_array_equal(frozen, frozen[0:1].repeat(len(frozen), axis=0))
+
+
+def test_dropped_messages_thin_the_links():
+    full = Spy()
+    simulate(with_faults(), full)
+    dropped = Spy()
+    simulate(with_faults(drop_probability=0.3), dropped)
+    n_full = sum(len(v.neighbours.src) for v in full.views)
+    n_drop = sum(len(v.neighbours.src) for v in dropped.views)
+    assert n_drop / n_full == pytest.approx(0.7, abs=0.05)
+    none = Spy()
+    simulate(with_faults(drop_probability=1.0), none)
+    assert sum(len(v.neighbours.src) for v in none.views) == 0
+
+
+def test_latency_delays_what_neighbours_hear():
+    sc = with_faults(latency_s=0.5)
+    spy = Spy()
+    log = simulate(sc, spy)
+    lag = round(0.5 / sc.simulation.dt)
+    k = 12
+    # at step k the neighbours' broadcast is the state of step k - lag; own states are current
+    np.testing.assert_allclose(spy.views[k].others, log.states[k - lag])
+    np.testing.assert_allclose(spy.views[k].state, log.states[k])
+
+
+def test_sensor_noise_perturbs_the_estimates_only():
+    sc = with_faults(position_noise_std=0.5)
+    spy = Spy()
+    log = simulate(sc, spy)
+    err = np.concatenate([v.state[:, :3] - log.states[k, :, :3] for k, v in enumerate(spy.views)])
+    assert err.std() == pytest.approx(0.5, rel=0.1)
+    assert abs(err.mean()) < 0.05
