@@ -128,14 +128,15 @@ def vertical_window(dh, dvs, height):
     return t_lo, t_hi
 
 
-def detect_conflicts(positions, velocities, src, dst, radius: float, height: float,
-                     lookahead: float) -> ConflictSet:
+def detect_conflicts(positions, velocities, src, dst, radius: float, height: float, lookahead: float, *,
+                     heard_positions=None, heard_velocities=None) -> ConflictSet:
     """Detect conflicts between the directed pairs ``(src[k], dst[k])`` by linear projection.
 
     Parameters
     ----------
     positions, velocities : array_like, (N, 3)
-        Inertial positions (x, y, h) [m] and velocities [m/s] of all UAVs.
+        Inertial positions (x, y, h) [m] and velocities [m/s] of all UAVs; the ownship ``src``
+        is read from them.
     src, dst : array_like of int, (E,)
         The pairs to examine: ownship ``src[k]`` against intruder ``dst[k]`` (for instance the
         edges of :class:`~fieldctl.neighbours.NeighbourGraph`, or :func:`all_pairs`).
@@ -143,6 +144,10 @@ def detect_conflicts(positions, velocities, src, dst, radius: float, height: flo
         Horizontal radius R and vertical half-height H of the protected zone [m].
     lookahead : float
         Look-ahead time [s]; a conflict must begin before it.
+    heard_positions, heard_velocities : array_like, (N, 3), optional
+        The intruders' states as the ownship heard them (a decentralized controller passes the
+        simulator's ``view.others``, which may be delayed or noisy), indexed by ``dst``.
+        Default: ``positions`` and ``velocities``.
 
     Returns
     -------
@@ -162,13 +167,18 @@ def detect_conflicts(positions, velocities, src, dst, radius: float, height: flo
     dst = np.asarray(dst, dtype=np.intp).reshape(-1)
     if pos.ndim != 2 or pos.shape[1] != 3 or vel.shape != pos.shape:
         raise ValueError(f"positions and velocities: must both be (N, 3) arrays, got {pos.shape} and {vel.shape}")
+    pos_j = pos if heard_positions is None else np.asarray(heard_positions, float)
+    vel_j = vel if heard_velocities is None else np.asarray(heard_velocities, float)
+    if pos_j.shape != pos.shape or vel_j.shape != pos.shape:
+        raise ValueError(f"heard_positions and heard_velocities: must match positions {pos.shape}, "
+                         f"got {pos_j.shape} and {vel_j.shape}")
     if src.shape != dst.shape:
         raise ValueError(f"src and dst: must have the same length, got {src.shape} and {dst.shape}")
 
-    d = pos[dst, :2] - pos[src, :2]
-    dv = vel[dst, :2] - vel[src, :2]
-    dh = pos[dst, 2] - pos[src, 2]
-    dvs = vel[dst, 2] - vel[src, 2]
+    d = pos_j[dst, :2] - pos[src, :2]
+    dv = vel_j[dst, :2] - vel[src, :2]
+    dh = pos_j[dst, 2] - pos[src, 2]
+    dvs = vel_j[dst, 2] - vel[src, 2]
 
     dv2 = np.einsum("ij,ij->i", dv, dv)
     dist2 = np.einsum("ij,ij->i", d, d)

@@ -21,13 +21,21 @@ from .vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, X, Y
 TRAJECTORY_COLUMNS = ("t", "uav", "x", "y", "h", "V", "chi", "gamma", "phi", "n", "T", "arrived")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (ordinary permissions)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; results are for sharing
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -39,15 +39,16 @@ pairs); long runs are decimated to at most a few thousand samples per line.
 from __future__ import annotations
 
 import os
-import tempfile
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps, rc_context
 from matplotlib.animation import PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
-from matplotlib.colors import LogNorm
+from matplotlib.colors import ListedColormap, LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
@@ -82,6 +83,7 @@ UNBOUNDED_HEIGHT = 1.0e4
 """Obstacles this tall (the scenario default) are drawn as unbounded columns."""
 
 DPI = 120
+_REDS = ListedColormap(colormaps["Reds"](np.linspace(0.35, 1.0, 256)), name="reds_visible")
 _LIMIT_STYLE = dict(color="crimson", ls="--", lw=1.2)
 
 
@@ -93,7 +95,7 @@ def _new_figure(figsize=(8.0, 4.5), layout=None) -> Figure:
     return fig
 
 
-def _axes(ax, figsize=(8.0, 4.5)):
+def _axes(ax, figsize=(9.5, 4.5)):
     """The axes to draw on and the figure to return: a new Agg figure unless ``ax`` is given."""
     if ax is None:
         fig = _new_figure(figsize)
@@ -117,8 +119,6 @@ def _decimate(k: int, max_points: int) -> np.ndarray:
 
 def _uav_colors(n: int):
     """One colour per UAV: the qualitative tab10 for up to 10, a sequential map beyond."""
-    from matplotlib import colormaps
-
     if n <= 10:
         return [colormaps["tab10"](i) for i in range(n)]
     cmap = colormaps["viridis"]
@@ -162,12 +162,20 @@ def field_controller_for(scenario) -> FieldController:
                            band, mass=scenario.airframe.mass)
 
 
+def _temp_name(path: Path) -> Path:
+    """A hidden, unique sibling of ``path`` with the same suffix (writers infer the format from it).
+
+    Not :func:`tempfile.mkstemp`: its files are private (mode 0600) and would stay so after the
+    rename; a file the writer creates gets the user's usual permissions.
+    """
+    return path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.part{path.suffix}")
+
+
 def save_figure(fig: Figure, path) -> Path:
     """Write ``fig`` to ``path`` as PNG atomically (temporary file in the same folder, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png.part", dir=path.parent)
-    os.close(fd)
+    tmp = _temp_name(path)
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
         os.replace(tmp, path)
@@ -230,7 +238,7 @@ def _draw_obstacles_2d(ax, scenario, altitude: float, t_end: float | None = None
             fp = _footprint(ob)
             ax.annotate(f"O{k + 1}: {_height_label(ob)}", xy=(fp[:, 0].mean(), fp[:, 1].max()),
                         xytext=(0, 4), textcoords="offset points", ha="center", va="bottom", fontsize=8,
-                        zorder=6, bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+                        zorder=6, bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.55))
 
 
 def _draw_destination_2d(ax, scenario, label: bool = True):
@@ -273,8 +281,32 @@ def _stretch(lo, hi, min_span):
     return mid - 0.5 * min_span, mid + 0.5 * min_span
 
 
-def _map_figsize(x0, x1, y0, y1, width=10.0, extra=1.2, lo=3.2, hi=9.0):
-    return (width, float(np.clip(width * (y1 - y0) / max(x1 - x0, 1e-9) + extra, lo, hi)))
+def _map_extent(scenario, log=None, min_aspect: float = 0.2):
+    """:func:`_extent`, widened so that neither side is shorter than ``min_aspect`` of the other."""
+    x0, x1, y0, y1 = _extent(scenario, log)
+    y0, y1 = _stretch(y0, y1, min_aspect * (x1 - x0))
+    x0, x1 = _stretch(x0, x1, min_aspect * (y1 - y0))
+    return x0, x1, y0, y1
+
+
+def _map_figsize(x0, x1, y0, y1, width=11.0, side=2.6, extra=1.1, lo=3.2, hi=9.0):
+    """Figure size for an equal-aspect map ``width - side`` inches wide (``side``: legend column)."""
+    return (width, float(np.clip((width - side) * (y1 - y0) / max(x1 - x0, 1e-9) + extra, lo, hi)))
+
+
+def _legend(ax, standalone: bool, ncol: int = 1):
+    """Standalone figures: the legend in a column right of the axes. Panels: only the entries
+    that are not one line per UAV (the colours are those of panel (a)), inside the axes."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    if standalone:
+        ax.legend(handles, labels, fontsize=7, ncol=ncol, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0, framealpha=0.9)
+    else:
+        keep = [(h, l) for h, l in zip(handles, labels) if not l.startswith("UAV ")]
+        if keep:
+            ax.legend(*zip(*keep), fontsize=6, loc="best", framealpha=0.8)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,8 +386,12 @@ def field_vectors(scenario, altitude: float, x, y, controller: FieldController |
                      destination=dest.reshape(shape + (3,)), inside=inside.reshape(shape))
 
 
-def _unit_quiver(ax, grid: FieldGrid, vec: np.ndarray, cmap: str, norm, scale: float, label: str | None = None):
-    """Unit-length arrows of the horizontal part of ``vec``, coloured by its magnitude."""
+def _unit_quiver(ax, grid: FieldGrid, vec: np.ndarray, cmap, norm, spacing: float, label: str | None = None):
+    """Arrows of the horizontal part of ``vec``, 0.8 grid spacings long, coloured by its magnitude.
+
+    Unit length because the repulsion grows without bound at an obstacle's boundary (eq. 18 as
+    the field implements it): arrows scaled by magnitude would hide everything but the nearest.
+    """
     gx, gy = np.meshgrid(grid.x, grid.y)
     h = vec[..., :2]
     mag = np.hypot(h[..., 0], h[..., 1])
@@ -363,8 +399,8 @@ def _unit_quiver(ax, grid: FieldGrid, vec: np.ndarray, cmap: str, norm, scale: f
     u = np.where(keep, h[..., 0] / np.where(keep, mag, 1.0), 0.0)
     v = np.where(keep, h[..., 1] / np.where(keep, mag, 1.0), 0.0)
     q = ax.quiver(gx[keep], gy[keep], u[keep], v[keep], mag[keep], cmap=cmap, norm=norm, angles="xy",
-                  scale_units="xy", scale=scale, width=0.004, headwidth=3.5, headlength=4.0, pivot="middle",
-                  zorder=4, label=label)
+                  scale_units="xy", scale=1.25 / spacing, units="xy", width=0.07 * spacing, headwidth=3.2,
+                  headlength=3.6, headaxislength=3.2, pivot="middle", zorder=4, label=label)
     return q
 
 
@@ -389,10 +425,19 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
     altitude : float, optional
         Altitude of the grid [m].
     overview_points, zoom_points : int
-        Grid points along the long side of the overview and along each close-up.
+        Grid points along the long side of the overview and along each close-up (4 to 200); an
+        odd ``zoom_points`` puts a grid row and column through each obstacle's centre.
     max_zooms : int
         At most this many obstacle close-ups.
+
+    Raises
+    ------
+    ValueError
+        A grid size outside [4, 200].
     """
+    if not 4 <= overview_points <= 200 or not 4 <= zoom_points <= 200:
+        raise ValueError(f"plot_field: overview_points and zoom_points must be between 4 and 200, got "
+                         f"{overview_points!r} and {zoom_points!r}")
     scenario = _scenario_of(source)
     log = source if hasattr(source, "states") else None
     ctrl = controller if controller is not None else field_controller_for(scenario)
@@ -404,11 +449,21 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
     x0, x1, y0, y1 = _extent(scenario, log)
     y0, y1 = _stretch(y0, y1, 0.25 * (x1 - x0))
     x0, x1 = _stretch(x0, x1, 0.25 * (y1 - y0))
-    over_h = 10.0 * (y1 - y0) / (x1 - x0)
-    # the layout engine must exist before the colorbars are made, or they get an incompatible gridspec
-    fig = _new_figure((10.0, float(np.clip(over_h + (3.8 if zooms else 0.0) + 1.4, 4.0, 13.0))), "constrained")
-    gs = fig.add_gridspec(2 if zooms else 1, max(len(zooms), 1),
-                          height_ratios=[max(over_h, 1.5), 3.4] if zooms else None)
+    # Fixed margins in inches instead of a layout engine: constrained layout would measure every
+    # streamline arrow and cost more than the drawing itself.
+    fig_w, left_in, right_in, wgap_in = 10.0, 0.8, 0.75, 1.0
+    usable = fig_w - left_in - right_in
+    over_h = float(np.clip((usable - 0.3) * (y1 - y0) / (x1 - x0), 1.4, 7.0))
+    ncol = max(len(zooms), 1)
+    col_w = (usable - (ncol - 1) * wgap_in) / ncol
+    zoom_h = min(0.84 * col_w, 3.6) if zooms else 0.0
+    top_in, gap_in, bottom_in = 0.7, (1.05 if zooms else 0.0), 0.5
+    fig_h = top_in + over_h + gap_in + zoom_h + bottom_in
+    fig = _new_figure((fig_w, fig_h))
+    gs = fig.add_gridspec(2 if zooms else 1, ncol, height_ratios=[over_h, zoom_h] if zooms else None,
+                          left=left_in / fig_w, right=1.0 - right_in / fig_w, top=1.0 - top_in / fig_h,
+                          bottom=bottom_in / fig_h, hspace=gap_in / (0.5 * (over_h + zoom_h)) if zooms else 0.0,
+                          wspace=wgap_in / col_w)
     ax = fig.add_subplot(gs[0, :])
 
     span = max(x1 - x0, y1 - y0)
@@ -420,10 +475,15 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
     mag = np.hypot(total[..., 0], total[..., 1])[~grid.inside] / pull
     norm = LogNorm(vmin=max(float(np.min(mag[mag > 0])) if np.any(mag > 0) else 0.1, 0.05),
                    vmax=max(float(np.max(mag)) if mag.size else 1.0, 1.0) * 1.0001)
-    tot_n = total / pull
-    q = _unit_quiver(ax, grid, tot_n, "viridis", norm, scale=1.25 / step)
-    cb = fig.colorbar(q, ax=ax, pad=0.01, fraction=0.04)
-    cb.set_label("|F| / P (log)")
+    if mag.size and np.any(mag > 1e-9):
+        q = _unit_quiver(ax, grid, total / pull, "viridis", norm, step)
+        # colorbars in inset axes stick to the equal-aspect axes instead of taking space from the grid
+        cb = fig.colorbar(q, cax=ax.inset_axes([1.01, 0.0, 0.015, 1.0]))
+        cb.set_label("|F| / P (log)", fontsize=8)
+        cb.ax.tick_params(labelsize=7)
+    else:
+        ax.text(0.5, 0.5, "no shared destination and no obstacles:\nthe field is only the UAVs' mutual forces",
+                transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.3")
     if log is not None:
         _trajectory_lines(ax, log, color="0.35", lw=0.6, alpha=0.6)
     _draw_obstacles_2d(ax, scenario, alt)
@@ -437,8 +497,9 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
             "right": "right-side rule (repulsion turned counter-clockwise)"}[p.side_rule]
     dest_txt = "destination attraction + obstacle repulsion" if scenario.destination is not None \
         else "obstacle repulsion (each UAV has its own destination)"
-    ax.set_title(f"{scenario.name}: field at h = {alt:g} m, {dest_txt}; {rule}"
-                 + (f", delta = {p.vortex_angle_deg:g} deg" if p.side_rule != "none" else ""), fontsize=9)
+    ax.set_title(f"{scenario.name}: field at h = {alt:.0f} m, {dest_txt}\n{rule}"
+                 + (f", delta = {p.vortex_angle_deg:g} deg" if p.side_rule != "none" else "")
+                 + "; arrows: direction, colour: magnitude", fontsize=9)
 
     for k, ob in enumerate(zooms):
         axz = fig.add_subplot(gs[1, k])
@@ -451,26 +512,29 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
         pos = obs_mag[(~zg.inside) & (obs_mag > 1e-9)]
         if pos.size:
             zn = LogNorm(vmin=max(float(pos.min()), 1e-2), vmax=max(float(pos.max()), 1.0) * 1.0001)
-            qz = _unit_quiver(axz, zg, zg.obstacle / pull, "autumn_r", zn, scale=1.3 / (zs[1] - zs[0]))
-            cbz = fig.colorbar(qz, ax=axz, pad=0.02, fraction=0.05)
+            qz = _unit_quiver(axz, zg, zg.obstacle / pull, _REDS, zn, zs[1] - zs[0])
+            cbz = fig.colorbar(qz, cax=axz.inset_axes([1.03, 0.0, 0.05, 1.0]))
             cbz.set_label("|F_O| / P (log)", fontsize=7)
             cbz.ax.tick_params(labelsize=6)
         tot = zg.total
         tmag = np.hypot(tot[..., 0], tot[..., 1])
-        su = np.ma.masked_where(zg.inside, tot[..., 0] / np.maximum(tmag, 1e-12))
-        sv = np.ma.masked_where(zg.inside, tot[..., 1] / np.maximum(tmag, 1e-12))
-        axz.streamplot(zg.x, zg.y, su, sv, color="steelblue", linewidth=0.7, density=0.9, arrowsize=0.7,
+        # Not masked inside the obstacle (masked arrays make streamplot several times slower): there
+        # the repulsion points outwards and the obstacle's patch covers those streamlines.
+        su = tot[..., 0] / np.maximum(tmag, 1e-12)
+        sv = tot[..., 1] / np.maximum(tmag, 1e-12)
+        axz.streamplot(zg.x, zg.y, su, sv, color="steelblue", linewidth=0.7, density=0.75, arrowsize=0.7,
                        zorder=2)
         if log is not None:
-            _trajectory_lines(axz, log, color="0.2", lw=0.6, alpha=0.7)
+            _trajectory_lines(axz, log, color="black", lw=0.8, alpha=0.8)
         ring = Circle(tuple(c), ob.radius + reach, fill=False, ec="0.4", ls=":", lw=0.8, zorder=3)
         axz.add_patch(ring)
         _draw_obstacles_2d(axz, scenario, alt, labels=False)
         axz.set_xlim(c[0] - w, c[0] + w)
         axz.set_ylim(c[1] - w, c[1] + w)
         axz.set_aspect("equal")
-        axz.set_title(f"O{k + 1} ({_height_label(ob)}): repulsion (arrows),\n"
-                      "resultant flow (blue), influence range (dotted)", fontsize=7)
+        axz.set_title(f"O{k + 1} ({_height_label(ob)}): repulsion (arrows), resultant\n"
+                      "flow (blue), influence range (dotted)" + (", paths (black)" if log is not None else ""),
+                      fontsize=7)
         axz.set_xlabel("x [m]", fontsize=8)
         if k == 0:
             axz.set_ylabel("y [m]", fontsize=8)
@@ -498,7 +562,8 @@ def plot_trajectories_2d(log, ax=None) -> Figure:
     Circles mark the start, dots the last logged position. Equal aspect.
     """
     sc = log.scenario
-    x0, x1, y0, y1 = _extent(sc, log)
+    x0, x1, y0, y1 = _map_extent(sc, log)
+    standalone = ax is None
     fig, ax = _axes(ax, _map_figsize(x0, x1, y0, y1))
     n = log.count
     _trajectory_lines(ax, log, lw=1.0 if n <= MANY_UAVS else 0.4)
@@ -514,14 +579,16 @@ def plot_trajectories_2d(log, ax=None) -> Figure:
             ax.plot([], [], color=c, label=f"UAV {i + 1}")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x (east) [m]")
     ax.set_ylabel("y (north) [m]")
     ax.set_title(f"{sc.name}, {log.method}: trajectories (2-D)", fontsize=10)
-    ax.legend(fontsize=7, ncol=6 if n <= 10 else 3, loc="best", framealpha=0.8)
     ax.grid(alpha=0.3)
-    if ax.figure is fig and len(fig.axes) == 1:
+    if standalone:
+        _legend(ax, True)
         fig.set_layout_engine("tight")
+    else:
+        ax.legend(fontsize=6, ncol=5, loc="best", framealpha=0.8)
     return fig
 
 
@@ -559,7 +626,7 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
     labelled in metres but are not to the same scale.
     """
     sc = log.scenario
-    fig = _new_figure((10.0, 6.5))
+    fig = _new_figure((11.0, 6.0))
     ax = fig.add_subplot(projection="3d")
     n = log.count
     idx = _decimate(len(log.t), 500)
@@ -569,7 +636,7 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
     ax.scatter(log.states[0, :, X], log.states[0, :, Y], log.states[0, :, H], s=12, facecolors="none",
                edgecolors=colors, depthshade=False)
     ax.scatter(log.states[-1, :, X], log.states[-1, :, Y], log.states[-1, :, H], s=8, c=colors, depthshade=False)
-    x0, x1, y0, y1 = _extent(sc, log)
+    x0, x1, y0, y1 = _map_extent(sc, log, 0.1)
     h_fly = float(np.nanmax(log.states[:, :, H]))
     tops = [_obstacle_top(o) for o in sc.obstacles if _obstacle_top(o) < UNBOUNDED_HEIGHT]
     z_top = 1.15 * max([h_fly] + [t for t in tops if t <= 3.0 * h_fly])
@@ -601,19 +668,19 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
     ax.set_ylim(y0, y1)
     ax.set_zlim(0.0, z_top)
     xr, yr = x1 - x0, y1 - y0
-    ax.set_box_aspect((1.0, float(np.clip(yr / xr, 0.35, 1.0)), float(np.clip(z_top / xr, 0.3, 0.8))))
+    ax.set_box_aspect((1.0, float(np.clip(yr / xr, 0.35, 1.0)), float(np.clip(z_top / xr, 0.3, 0.8))), zoom=1.3)
     ax.view_init(elev=elev, azim=azim)
     ax.set_xlabel("x (east) [m]")
     ax.set_ylabel("y (north) [m]")
     ax.set_zlabel("h [m]")
     t_arr = _all_arrived_time(log)
     when = f"all arrived at t = {t_arr:.1f} s" if t_arr is not None else f"t = {log.t[-1]:.1f} s"
-    ax.set_title(f"{sc.name}, {log.method}: trajectories (3-D, axes not to scale), {when}", fontsize=10)
+    fig.suptitle(f"{sc.name}, {log.method}: trajectories (3-D, axes not to scale), {when}", fontsize=10, y=0.97)
     if n <= 10:
         for i, c in enumerate(colors):
             ax.plot([], [], color=c, label=f"UAV {i + 1}")
-    ax.legend(fontsize=7, ncol=2, loc="upper left")
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.95)
+    ax.legend(fontsize=7, ncol=1, loc="upper left", bbox_to_anchor=(0.0, 0.95))
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.98)
     return fig
 
 
@@ -641,11 +708,11 @@ def _series(ax, t, values, title, ylabel, arrived_at=None):
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     if len(t):
-        ax.set_xlim(t[0], t[-1])
+        ax.set_xlim(0.0 if t[0] <= 0.1 * t[-1] else t[0], t[-1])
 
 
 def _finish_series(fig, ax, standalone: bool):
-    ax.legend(fontsize=7, ncol=4, loc="best", framealpha=0.8)
+    _legend(ax, standalone)
     if standalone:
         fig.set_layout_engine("tight")
     return fig
@@ -738,75 +805,116 @@ def pair_distances(log, max_points: int = MAX_SERIES_POINTS):
     return log.t[idx], np.column_stack((i, j)), np.hypot(dx, dy), np.abs(s[:, i, H] - s[:, j, H])
 
 
-def nearest_neighbour_distances(log, max_points: int = 300, k: int = 8):
-    """Each active UAV's horizontal nearest-neighbour distance over time, by k-d tree (no N^2 array).
+def _closest_level_pair(tree: cKDTree, pos: np.ndarray, h_pr: float, k: int = 8) -> float:
+    """Smallest horizontal distance between two UAVs less than ``h_pr`` apart vertically (exact).
 
-    Returns ``(t, nearest, nearest_same_level)``: (K',) times, (K', N) distance to the horizontally
-    nearest other UAV, and (K', N) the same restricted to neighbours within h_pr vertically (the
-    separation that counts for LoS; among the ``k`` horizontally nearest, NaN if none of them).
+    A candidate from each UAV's ``k`` horizontally nearest (doubling ``k`` while no candidate is
+    found), then confirmed by the pairs closer than the candidate (``query_pairs``), so no pair
+    is missed and no N^2 array is built. ``inf`` when no two UAVs are ever within ``h_pr``.
+    """
+    n = len(pos)
+    best = np.inf
+    kk = min(k + 1, n)
+    while True:
+        d, nb = tree.query(pos[:, :2], k=kk)
+        level = np.abs(pos[nb[:, 1:], 2] - pos[:, None, 2]) < h_pr
+        cand = np.where(level, d[:, 1:], np.inf)
+        best = float(cand.min())
+        if np.isfinite(best) or kk >= n:
+            break
+        kk = min(2 * kk, n)
+    if not np.isfinite(best):
+        return np.inf
+    pairs = tree.query_pairs(best, output_type="ndarray")
+    if len(pairs):
+        ok = np.abs(pos[pairs[:, 0], 2] - pos[pairs[:, 1], 2]) < h_pr
+        if np.any(ok):
+            p = pairs[ok]
+            best = min(best, float(np.min(np.hypot(*(pos[p[:, 0], :2] - pos[p[:, 1], :2]).T))))
+    return best
+
+
+def nearest_neighbour_distances(log, max_points: int = 300):
+    """Each UAV's horizontal nearest-neighbour distance over time, by k-d tree (no N^2 array).
+
+    Returns
+    -------
+    t : ndarray (K',)
+        Decimated log times [s].
+    nearest : ndarray (K', N)
+        Horizontal distance from each active UAV to the horizontally nearest other one [m].
+    closest_level : ndarray (K',)
+        Smallest horizontal distance between two UAVs less than h_pr apart vertically, the
+        separation that counts for LoS (NaN when no pair is) [m].
     """
     idx = _decimate(len(log.t), max_points)
     act = np.flatnonzero(_active(log))
     h_pr = log.scenario.protection_height
-    kk = min(k + 1, len(act))
     near = np.full((len(idx), len(act)), np.nan)
-    near_lvl = np.full((len(idx), len(act)), np.nan)
+    level = np.full(len(idx), np.nan)
     for r, s in enumerate(log.states[idx][:, act]):
         tree = cKDTree(s[:, :2])
-        d, nb = tree.query(s[:, :2], k=kk)
-        d, nb = d[:, 1:], nb[:, 1:]
-        near[r] = d[:, 0]
-        level = np.abs(s[nb, H] - s[:, None, H]) < h_pr
-        dl = np.where(level, d, np.inf)
-        m = dl.min(axis=1)
-        near_lvl[r] = np.where(np.isfinite(m), m, np.nan)
-    return log.t[idx], near, near_lvl
+        d, _ = tree.query(s[:, :2], k=2)
+        near[r] = d[:, 1]
+        m = _closest_level_pair(tree, s[:, :3], h_pr)
+        level[r] = m if np.isfinite(m) else np.nan
+    return log.t[idx], near, level
 
 
 def plot_separation(log, ax=None) -> Figure:
     """Panel (d): horizontal distance between UAVs over time, protection radius r_pr dotted.
 
-    Up to :data:`MAX_PAIR_LINES` pairs every pair is a thin line, and the bold black line is the
-    closest pair whose vertical distance is below h_pr (the separation that counts for LoS,
-    ``min_separation_m``). Beyond that, percentiles of each UAV's nearest-neighbour distance
-    (:func:`nearest_neighbour_distances`). The equilibrium distance of the field
-    ``r_cr (b/a)^(1/(beta-alpha))`` is dash-dotted when the preset has an attraction (a > 0).
+    Up to :data:`MAX_PAIR_LINES` pairs every pair is a line: blue while the pair is within h_pr
+    vertically (a distance below r_pr is then a loss of separation), light grey while it is
+    vertically separated. The bold black line is the closest pair within h_pr vertically, whose
+    minimum is ``min_separation_m`` (DESIGN.md, "Metrics"). Beyond that, percentiles of each UAV's
+    nearest-neighbour distance (:func:`nearest_neighbour_distances`). The field's equilibrium
+    distance ``r_cr (b/a)^(1/(beta-alpha))`` is dash-dotted when the preset attracts (a > 0).
+    The vertical range covers the flight up to the last arrival (UAVs loitering in the
+    destination zone afterwards drift far apart; their lines leave the top).
     """
     standalone = ax is None
     fig, ax = _axes(ax)
     sc = log.scenario
     n_act = int(np.count_nonzero(_active(log)))
-    n_pairs = n_act * (n_act - 1) // 2
     if n_act < 2:
         raise ValueError("plot_separation: needs at least two active UAVs")
+    n_pairs = n_act * (n_act - 1) // 2
+    arr = _all_arrived_time(log)
     if n_pairs <= MAX_PAIR_LINES:
         t, pairs, dh, dv = pair_distances(log)
-        segs = [np.column_stack((t, dh[:, p])) for p in range(n_pairs)]
-        ax.add_collection(LineCollection(segs, colors="C0", linewidths=0.7, alpha=0.45, label="each pair"))
-        lvl = np.where(dv < sc.protection_height, dh, np.inf).min(axis=1)
-        lvl = np.where(np.isfinite(lvl), lvl, np.nan)
-        ax.plot(t, lvl, color="black", lw=1.6, label=f"closest pair with |dh| < h_pr (min {np.nanmin(lvl):.2f} m)")
-        top = float(np.nanpercentile(dh, 99)) if dh.size else 1.0
+        same_level = dv < sc.protection_height
+        ax.plot(t, dh, color="0.8", lw=0.6)
+        ax.plot(t, np.where(same_level, dh, np.nan), color="C0", lw=0.7, alpha=0.6)
+        ax.plot([], [], color="C0", lw=0.7, label=f"each pair ({n_pairs}), |dh| < h_pr")
+        ax.plot([], [], color="0.8", lw=0.7, label="each pair, vertically separated")
+        lvl = np.where(same_level, dh, np.inf).min(axis=1)
+        spread = dh
     else:
-        t, near, near_lvl = nearest_neighbour_distances(log)
+        t, near, lvl = nearest_neighbour_distances(log)
         p5, med, p95 = np.nanpercentile(near, [5, 50, 95], axis=1)
-        ax.fill_between(t, p5, p95, color="C0", alpha=0.3, lw=0, label="nearest neighbour, 5-95 %")
-        ax.plot(t, med, color="C0", lw=1.0, label="nearest neighbour, median")
-        lvl = np.nanmin(near_lvl, axis=1)
-        ax.plot(t, lvl, color="black", lw=1.4,
-                label=f"closest pair with |dh| < h_pr (min {np.nanmin(lvl):.2f} m)")
-        top = float(np.nanmax(p95))
-    ax.axhline(sc.protection_radius, color="crimson", ls=":", lw=1.6,
+        ax.fill_between(t, p5, p95, color="C0", alpha=0.3, lw=0, label="nearest neighbour (horizontal), 5-95 %")
+        ax.plot(t, med, color="C0", lw=1.0, label=f"nearest neighbour, median ({n_act} UAVs)")
+        ax.plot(t, near.min(axis=1), color="C0", lw=0.6, ls="--", label="nearest neighbour, minimum")
+        spread = p95[:, None]
+    lvl = np.where(np.isfinite(lvl), lvl, np.nan)
+    low = f"min {np.nanmin(lvl):.2f} m" if np.any(np.isfinite(lvl)) else "never within h_pr"
+    ax.plot(t, lvl, color="black", lw=1.5, label=f"closest pair with |dh| < h_pr ({low})")
+    ax.axhline(sc.protection_radius, color="crimson", ls=":", lw=1.8,
                label=f"protection radius r_pr = {sc.protection_radius:g} m")
     fp = sc.field_params.resolved()
+    r_eq = None
     if fp.a and fp.a > 0 and fp.beta > fp.alpha:
         r_eq = fp.equilibrium_distance * (fp.b / fp.a) ** (1.0 / (fp.beta - fp.alpha))
-        ax.axhline(r_eq, color="0.3", ls="-.", lw=1.0, label=f"field equilibrium {r_eq:.3g} m")
-    arr = _all_arrived_time(log)
+        ax.axhline(r_eq, color="0.3", ls="-.", lw=1.0, label=f"field equilibrium distance {r_eq:.3g} m")
     if arr is not None:
         ax.axvline(arr, color="0.4", ls=":", lw=1.0, label=f"all arrived ({arr:.1f} s)")
-    ax.set_xlim(t[0], t[-1])
-    ax.set_ylim(0.0, max(top, 3.0 * sc.protection_radius) * 1.05)
+    flying = t <= arr if arr is not None else np.ones(len(t), dtype=bool)
+    vals = spread[flying] if np.any(flying) else spread
+    top = float(np.nanpercentile(vals, 99)) if np.any(np.isfinite(vals)) else 1.0
+    top = max(top, 3.0 * sc.protection_radius, 1.5 * (r_eq or 0.0))
+    ax.set_xlim(0.0 if t[0] <= 0.1 * t[-1] else t[0], t[-1])
+    ax.set_ylim(0.0, 1.05 * top)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("horizontal distance [m]")
     ax.set_title(f"{sc.name}, {log.method}: distance between UAVs", fontsize=10)
@@ -816,15 +924,28 @@ def plot_separation(log, ax=None) -> Figure:
 
 def plot_summary(log) -> Figure:
     """The paper's four panels on one page: (a) 2-D paths, (b) speed, (c) heading, (d) distance."""
-    fig = _new_figure((13.0, 8.5), "constrained")
-    axs = fig.subplots(2, 2)
-    plot_trajectories_2d(log, ax=axs[0, 0])
-    plot_speed(log, ax=axs[0, 1])
-    plot_heading(log, ax=axs[1, 0])
-    plot_separation(log, ax=axs[1, 1])
-    for a, tag in zip(axs.ravel(), "abcd"):
-        a.set_title(f"({tag}) " + a.get_title().split(": ", 1)[-1], fontsize=10)
-    fig.suptitle(f"{log.scenario.name}, method {log.method}, seed {log.seed}", fontsize=11)
+    x0, x1, y0, y1 = _map_extent(log.scenario, log)
+    top_h = float(np.clip(13.6 * (y1 - y0) / (x1 - x0), 2.5, 7.0))
+    # fixed margins in inches (a layout engine would double the drawing time)
+    fig_h = 0.7 + top_h + 0.85 + 3.8 + 0.55
+    fig = _new_figure((15.0, fig_h))
+    gs = fig.add_gridspec(2, 3, height_ratios=[top_h, 3.8], left=0.05, right=0.985, top=1.0 - 0.7 / fig_h,
+                          bottom=0.55 / fig_h, hspace=0.85 / (0.5 * (top_h + 3.8)), wspace=0.2)
+    panels = [fig.add_subplot(gs[0, :])] + [fig.add_subplot(gs[1, k]) for k in range(3)]
+    plot_trajectories_2d(log, ax=panels[0])
+    plot_speed(log, ax=panels[1])
+    plot_heading(log, ax=panels[2])
+    if np.count_nonzero(_active(log)) >= 2:
+        plot_separation(log, ax=panels[3])
+    else:
+        panels[3].set_axis_off()
+    for a, tag in zip(panels, "abcd"):
+        if a.axison:
+            a.set_title(f"({tag}) " + a.get_title().split(": ", 1)[-1], fontsize=10)
+    arr = _all_arrived_time(log)
+    fig.suptitle(f"{log.scenario.name}, method {log.method}, seed {log.seed}"
+                 + (f": all UAVs in the destination zone at t = {arr:.1f} s" if arr is not None else
+                    f": not all UAVs arrived by t = {log.t[-1]:.1f} s"), fontsize=11, y=1.0 - 0.15 / fig_h)
     return fig
 
 
@@ -841,7 +962,7 @@ def _los_mask(pos: np.ndarray, r_pr: float, h_pr: float) -> np.ndarray:
     return out
 
 
-def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 80, trail_s: float | None = None,
+def animate_flight(log, path, max_frames: int = 120, fps: int = 12, dpi: int = 80, trail_s: float | None = None,
                    follow: bool = True) -> Path:
     """A GIF of the flight in 2-D (matplotlib's :class:`PillowWriter`), written atomically.
 
@@ -850,11 +971,25 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
     circle of radius r_pr (UAVs in loss of separation turn red). ``trail_s`` is the length of the
     trails in seconds (default a tenth of the run).
 
+    Every frame is a full redraw by :class:`PillowWriter` (about 0.1 s each on one core) and
+    the writer keeps the frames in memory until the end (about 1.2 MB each at the default size).
+
     Returns
     -------
     Path
         ``path``.
+
+    Raises
+    ------
+    ValueError
+        ``max_frames`` outside [2, 500], ``fps`` outside [1, 50] or ``dpi`` outside [20, 300].
     """
+    if not 2 <= int(max_frames) <= 500:
+        raise ValueError(f"animate_flight: max_frames must be between 2 and 500, got {max_frames!r}")
+    if not 1 <= fps <= 50:
+        raise ValueError(f"animate_flight: fps must be between 1 and 50, got {fps!r}")
+    if not 20 <= dpi <= 300:
+        raise ValueError(f"animate_flight: dpi must be between 20 and 300, got {dpi!r}")
     sc = log.scenario
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -867,8 +1002,8 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
     r_pr, h_pr = sc.protection_radius, sc.protection_height
     trail = (0.1 * float(log.t[-1]) if trail_s is None else float(trail_s))
 
-    x0, x1, y0, y1 = _extent(sc, log)
-    over_h = 8.0 * (y1 - y0) / (x1 - x0)
+    x0, x1, y0, y1 = _map_extent(sc, log)
+    over_h = 7.4 * (y1 - y0) / (x1 - x0)
     fig = _new_figure((8.0, float(np.clip(over_h + (5.2 if follow else 0.0) + 0.9, 3.0, 12.0))), "constrained")
     gs = fig.add_gridspec(2 if follow else 1, 1, height_ratios=[max(over_h, 1.2), 5.0] if follow else None)
     ax = fig.add_subplot(gs[0])
@@ -877,20 +1012,21 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
     _trajectory_lines(ax, log, color="0.8", lw=0.5)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]", fontsize=8)
     ax.set_ylabel("y [m]", fontsize=8)
     ax.tick_params(labelsize=7)
     dots = ax.scatter(states[0, :, X], states[0, :, Y], s=10 if n <= MANY_UAVS else 2, c=colors, zorder=6)
     tails = LineCollection([], colors=colors, linewidths=0.9, zorder=5)
     ax.add_collection(tails)
-    title = ax.set_title("", fontsize=9)
+    title = ax.set_title(f"{sc.name}, {log.method}: t = {0.0:6.1f} s", fontsize=9)
 
     if follow:
         axf = fig.add_subplot(gs[1])
         cen = np.nanmean(states[frames][:, :, :2], axis=1)
         spread = np.nanmax(np.linalg.norm(states[frames][:, :, :2] - cen[:, None, :], axis=2), axis=1)
-        w = max(float(np.percentile(spread, 90)) * 1.25 + 2.0 * r_pr, 8.0 * r_pr)
+        # the formation's typical size, not its largest: UAVs loitering at the destination spread out
+        w = max(float(np.median(spread)) * 1.3 + 2.0 * r_pr, 8.0 * r_pr)
         _draw_obstacles_2d(axf, sc, alt, labels=False)
         _draw_destination_2d(axf, sc, label=False)
         zones = None
@@ -902,6 +1038,8 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
         fdots = axf.scatter(states[0, :, X], states[0, :, Y], s=14 if n <= MANY_UAVS else 3, c=colors, zorder=7)
         ftails = LineCollection([], colors=colors, linewidths=1.0, zorder=6)
         axf.add_collection(ftails)
+        axf.set_xlim(cen[0, 0] - w, cen[0, 0] + w)
+        axf.set_ylim(cen[0, 1] - w, cen[0, 1] + w)
         axf.set_aspect("equal")
         axf.set_xlabel("x [m]", fontsize=8)
         axf.set_ylabel("y [m]", fontsize=8)
@@ -909,8 +1047,12 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
         axf.set_title(f"following the swarm; circles: protection radius r_pr = {r_pr:g} m "
                       "(red: loss of separation)", fontsize=8)
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".part.gif", dir=path.parent)
-    os.close(fd)
+    # Lay the figure out once: a layout engine would redo it (and measure every tick label) per frame.
+    # ("none" would leave a placeholder engine that still costs savefig a second draw per frame.)
+    fig.canvas.draw()
+    with rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+        fig.set_layout_engine(None)
+    tmp = _temp_name(path)
     writer = PillowWriter(fps=fps)
     try:
         with writer.saving(fig, tmp, dpi):
@@ -946,7 +1088,7 @@ def animate_flight(log, path, max_frames: int = 150, fps: int = 15, dpi: int = 8
 
 # ---------------------------------------------------------------------------------------------
 def save_run_figures(log, out_dir, animate: bool = False, controller: FieldController | None = None,
-                     max_frames: int = 150) -> list[Path]:
+                     max_frames: int = 120) -> list[Path]:
     """Write every figure of a run into ``out_dir`` under the names of :data:`FIGURE_FILES`.
 
     ``field.png`` shows the scenario's field (:func:`plot_field`, with ``controller`` or the

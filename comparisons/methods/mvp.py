@@ -1,0 +1,355 @@
+"""``mvp``: state-based conflict detection and Modified Voltage Potential resolution (BlueSky).
+
+The geometric baseline of DESIGN.md, after the open BlueSky air-traffic simulator
+(TUDelft-CNS-ATM/bluesky: ``bluesky/traffic/asas/statebased.py`` for the detection,
+``bluesky/traffic/asas/mvp.py`` for the resolution, ``bluesky/traffic/asas/resolution.py`` for
+the return to the route; REFERENCES.md, "BlueSky"), re-implemented on edge arrays and scaled to
+small fixed-wing UAVs.
+
+Each detection cycle, for every sensed pair in conflict (:func:`comparisons.conflicts.detect_conflicts`
+on the simulator's sensing edges, with the ownship's own state estimate ``view.state`` and the
+intruder's state as heard, ``view.others``; nothing else):
+
+* miss vector at the closest point of approach ``m = d + dv t_cpa`` (intruder relative to the
+  ownship), horizontal length ``m_h``; the ownship moves against it;
+* head-on guard: when ``m_h`` is (almost) zero, ``m`` is replaced by a short vector perpendicular
+  to the line of sight, on the side that makes **both** UAVs turn right (ICAO rules of the air
+  for a head-on approach). BlueSky's guard (``dabsH <= 10 m``) puts it on the other side, so both
+  turn left; either is consistent, ours matches the safety filter's convention (DESIGN.md);
+* horizontal change (full, for each UAV of the pair, as BlueSky does it):
+  ``(R'/c - m_h) m / (|t_cpa| m_h)`` with the tangent correction
+  ``c = cos(asin(R'/|d|) - asin(m_h/|d|))`` while the intruder is outside the resolution zone
+  ``R' = margin R``, and ``(R' - m_h) m / (|t_cpa| m_h)`` inside it;
+* vertical change: the missing height ``H' - |dh_cpa|`` (``dh_cpa`` the vertical separation
+  predicted at the CPA) spread over the time to the conflict's entry ``t_in``, **halved**
+  because both UAVs act, away from the intruder (a deterministic tie-break when level: the UAV
+  with the lower index climbs). This replaces BlueSky's vertical branch, which for two level
+  aircraft (zero relative vertical speed) sends both in the same direction and so separates
+  nobody; the rest of the vertical logic (time to solve = time to the loss of separation, the
+  halving) is BlueSky's;
+* the changes are summed over the intruders, added to the UAV's *current* velocity, and the
+  result is capped to the envelope: horizontal speed into ``[v_min, v_max]``, vertical speed into
+  ``[-descent_rate_max, climb_rate_max]``.
+
+A UAV keeps its last resolution command while any of its resolution pairs is still before its
+CPA, in horizontal loss of separation, or "bouncing" (tracks within 30 degrees and closer than
+R'), and returns to the goal command (:func:`fieldctl.guidance.goal_velocity`) once every pair is
+past CPA and clear (BlueSky's ``resumenav``; "past CPA" is ``d . dv >= 0``, where BlueSky has
+``> 0``, so that a pair without relative motion outside the zone is released instead of held for
+ever). A pair whose intruder is no longer sensed is
+dropped, as BlueSky drops a deleted aircraft.
+
+Scaling to the UAV scale
+------------------------
+BlueSky's defaults (R = 5 NM, H = 1000 ft, look-ahead 300 s, detection every 1 s) are for
+airliners. Here the zone is the scenario's protection zone (r_pr = h_pr = 3 m by default) and
+the speeds are 10-25 m/s. The defaults of :class:`MVPOptions`:
+
+* ``lookahead = 10 s``: several times the 2-3 s a UAV needs to displace its track by R' in a
+  full-bank turn plus the autopilot's lag, and inside the 10-20 s band that keeps false alarms
+  of a 300 s look-ahead (which would see 100 R ahead) out; the sensing range further limits what
+  is seen (at 80 m and a 30 m/s closure a head-on pair is first seen 2.7 s before CPA);
+* ``detection_interval = 0`` (every simulation step, 0.05 s): BlueSky's 1 s cycle is 0.03 R of
+  airliner travel, which at 15 m/s and R = 3 m corresponds to a few milliseconds, so the
+  simulator's step is the nearest faithful rate;
+* ``resolution_margin = vertical_margin = 1.05`` (REFERENCES.md);
+* ``min_solve_time``: BlueSky divides by ``|t_cpa|`` unguarded; we floor it at the step ``dt``;
+* ``resolution = "horizontal"``: BlueSky's default (``RMETHH``, heading and speed); ``"combined"``
+  adds the vertical change (3-D MVP) and ``"vertical"`` keeps the current track and speed and
+  resolves by vertical speed only (``RMETHV``).
+
+Each is overridable from the scenario's ``[methods.mvp]`` table. Obstacles are not avoided (as in
+BlueSky's MVP): this is a traffic-resolution baseline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.scenario import ScenarioError
+from fieldctl.vehicle import CHI, wrap_angle, velocity_vectors
+
+from ..conflicts import ConflictSet, detect_conflicts, pair_keys
+from . import register
+
+RESOLUTION_MODES = ("horizontal", "combined", "vertical")
+BOUNCE_TRACK_DIFF = math.radians(30.0)
+"""BlueSky's bouncing-conflict test: tracks within 30 degrees of each other."""
+
+
+def check_option_number(where: str, value, lo=None, hi=None, lo_open=False) -> float:
+    """A finite number within ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), else :class:`ScenarioError`.
+
+    Shared by the option tables of the ``mvp``, ``tcas`` and ``orca`` baselines; ``where`` names
+    the field (``methods.mvp.lookahead``) in the message.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{where}: must be a finite number, got {value!r}")
+    if lo is not None and (value < lo or (lo_open and value == lo)):
+        bound = f"> {lo}" if lo_open else f">= {lo}"
+        raise ScenarioError(f"{where}: must be {bound}" + (f" and <= {hi}" if hi is not None else "")
+                            + f", got {value!r}")
+    if hi is not None and value > hi:
+        raise ScenarioError(f"{where}: must be <= {hi}" + (f" and >= {lo}" if lo is not None else "")
+                            + f", got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class MVPOptions:
+    """Options of the ``mvp`` baseline (scenario table ``[methods.mvp]``); see the module docstring.
+
+    Attributes
+    ----------
+    lookahead : float
+        Look-ahead time of the conflict detection [s], in (0, 600].
+    resolution_margin : float
+        Horizontal resolution factor (BlueSky ``RFACH``): resolve to ``R' = margin * r_pr``, in [1, 3].
+    vertical_margin : float
+        Vertical resolution factor (BlueSky ``RFACV``): ``H' = margin * h_pr``, in [1, 3].
+    resolution : {"horizontal", "combined", "vertical"}
+        Which components of the MVP vector are flown.
+    detection_interval : float
+        Seconds between detection cycles, in [0, 10]; 0 means every simulation step. Between
+        cycles the last commands are held.
+    min_solve_time : float or None
+        Floor on ``|t_cpa|`` and on the vertical time to solve [s], in (0, 10]; ``None`` uses the
+        simulation step.
+    headon_guard : float
+        Miss distance, as a fraction of R', below which the head-on guard sets the turn side,
+        in (0, 0.5]; BlueSky's 10 m against 5 NM is about 1e-3.
+    """
+
+    lookahead: float = 10.0
+    resolution_margin: float = 1.05
+    vertical_margin: float = 1.05
+    resolution: str = "horizontal"
+    detection_interval: float = 0.0
+    min_solve_time: float | None = None
+    headon_guard: float = 1e-3
+
+    def __post_init__(self):
+        w = "methods.mvp"
+        check_option_number(f"{w}.lookahead", self.lookahead, 0.0, 600.0, lo_open=True)
+        check_option_number(f"{w}.resolution_margin", self.resolution_margin, 1.0, 3.0)
+        check_option_number(f"{w}.vertical_margin", self.vertical_margin, 1.0, 3.0)
+        if self.resolution not in RESOLUTION_MODES:
+            raise ScenarioError(f"{w}.resolution: must be one of {', '.join(RESOLUTION_MODES)}, "
+                                f"got {self.resolution!r}")
+        check_option_number(f"{w}.detection_interval", self.detection_interval, 0.0, 10.0)
+        if self.min_solve_time is not None:
+            check_option_number(f"{w}.min_solve_time", self.min_solve_time, 0.0, 10.0, lo_open=True)
+        check_option_number(f"{w}.headon_guard", self.headon_guard, 0.0, 0.5, lo_open=True)
+
+    @classmethod
+    def from_scenario(cls, scenario) -> "MVPOptions":
+        """The options of ``scenario.methods["mvp"]``; unknown keys raise :class:`ScenarioError`."""
+        table = dict(scenario.methods.get("mvp", {}) or {})
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(table) - set(allowed))
+        if unknown:
+            raise ScenarioError(f"methods.mvp.{unknown[0]}: unknown key; allowed keys here: {', '.join(allowed)}")
+        return cls(**table)
+
+
+def envelope_limits(scenario):
+    """(v_min, v_max, climb_rate_max, descent_rate_max) a baseline caps its commands to.
+
+    For the particle the band is ``[0, speed_max]`` and the vertical rates are ``speed_max``.
+    """
+    if scenario.vehicle == "particle":
+        s = scenario.particle.speed_max
+        return 0.0, s, s, s
+    e = scenario.envelope
+    return e.v_min, e.v_max, e.climb_rate_max, e.descent_rate_max
+
+
+def mvp_velocity_changes(conf: ConflictSet, resolution_margin: float = 1.05, vertical_margin: float = 1.05,
+                         min_solve_time: float = 0.05, headon_guard: float = 1e-3) -> np.ndarray:
+    """The ownship's velocity change (E, 3) for each conflict pair of ``conf`` (BlueSky ``MVP``).
+
+    Parameters
+    ----------
+    conf : ConflictSet
+        The pairs to resolve (normally ``cs.select(cs.conflict)``); ``src`` is the ownship.
+    resolution_margin, vertical_margin : float
+        R' = margin R and H' = margin H.
+    min_solve_time : float
+        Floor on ``|t_cpa|`` and the vertical time to solve [s].
+    headon_guard : float
+        Fraction of R' below which the miss distance is replaced by the head-on guard vector.
+
+    Returns
+    -------
+    ndarray, (E, 3)
+        Horizontal part: minus the MVP vector ``(R'/c - m_h) m / (|t_cpa| m_h)`` (or
+        ``(R' - m_h) ...`` inside R'), in full. Vertical part: half the missing height over the
+        time to the loss of separation, away from the intruder. See the module docstring.
+    """
+    e = conf.count
+    out = np.zeros((e, 3))
+    if e == 0:
+        return out
+    r_res = resolution_margin * conf.radius
+    h_res = vertical_margin * conf.height
+    d = conf.rel_pos
+    dist = conf.dist
+    m = conf.miss_vector
+    m_h = np.hypot(m[:, 0], m[:, 1])
+
+    # Head-on guard: the ownship turns right of the line of sight, so m points to its left.
+    # A pair stacked exactly on top of each other has no line of sight: take +/- x by index.
+    eps = headon_guard * r_res
+    los_dir = np.where(dist[:, None] > 1e-9, d / np.maximum(dist, 1e-9)[:, None],
+                       np.where((conf.src < conf.dst)[:, None], [[1.0, 0.0]], [[-1.0, 0.0]]))
+    left = np.stack((-los_dir[:, 1], los_dir[:, 0]), axis=1)
+    guard = m_h <= eps
+    m = np.where(guard[:, None], eps * left, m)
+    m_h = np.where(guard, eps, m_h)
+
+    t_abs = np.maximum(np.abs(conf.t_cpa), min_solve_time)
+    outside = (r_res < dist) & (m_h < dist)
+    safe_dist = np.maximum(dist, 1e-9)
+    corr = np.cos(np.arcsin(np.clip(r_res / safe_dist, 0.0, 1.0)) - np.arcsin(np.clip(m_h / safe_dist, 0.0, 1.0)))
+    gain = np.where(outside, r_res / np.maximum(corr, 1e-9) - m_h, r_res - m_h)
+    out[:, :2] = -(gain / (t_abs * m_h))[:, None] * m
+
+    dz = conf.dh + conf.dvs * np.maximum(conf.t_cpa, 0.0)  # intruder above (+) or below (-) at CPA
+    missing = np.maximum(h_res - np.abs(dz), 0.0)
+    tie = np.abs(dz) < 1e-9
+    away = np.where(tie, np.where(conf.src < conf.dst, 1.0, -1.0), -np.sign(dz))
+    t_in = np.where(np.isfinite(conf.t_in), conf.t_in, 0.0)
+    t_solve = np.maximum(t_in, min_solve_time)
+    out[:, 2] = 0.5 * away * missing / t_solve
+    return out
+
+
+def cap_velocity(vel: np.ndarray, v_min: float, v_max: float, climb: float, descent: float) -> np.ndarray:
+    """Cap horizontal speed into ``[v_min, v_max]`` (keeping the track) and vertical speed into the rates."""
+    out = vel.copy()
+    gs = np.hypot(vel[:, 0], vel[:, 1])
+    gs_c = np.clip(gs, v_min, v_max)
+    scale = np.where(gs > 1e-9, gs_c / np.maximum(gs, 1e-9), 1.0)
+    out[:, 0] *= scale
+    out[:, 1] *= scale
+    out[:, 2] = np.clip(vel[:, 2], -descent, climb)
+    return out
+
+
+class MVPController:
+    """The ``mvp`` controller: BlueSky's detection, MVP resolution and return to the goal command.
+
+    State kept between steps (arrays over UAVs, and the resolution pairs as int64 keys): the
+    held resolution command, whether each UAV follows it, and the pairs that are resolved but
+    not yet past their CPA. Counters in :attr:`stats` (conflict pair-steps, UAV-steps in
+    resolution) let a report say how busy the method was.
+
+    Parameters
+    ----------
+    options : MVPOptions
+    speed : float
+        Cruise speed of the goal command [m/s].
+    radius, height : float
+        The protection zone (r_pr, h_pr) [m].
+    limits : tuple
+        ``(v_min, v_max, climb_rate_max, descent_rate_max)`` (:func:`envelope_limits`).
+    """
+
+    name = "mvp"
+
+    def __init__(self, options: MVPOptions, speed: float, radius: float, height: float, limits):
+        self.options = options
+        self.speed = speed
+        self.radius = radius
+        self.height = height
+        self.limits = limits
+        self.reset(None, None)
+
+    def reset(self, scenario, rng) -> None:
+        """Forget every resolution (the controller is deterministic; ``rng`` is unused)."""
+        self._n = None
+        self._held = None
+        self._resolving = None
+        self._reso_keys = np.zeros(0, np.int64)
+        self._next_detection = -np.inf
+        self.stats = {"conflict_pair_steps": 0, "resolving_uav_steps": 0, "detections": 0}
+
+    def _init_arrays(self, n: int):
+        self._n = n
+        self._held = np.zeros((n, 3))
+        self._resolving = np.zeros(n, dtype=bool)
+
+    def command(self, view):
+        state = view.state
+        n = len(state)
+        if self._n != n:
+            self._init_arrays(n)
+        opt = self.options
+        pos = state[:, :3]
+        vel = velocity_vectors(state)
+        goal = goal_velocity(pos, view.destinations, view.arrived, self.speed)
+        if view.t >= self._next_detection - 1e-9:
+            self._detect(view, pos, vel)
+            self._next_detection = view.t + opt.detection_interval
+        cmd = goal.copy()
+        res = self._resolving & view.active
+        if opt.resolution == "horizontal":
+            cmd[res, :2] = self._held[res, :2]
+        elif opt.resolution == "vertical":
+            cmd[res, :2] = self._held[res, :2]
+            cmd[res, 2] = self._held[res, 2]
+        else:
+            cmd[res] = self._held[res]
+        self.stats["resolving_uav_steps"] += int(res.sum())
+        return cmd
+
+    def _detect(self, view, pos, vel):
+        opt = self.options
+        n = len(pos)
+        g = view.neighbours
+        heard = view.others
+        cs = detect_conflicts(pos, vel, g.src, g.dst, self.radius, self.height, opt.lookahead,
+                              heard_positions=heard[:, :3], heard_velocities=velocity_vectors(heard))
+        conf = cs.select(cs.conflict)
+        self.stats["detections"] += 1
+        self.stats["conflict_pair_steps"] += conf.count
+        min_t = opt.min_solve_time if opt.min_solve_time is not None else view.dt
+        dv = mvp_velocity_changes(conf, opt.resolution_margin, opt.vertical_margin, min_t, opt.headon_guard)
+        in_conf = np.bincount(conf.src, minlength=n) > 0
+        if np.any(in_conf):
+            total = np.stack([np.bincount(conf.src, weights=dv[:, c], minlength=n) for c in range(3)], axis=1)
+            new = vel + total
+            if opt.resolution == "vertical":
+                new[:, :2] = vel[:, :2]  # BlueSky RMETHV: keep the current track and ground speed
+            new = cap_velocity(new, *self.limits)
+            self._held[in_conf] = new[in_conf]
+
+        # resumenav: pairs stay in resolution until past CPA and clear (BlueSky resolution.py)
+        edge_keys = pair_keys(cs.src, cs.dst, n)
+        reso = np.union1d(self._reso_keys, pair_keys(conf.src, conf.dst, n))
+        order = np.argsort(edge_keys, kind="stable")
+        sorted_keys = edge_keys[order]
+        where = np.minimum(np.searchsorted(sorted_keys, reso), max(len(order) - 1, 0))
+        sensed = (sorted_keys[where] == reso) if len(order) else np.zeros(len(reso), dtype=bool)
+        reso = reso[sensed]
+        idx = order[where[sensed]]
+        # BlueSky tests d . dv > 0; >= also releases a pair with no relative motion outside the zone
+        past_cpa = np.einsum("ij,ij->i", cs.rel_pos[idx], cs.rel_vel[idx]) >= 0.0
+        hor_los = cs.dist[idx] < self.radius
+        track_diff = np.abs(wrap_angle(view.state[cs.src[idx], CHI] - heard[cs.dst[idx], CHI]))
+        bouncing = (track_diff < BOUNCE_TRACK_DIFF) & (cs.dist[idx] < self.radius * opt.resolution_margin)
+        keep = ~past_cpa | hor_los | bouncing
+        self._reso_keys = reso[keep]
+        self._resolving = (np.bincount(cs.src[idx[keep]], minlength=n) > 0) | in_conf
+
+
+@register("mvp", "state-based conflict detection and Modified Voltage Potential resolution (BlueSky)")
+def build(scenario, seed: int = 0):
+    options = MVPOptions.from_scenario(scenario)
+    ctrl = MVPController(options, cruise_speed(scenario), scenario.protection_radius, scenario.protection_height,
+                         envelope_limits(scenario))
+    return ctrl, None
