@@ -214,7 +214,8 @@ class FieldController:
 
     def destination_forces(self, positions, destinations, arrived) -> np.ndarray:
         """The constant pull P towards the destination (eqs. 10-14); a loiter pull once arrived."""
-        return goal_velocity(positions, destinations, arrived, self.params.destination_pull, self.loiter_radius)
+        return goal_velocity(positions, destinations, arrived, self.params.destination_pull, self.loiter_radius,
+                             approach_radius=None)
 
     def resultant(self, view) -> np.ndarray:
         """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""

@@ -3,6 +3,11 @@
 A fixed-wing UAV cannot hover, so a UAV that has reached its destination zone holds a left-hand
 loiter circle round the destination centre (radius ``loiter_radius``, at the destination's
 altitude). The field scales this to its pull P; the baselines fly it at their cruise speed.
+
+Pure pursuit of a point by a vehicle with a minimum turn radius R orbits the point at about R
+when it arrives off the nose; a destination zone smaller than R is then never entered. The
+baselines therefore slow down on the final approach (``approach_radius``): the autopilot clamps
+the commanded speed to V_min, where R is smallest.
 """
 
 from __future__ import annotations
@@ -12,12 +17,22 @@ import numpy as np
 from .vehicle import clip
 
 
+APPROACH_RADIUS = 60.0
+"""Final-approach distance [m] within which the go-to-goal command slows down."""
+
+
 def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.ndarray, speed,
-                  loiter_radius: float = 30.0) -> np.ndarray:
-    """Velocity (N, 3) of magnitude ``speed`` towards each destination, or round its loiter circle."""
+                  loiter_radius: float = 30.0, approach_radius: float | None = APPROACH_RADIUS) -> np.ndarray:
+    """Velocity (N, 3) of magnitude ``speed`` towards each destination, or round its loiter circle.
+
+    With ``approach_radius`` the magnitude shrinks as ``speed * dist / approach_radius`` inside
+    that distance of the destination (not once arrived).
+    """
     to_dest = destinations - positions
     dist = np.maximum(np.linalg.norm(to_dest, axis=1, keepdims=True), 1e-9)
     v = to_dest / dist
+    if approach_radius is not None:
+        v = v * np.where(np.asarray(arrived)[:, None], 1.0, np.minimum(1.0, dist / approach_radius))
     if np.any(arrived):
         rel = positions - destinations
         rel[:, 2] = 0.0
@@ -37,3 +52,4 @@ def cruise_speed(scenario) -> float:
         return 0.6 * scenario.particle.speed_max
     env = scenario.envelope
     return env.v_min + 0.4 * (env.v_max - env.v_min)
+

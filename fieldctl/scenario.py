@@ -516,6 +516,8 @@ def circle_scenario(count: int) -> Scenario:
     The radius is ``max(150, 6 N)`` m so that neighbours start about 37 m or more apart along the
     circle; they cruise at 15 m/s, so every pair meets near the centre: the super-conflict.
     Destinations are per UAV (traffic, not a formation), so the field uses the ``gas`` preset.
+    The destination zones (25 m) are larger than the tightest turn at V_min (17.7 m at 10 m/s and
+    30 deg of bank), so a UAV that slows on its final approach cannot orbit outside its zone.
     """
     if not 2 <= count <= 100000:
         raise ScenarioError(f"circle-{count}: the number of UAVs must be between 2 and 100000, got {count}")
@@ -530,7 +532,7 @@ def circle_scenario(count: int) -> Scenario:
     t_max = 2.0 * radius / 10.0 + 120.0
     return Scenario(name=f"circle-{count}", uavs=uavs,
                     description=f"{count} UAVs on a circle of radius {radius:.0f} m flying to antipodal points",
-                    destination_radius=15.0,
+                    destination_radius=25.0,
                     field_params=FieldParams(preset="gas", equilibrium_distance=20.0, sensing_range=80.0),
                     simulation=SimulationSettings(dt=0.05, t_max=t_max))
 

@@ -39,8 +39,8 @@ class SwarmView:
     ``state`` rows are (x, y, h, V, gamma, chi): each UAV's estimate of its own state (the true
     state unless sensor noise is injected). ``neighbours`` holds the links heard this step; a
     decentralized method reads a neighbour only through them, and reads it from
-    :attr:`others` (``others[j]`` is what UAV j broadcast, ``latency_s`` old when latency is
-    injected), not from ``state``.
+    :attr:`others` (``others[j]`` is what UAV j broadcast, ``heard_age_s`` old: a method may
+    dead-reckon it), not from ``state``.
     """
 
     t: float
@@ -54,6 +54,7 @@ class SwarmView:
     active: np.ndarray
     scenario: Scenario
     broadcast: np.ndarray | None = None
+    heard_age_s: float = 0.0
 
     @property
     def others(self) -> np.ndarray:
@@ -225,7 +226,7 @@ class Simulator:
             view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=sc.obstacles,
                              destinations=destinations, destination_radius=dest_radius,
                              arrived=arrived, active=active, scenario=sc,
-                             broadcast=None if heard is own else heard)
+                             broadcast=None if heard is own else heard, heard_age_s=lag_steps * dt)
             t0 = time.perf_counter()
             v_des = np.asarray(self.controller.command(view), float)
             t1 = time.perf_counter()
@@ -265,12 +266,16 @@ class Simulator:
         if log_t[-1] != t and error is None:
             record(t, state, controls, u_ref, u)
         rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
+        extra = {}
+        stats = getattr(self.controller, "stats", None)
+        if isinstance(stats, dict):
+            extra["controller_stats"] = dict(stats)
         return RunLog(scenario=sc, seed=self.seed, method=self.method, t=np.array(log_t),
                       states=np.stack(log_s), controls=np.stack(log_c), rates_ref=np.stack(log_uref),
                       rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(),
                       removal_time=removal_time, steps=step,
                       wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
-                      filter_reports=rep_arrays, error=error)
+                      filter_reports=rep_arrays, error=error, extra=extra)
 
     @staticmethod
     def _estimate(state, faults, rng):
