@@ -21,8 +21,13 @@ Time weights
 Pairs
     A pair is unordered and counted once. Pair searches use a k-d tree (scipy ``cKDTree``)
     within the relevant radius per logged step, so no N x N array is built.
-Active UAVs
-    Only the UAVs flagged ``active`` in the log take part in any metric.
+Taking part
+    At each logged sample only the UAVs flying then take part (:func:`flying`): those flagged
+    ``active`` and, in a log with UAV losses (``removal_time``), those not yet removed; a lost
+    UAV's rows after its removal (which repeat its last state) are ignored, its flight before
+    the loss counts. The per-UAV outcome metrics (arrival, time to destination, path
+    efficiency) are taken over the UAVs still ``active`` at the end: a UAV lost by an injected
+    fault is not a failure to arrive.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fieldctl.obstacles import obstacle_distances
-from fieldctl.vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, velocity_vectors
+from fieldctl.vehicle import GAMMA, H, N_LOAD, PHI, THRUST, V, velocity_vectors
 
 CONFLICT_LOOKAHEAD_S = 10.0
 """Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
@@ -57,10 +62,25 @@ ENVELOPE_LIMITS = ("V", "phi", "n", "T", "climb_rate", "descent_rate", "h")
 ENVELOPE_TOLERANCE = 1e-6
 """Relative tolerance of the envelope check (of ``max(1, |limit|)``): rounding is not a violation."""
 
+PLANNER_SUMMARY_DEFAULTS: dict = {
+    "planner_failures": 0, "planner_fallbacks": 0, "planner_gap_max": float("nan"),
+    "planner_slack_max": float("nan"), "planner_plan_min_separation_m": float("nan"),
+    "planner_plans_with_los": 0, "planner_error_last": None,
+}
+"""Figures a centralized planner reports through its controller's ``summary()`` (copied into
+``log.extra["planner_summary"]`` by the runner), with the values a method without a planner
+gets: no failure, no fallback, no gap, slack or plan check, no error. ``planner_plan_min_separation_m``
+and ``planner_plans_with_los`` come from the planner's separation check of its plans between
+the discretization points, independent of the solver."""
+
+STRING_KEYS = ("error", "planner_error_last")
+"""Metric keys whose values are text (or None), not numbers."""
+
 METRIC_KEYS: tuple[str, ...] = (
     "steps", "sim_time_s", "error",
     "min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s",
-    "conflicts", "ipr", "dep", "intrusion_severity_max", "intrusion_severity_mean",
+    "conflicts", "conflict_episodes", "ipr", "dep", "dep_episodes",
+    "intrusion_severity_max", "intrusion_severity_mean",
     "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m",
     "path_efficiency", "extra_distance_pct", "work_J", "control_effort",
     "envelope_violations",
@@ -70,6 +90,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "swarm_order", "swarm_union", "formation_shape_error",
     "compute_us_per_uav_step_p50", "compute_us_per_uav_step_p99", "wall_time_s",
     "planner_solve_s", "planner_solve_max_s", "planner_solves",
+    *PLANNER_SUMMARY_DEFAULTS,
 )
 """Every key :func:`compute_metrics` returns, in column order."""
 
@@ -93,8 +114,35 @@ def time_weights(t: np.ndarray) -> np.ndarray:
     return np.diff(t, prepend=t[0])
 
 
-def _active_states(log) -> np.ndarray:
-    return np.asarray(log.states)[:, np.asarray(log.active, bool)]
+def flying_at(log, times) -> np.ndarray:
+    """(len(times), N) mask of the UAVs taking part at each of ``times`` (see the module docstring)."""
+    times = np.asarray(times, float)
+    active = np.asarray(log.active, bool)
+    removal = getattr(log, "removal_time", None)
+    if removal is None:
+        return np.broadcast_to(active, (len(times), len(active)))
+    rt = np.asarray(removal, float)
+    lost = np.isfinite(rt)
+    gone = lost[None, :] & (times[:, None] >= np.where(lost, rt, np.inf)[None, :] - 1e-9)
+    return (active | lost)[None, :] & ~gone
+
+
+def flying(log) -> np.ndarray:
+    """(K, N) mask of the UAVs taking part at each logged sample."""
+    return flying_at(log, log.t)
+
+
+def _members(mask_k: np.ndarray):
+    """Indices of the UAVs taking part at one sample, or None when all do (no copy needed)."""
+    return None if mask_k.all() else np.flatnonzero(mask_k)
+
+
+def _take(rows: np.ndarray, idx):
+    return rows if idx is None else rows[idx]
+
+
+def _glob(idx, local):
+    return local if idx is None else idx[local]
 
 
 def _scaled(points: np.ndarray, r_pr: float, h_pr: float) -> np.ndarray:
@@ -122,8 +170,8 @@ class PairScan:
     min_scaled : float
         Smallest spheroidal distance divided by r_pr (NaN with fewer than two UAVs).
     los_keys, los_dist, los_weight : ndarray
-        One entry per (logged sample, pair in LoS): the pair key ``i * N + j`` (i < j, indices
-        among the active UAVs), its horizontal distance and the sample's time weight.
+        One entry per (logged sample, pair in LoS): the pair key ``i * N + j`` (i < j, UAV
+        indices of the log), its horizontal distance and the sample's time weight.
     """
 
     min_separation: float
@@ -144,46 +192,55 @@ def scan_pairs(log) -> PairScan:
     """
     sc = log.scenario
     r_pr, h_pr = sc.protection_radius, sc.protection_height
-    states = _active_states(log)
+    states = np.asarray(log.states)
     k_steps, n = states.shape[:2]
+    mask = flying(log)
     w = time_weights(log.t)
-    if n < 2 or k_steps == 0:
-        empty = np.zeros(0)
+    members = [_members(mask[k]) for k in range(k_steps)]
+    counts = mask.sum(axis=1)
+    empty = np.zeros(0)
+    if k_steps == 0 or counts.max(initial=0) < 2:
         return PairScan(NAN, NAN, empty.astype(np.int64), empty, empty)
 
     min_scaled = np.inf
     for k in range(k_steps):
-        pts = _scaled(states[k], r_pr, h_pr)
+        if counts[k] < 2:
+            continue
+        pts = _scaled(_take(states[k], members[k]), r_pr, h_pr)
         d, _ = cKDTree(pts).query(pts, k=2)
         min_scaled = min(min_scaled, float(np.min(d[:, 1])))
 
-    xy = states[:, :, :2]
-    span = float(np.hypot(*(xy.reshape(-1, 2).max(axis=0) - xy.reshape(-1, 2).min(axis=0))))
+    xy_all = states[:, :, :2][mask]
+    span = float(np.hypot(*(xy_all.max(axis=0) - xy_all.min(axis=0))))
     start = 2.0 * r_pr
     while True:
         best = np.inf
         keys, dists, weights = [], [], []
         for k in range(k_steps):
+            if counts[k] < 2:
+                continue
+            sk = _take(states[k], members[k])
             radius = max(r_pr, min(best, start))
-            pairs = _pairs_within(xy[k], radius)
+            pairs = _pairs_within(sk[:, :2], radius)
             if len(pairs) == 0:
                 continue
             i, j = pairs[:, 0], pairs[:, 1]
-            dh = np.abs(states[k, i, H] - states[k, j, H])
-            dxy = np.hypot(*(xy[k, i] - xy[k, j]).T)
+            dh = np.abs(sk[i, H] - sk[j, H])
+            dxy = np.hypot(*(sk[i, :2] - sk[j, :2]).T)
             co_alt = dh < h_pr
             if np.any(co_alt):
                 best = min(best, float(np.min(dxy[co_alt])))
             los = co_alt & (dxy < r_pr)
             if np.any(los):
-                keys.append(np.minimum(i[los], j[los]).astype(np.int64) * n + np.maximum(i[los], j[los]))
+                gi, gj = _glob(members[k], i[los]), _glob(members[k], j[los])
+                keys.append(np.minimum(gi, gj).astype(np.int64) * n + np.maximum(gi, gj))
                 dists.append(dxy[los])
                 weights.append(np.full(int(los.sum()), w[k]))
         if np.isfinite(best) or start >= span:
             break
         start *= 8.0
     cat = (lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype))
-    return PairScan(float(best) if np.isfinite(best) else NAN, float(min_scaled) / r_pr if n >= 2 else NAN,
+    return PairScan(float(best) if np.isfinite(best) else NAN, float(min_scaled) / r_pr,
                     cat(keys, np.int64), cat(dists, float), cat(weights, float))
 
 
@@ -246,9 +303,18 @@ def intrusion_severity_mean(log, scan: PairScan | None = None) -> float:
 
 # --------------------------------------------------------------------------------------------
 # conflicts
-def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
-                       interval_s: float = CONFLICT_INTERVAL_S, scan: PairScan | None = None) -> np.ndarray:
-    """Keys ``i * N + j`` of the unique pairs ever in conflict.
+@dataclass
+class ConflictScan:
+    """Conflict pairs of a run: ``keys`` of the unique pairs (``i * N + j``, i < j) and the
+    number of conflict ``episodes``."""
+
+    keys: np.ndarray
+    episodes: int
+
+
+def scan_conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
+                   scan: PairScan | None = None) -> ConflictScan:
+    """The pairs in conflict over a run, and its conflict episodes.
 
     State-based detection (REFERENCES.md, BlueSky ``statebased.py``) through
     :func:`comparisons.conflicts.detect_conflicts`: at the first logged sample and then every
@@ -259,38 +325,67 @@ def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
     A pair in LoS at any logged sample is in conflict by definition (its projection starts
     inside the zone), so LoS pairs are added even if the detection samples missed them; this
     keeps ``los_pairs <= conflicts`` and IPR in [0, 1].
+
+    An episode begins at each detection sample where a pair is in conflict and was not at the
+    previous one (BlueSky logs a conflict when it begins); a pair counted only through LoS is one
+    episode. Episodes >= unique pairs; a resolution that lets a pair fall back into conflict
+    (the secondary conflicts of the domino effect) adds episodes but not pairs, and in scenarios
+    where every pair starts in conflict (circle-N) only the episodes can grow.
     """
     from comparisons.conflicts import detect_conflicts
 
     sc = log.scenario
     r_pr, h_pr = sc.protection_radius, sc.protection_height
-    states = _active_states(log)
+    states = np.asarray(log.states)
     k_steps, n = states.shape[:2]
-    keys = [_scan(log, scan).los_keys]
+    mask = flying(log)
+    los_keys = np.unique(_scan(log, scan).los_keys)
+    detected = []
+    episodes = 0
+    previous = np.zeros(0, np.int64)
     t = np.asarray(log.t, float)
     next_t = -np.inf
-    for k in range(k_steps if n >= 2 else 0):
+    for k in range(k_steps):
         if t[k] < next_t - 1e-9:
             continue
         next_t = t[k] + interval_s
-        s = states[k]
-        vel = velocity_vectors(s)
-        vmax = float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
-        pairs = _pairs_within(s[:, :2], r_pr + lookahead_s * 2.0 * vmax)
-        if len(pairs) == 0:
-            continue
-        cs = detect_conflicts(s[:, :3], vel, pairs[:, 0], pairs[:, 1], r_pr, h_pr, lookahead_s)
-        hit = np.asarray(cs.conflict, bool)
-        if np.any(hit):
-            i, j = pairs[hit, 0], pairs[hit, 1]
-            keys.append(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
-    return np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        idx = _members(mask[k])
+        s = _take(states[k], idx)
+        current = np.zeros(0, np.int64)
+        if len(s) >= 2:
+            vel = velocity_vectors(s)
+            vmax = float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
+            pairs = _pairs_within(s[:, :2], r_pr + lookahead_s * 2.0 * vmax)
+            if len(pairs):
+                cs = detect_conflicts(s[:, :3], vel, pairs[:, 0], pairs[:, 1], r_pr, h_pr, lookahead_s)
+                hit = np.asarray(cs.conflict, bool)
+                i, j = _glob(idx, pairs[hit, 0]), _glob(idx, pairs[hit, 1])
+                current = np.unique(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
+        episodes += int(len(np.setdiff1d(current, previous, assume_unique=True)))
+        detected.append(current)
+        previous = current
+    seen = np.unique(np.concatenate(detected)) if detected else np.zeros(0, np.int64)
+    only_los = np.setdiff1d(los_keys, seen, assume_unique=True)
+    return ConflictScan(np.union1d(seen, los_keys), episodes + int(len(only_los)))
+
+
+def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
+                       interval_s: float = CONFLICT_INTERVAL_S, scan: PairScan | None = None) -> np.ndarray:
+    """Keys ``i * N + j`` of the unique pairs ever in conflict (:func:`scan_conflicts`)."""
+    return scan_conflicts(log, lookahead_s, interval_s, scan).keys
 
 
 def conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
               scan: PairScan | None = None) -> int:
-    """Unique pairs ever in conflict (see :func:`conflict_pair_keys`)."""
+    """Unique pairs ever in conflict (DESIGN.md: a pair whose linear projection enters the
+    protected zone within the look-ahead; :func:`scan_conflicts`)."""
     return int(len(conflict_pair_keys(log, lookahead_s, interval_s, scan)))
+
+
+def conflict_episodes(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
+                      scan: PairScan | None = None) -> int:
+    """Conflict episodes: how often a pair entered conflict (:func:`scan_conflicts`)."""
+    return scan_conflicts(log, lookahead_s, interval_s, scan).episodes
 
 
 def ipr(n_conflicts: int, n_los: int) -> float:
@@ -337,18 +432,19 @@ def min_obstacle_clearance(log, chunk_points: int = 200_000) -> float:
     obstacles = log.scenario.obstacles
     if not obstacles:
         return NAN
-    states = _active_states(log)
-    k_steps, n = states.shape[:2]
-    if n == 0 or k_steps == 0:
+    states = np.asarray(log.states)
+    mask = flying(log)
+    if not mask.any():
         return NAN
     moving = any(np.any(np.asarray(ob.velocity, float) != 0.0) for ob in obstacles)
     best = np.inf
     if moving:
-        for k in range(k_steps):
-            d, _ = obstacle_distances(obstacles, states[k, :, :3], float(log.t[k]))
-            best = min(best, float(d.min()))
+        for k in range(len(states)):
+            if mask[k].any():
+                d, _ = obstacle_distances(obstacles, states[k, mask[k], :3], float(log.t[k]))
+                best = min(best, float(d.min()))
     else:
-        pts = states[:, :, :3].reshape(-1, 3)
+        pts = states[:, :, :3][mask]
         for lo in range(0, len(pts), chunk_points):
             d, _ = obstacle_distances(obstacles, pts[lo:lo + chunk_points])
             best = min(best, float(d.min()))
@@ -410,15 +506,15 @@ def work(log) -> float:
     """
     if log.scenario.vehicle == "particle":
         return NAN
-    active = np.asarray(log.active, bool)
-    c = np.asarray(log.controls)[:, active]
-    s = np.asarray(log.states)[:, active]
+    c = np.asarray(log.controls)
+    s = np.asarray(log.states)
     if len(c) < 2:
         return 0.0
+    mask = flying(log)
     w = time_weights(log.t)[1:]
     thrust = c[1:, :, THRUST]
     speed = 0.5 * (s[1:, :, V] + s[:-1, :, V])
-    ok = np.isfinite(thrust)
+    ok = np.isfinite(thrust) & mask[1:] & mask[:-1]
     return float(np.sum(np.where(ok, thrust * speed, 0.0) * w[:, None]))
 
 
@@ -429,14 +525,14 @@ def control_effort(log) -> float:
     a filter. Units are mixed as in the filter's QP objective ((m/s^2)^2 + (rad/s)^2 + (rad/s)^2)
     times s. Rows without a control (row 0) carry no weight.
     """
-    active = np.asarray(log.active, bool)
-    u = np.asarray(log.rates)[:, active]
-    ur = np.asarray(log.rates_ref)[:, active]
+    u = np.asarray(log.rates)
+    ur = np.asarray(log.rates_ref)
     if len(u) < 2:
         return 0.0
     w = time_weights(log.t)
     sq = np.sum((u - ur) ** 2, axis=2)
-    return float(np.sum(np.where(np.isfinite(sq), sq, 0.0) * w[:, None]))
+    ok = np.isfinite(sq) & flying(log)
+    return float(np.sum(np.where(ok, sq, 0.0) * w[:, None]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -450,13 +546,12 @@ def envelope_excess(log) -> dict[str, np.ndarray | None]:
     h in [h_min, h_max] [m]. The particle has no bank, load factor, thrust or vertical-rate
     limits (None: not applicable); its speed is checked against ``[0, speed_max]`` and its
     altitude against the envelope's floor and ceiling. Control rows without a control (row 0)
-    are -inf (never a violation).
+    are -inf (never a violation), and so are the samples where a UAV does not take part.
     """
     sc = log.scenario
     env = sc.envelope
-    active = np.asarray(log.active, bool)
-    s = np.asarray(log.states)[:, active]
-    c = np.asarray(log.controls)[:, active]
+    s = np.asarray(log.states)
+    c = np.asarray(log.controls)
     out: dict[str, np.ndarray | None] = {}
     speed, h = s[:, :, V], s[:, :, H]
     out["h"] = np.maximum(env.h_min - h, h - env.h_max)
@@ -464,7 +559,7 @@ def envelope_excess(log) -> dict[str, np.ndarray | None]:
         out["V"] = speed - sc.particle.speed_max
         for lim in ("phi", "n", "T", "climb_rate", "descent_rate"):
             out[lim] = None
-        return {k: out[k] for k in ENVELOPE_LIMITS}
+        return _mask_excess(log, out)
     out["V"] = np.maximum(env.v_min - speed, speed - env.v_max)
     vs = speed * np.sin(s[:, :, GAMMA])
     out["climb_rate"] = vs - env.climb_rate_max
@@ -476,7 +571,12 @@ def envelope_excess(log) -> dict[str, np.ndarray | None]:
     out["phi"] = ctrl(np.abs(c[:, :, PHI]) - env.bank_max)
     out["n"] = ctrl(np.maximum(env.n_min - c[:, :, N_LOAD], c[:, :, N_LOAD] - env.n_max))
     out["T"] = ctrl(np.maximum(-c[:, :, THRUST], c[:, :, THRUST] - env.thrust_max))
-    return {k: out[k] for k in ENVELOPE_LIMITS}
+    return _mask_excess(log, out)
+
+
+def _mask_excess(log, out: dict) -> dict:
+    mask = flying(log)
+    return {k: (None if out[k] is None else np.where(mask, out[k], -np.inf)) for k in ENVELOPE_LIMITS}
 
 
 def _limit_scale(log, lim: str) -> float:
@@ -513,11 +613,18 @@ def envelope_violations(log) -> dict[str, float]:
 
 # --------------------------------------------------------------------------------------------
 # safety filter
+def _step_mask(log, steps: int) -> np.ndarray:
+    """(steps, N) mask of the UAVs taking part at each simulation step (step s at s dt)."""
+    return flying_at(log, np.arange(steps) * float(log.scenario.simulation.dt))
+
+
 def _filter_array(log, key: str) -> np.ndarray:
-    arr = np.asarray(log.filter_reports.get(key, np.zeros((0, len(log.active)))))
-    if arr.ndim == 2 and arr.shape[1] == len(log.active):
-        arr = arr[:, np.asarray(log.active, bool)]
-    return arr
+    """One filter report over (step, UAV), the entries of UAVs not taking part removed (flat)."""
+    n = len(log.active)
+    arr = np.asarray(log.filter_reports.get(key, np.zeros((0, n))))
+    if arr.ndim == 2 and arr.shape[1] == n:
+        return arr[_step_mask(log, len(arr))]
+    return arr.ravel()
 
 
 def filter_count(log, key: str) -> int:
@@ -574,11 +681,12 @@ def swarm_order(log, samples: np.ndarray | None = None) -> float:
     Time-averaged over the steady phase (:func:`steady_samples`). NaN if no sample has a pair.
     (REFERENCES.md, "Swarm metrics".)
     """
-    states = _active_states(log)
+    states = np.asarray(log.states)
+    mask = flying(log)
     rng = log.scenario.field_params.sensing_range
     vals = []
     for k in (steady_samples(log) if samples is None else samples):
-        s = states[k]
+        s = _take(states[k], _members(mask[k]))
         vel = velocity_vectors(s)
         speed = np.linalg.norm(vel, axis=1)
         pairs = _sensing_edges(s[:, :3], rng)
@@ -599,14 +707,15 @@ def swarm_order(log, samples: np.ndarray | None = None) -> float:
 def swarm_union(log, samples: np.ndarray | None = None) -> float:
     """Union: ``(N - components) / (N - 1)`` of the sensing graph, time-averaged over the steady
     phase; 1 is one connected swarm, 0 every UAV alone. NaN with fewer than two UAVs."""
-    states = _active_states(log)
-    n = states.shape[1]
-    if n < 2:
-        return NAN
+    states = np.asarray(log.states)
+    mask = flying(log)
     rng = log.scenario.field_params.sensing_range
     vals = []
     for k in (steady_samples(log) if samples is None else samples):
-        pairs = _sensing_edges(states[k, :, :3], rng)
+        n = int(mask[k].sum())
+        if n < 2:
+            continue
+        pairs = _sensing_edges(_take(states[k], _members(mask[k]))[:, :3], rng)
         g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
             coo_matrix((n, n))
         comps, _ = connected_components(g, directed=False)
@@ -636,13 +745,16 @@ def formation_shape_error(log, samples: np.ndarray | None = None) -> float:
     NaN without a lattice (gas preset) or with fewer than two UAVs.
     """
     r_eq = equilibrium_distance(log.scenario)
-    states = _active_states(log)
-    if not math.isfinite(r_eq) or states.shape[1] < 2:
+    if not math.isfinite(r_eq):
         return NAN
+    states = np.asarray(log.states)
+    mask = flying(log)
     r_pr, h_pr = log.scenario.protection_radius, log.scenario.protection_height
     vals = []
     for k in (steady_samples(log) if samples is None else samples):
-        pts = _scaled(states[k], r_pr, h_pr)
+        if mask[k].sum() < 2:
+            continue
+        pts = _scaled(_take(states[k], _members(mask[k])), r_pr, h_pr)
         d, _ = cKDTree(pts).query(pts, k=2)
         vals.append(float(np.mean(np.abs(d[:, 1] - r_eq) / r_eq)))
     return float(np.mean(vals)) if vals else NAN
@@ -651,14 +763,14 @@ def formation_shape_error(log, samples: np.ndarray | None = None) -> float:
 # --------------------------------------------------------------------------------------------
 # compute time
 def compute_us_per_uav_step(log, q: float) -> float:
-    """Percentile ``q`` over steps of (controller + filter wall time) / active UAVs [us]."""
+    """Percentile ``q`` over steps of (controller + filter wall time) / UAVs flying [us]."""
     ctrl = np.asarray(log.controller_time_s, float)
     filt = np.asarray(log.filter_time_s, float)
     if len(ctrl) == 0:
         return NAN
     per_step = ctrl + (filt if len(filt) == len(ctrl) else 0.0)
-    n = max(1, int(np.count_nonzero(log.active)))
-    return float(np.percentile(per_step, q) / n * 1e6)
+    n = np.maximum(_step_mask(log, len(ctrl)).sum(axis=1), 1)
+    return float(np.percentile(per_step / n, q) * 1e6)
 
 
 def planner_solve_times(log) -> np.ndarray | None:
@@ -675,8 +787,9 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
     ----------
     log : RunLog
     reference : RunLog or mapping, optional
-        The ``none`` run on the same scenario and seed (or its metrics, a mapping with a
-        ``conflicts`` entry), for DEP. Without it DEP is NaN.
+        The ``none`` run on the same scenario and seed (or its metrics, a mapping with
+        ``conflicts`` and ``conflict_episodes`` entries), for DEP (on unique pairs) and
+        ``dep_episodes`` (on episodes). Without it both are NaN.
     lookahead_s : float
         Look-ahead of the conflict metric.
 
@@ -690,13 +803,15 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
     """
     scan = scan_pairs(log)
     n_los = los_pairs(log, scan)
-    n_conf = conflicts(log, lookahead_s, scan=scan)
+    cscan = scan_conflicts(log, lookahead_s, scan=scan)
+    n_conf, n_ep = int(len(cscan.keys)), cscan.episodes
     if reference is None:
-        ref_conf = None
+        ref_conf = ref_ep = None
     elif isinstance(reference, dict):
-        ref_conf = reference.get("conflicts")
+        ref_conf, ref_ep = reference.get("conflicts"), reference.get("conflict_episodes")
     else:
-        ref_conf = conflicts(reference, lookahead_s)
+        ref_scan = scan_conflicts(reference, lookahead_s)
+        ref_conf, ref_ep = int(len(ref_scan.keys)), ref_scan.episodes
     env = envelope_violations(log)
     samples = steady_samples(log)
     st = planner_solve_times(log)
@@ -709,8 +824,10 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "los_pairs": n_los,
         "los_time_s": los_time(log, scan),
         "conflicts": n_conf,
+        "conflict_episodes": n_ep,
         "ipr": ipr(n_conf, n_los),
         "dep": dep(n_conf, ref_conf),
+        "dep_episodes": dep(n_ep, ref_ep),
         "intrusion_severity_max": intrusion_severity_max(log, scan),
         "intrusion_severity_mean": intrusion_severity_mean(log, scan),
         "arrived_fraction": arrived_fraction(log),
@@ -742,6 +859,10 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "planner_solve_max_s": float(st.max()) if st is not None and st.size else NAN,
         "planner_solves": int(st.size) if st is not None else 0,
     })
+    summary = log.extra.get("planner_summary") if isinstance(log.extra, dict) else None
+    for k, default in PLANNER_SUMMARY_DEFAULTS.items():
+        v = summary.get(k, default) if isinstance(summary, dict) else default
+        m[k] = v if k in STRING_KEYS else (default if v is None else v)
     return {k: m[k] for k in METRIC_KEYS}
 
 
@@ -751,7 +872,7 @@ def empty_metrics(error: str, **known) -> dict:
     Every key is NaN, counts included (nothing was measured, so not even a zero is claimed);
     ``error`` is set and any ``known`` values (e.g. the wall time spent) are filled in.
     """
-    m = {k: NAN for k in METRIC_KEYS}
+    m = {k: (None if k in STRING_KEYS else NAN) for k in METRIC_KEYS}
     m["error"] = error
     m.update(known)
     return m
@@ -775,7 +896,7 @@ def from_jsonable(doc: dict) -> dict:
     """Inverse of :func:`to_jsonable` for the metric keys: ``null`` numbers become NaN."""
     out = dict(doc)
     for k, v in doc.items():
-        if v is None and k != "error":
+        if v is None and k not in STRING_KEYS:
             out[k] = NAN
     return out
 
@@ -785,9 +906,10 @@ __all__ = [
     "compute_metrics", "empty_metrics", "to_jsonable", "from_jsonable", "scan_pairs", "PairScan",
     "time_weights", "min_separation", "min_scaled_separation", "los_pairs", "los_time",
     "intrusion_severities", "intrusion_severity_max", "intrusion_severity_mean", "conflicts",
-    "conflict_pair_keys", "ipr", "dep", "arrived_fraction", "time_to_destination",
+    "conflict_pair_keys", "conflict_episodes", "scan_conflicts", "ConflictScan", "PLANNER_SUMMARY_DEFAULTS",
+    "STRING_KEYS", "ipr", "dep", "arrived_fraction", "time_to_destination",
     "min_obstacle_clearance", "path_lengths", "path_efficiency", "extra_distance_pct", "work",
     "control_effort", "envelope_excess", "envelope_violations", "filter_count", "filter_slack_max",
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
-    "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times",
+    "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
 ]

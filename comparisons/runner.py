@@ -1,0 +1,397 @@
+"""The experiment runner: one run, or a sweep over scenario x method x seed.
+
+:func:`run_one` builds a method through the registry, flies it with
+:func:`fieldctl.simulator.simulate` and computes its metrics; any failure (a solver error, a
+simulation error, a method that cannot be built, a run over its time limit) becomes a metrics
+row with ``error`` set, never an exception out of the sweep.
+
+:func:`run_sweep` runs the grid in a process pool (spawn start method: workers import the
+registry afresh, so only methods registered by :mod:`comparisons.methods` are known there) or on
+a Dask distributed cluster, stores each run in the SQLite store of record as soon as it
+finishes (:mod:`comparisons.store`), skips what the store already holds, and exports
+``results.csv`` atomically. DEP is computed at export against the ``none`` run on the same
+scenario and seed, which the sweep runs when the grid does not contain it.
+
+Determinism: a run is a function of (scenario, method, seed) alone (the simulator seeds the
+initial jitter and the controller's random stream from the seed), so serial, pooled and Dask
+sweeps give identical numbers except in the wall-clock columns of
+:data:`comparisons.metrics.TIMING_KEYS`. A method whose result depends on the wall clock
+(a solver stopped by a time limit that keeps its best incumbent) is deterministic only as far
+as its solver is.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fieldctl.scenario import Scenario, load_scenario
+from fieldctl.simulator import simulate
+
+from .methods import build_method, get_method
+from .metrics import METRIC_KEYS, TIMING_KEYS, compute_metrics, dep, empty_metrics
+from .store import (STORE_NAME, ResultStore, RunRecord, atomic_write_text, machine_info, provenance,
+                    software_versions, write_csv_atomic)
+
+DEFAULT_RUN_TIME_LIMIT_S = 300.0
+"""Wall-time limit of one run in a sweep [s]; a run over it is an error row ("timeout")."""
+
+REFERENCE_METHOD = "none"
+RESULTS_NAME = "results.csv"
+SWEEP_NAME = "sweep.json"
+
+
+class RunTimeout(RuntimeError):
+    """A run that went over its wall-time limit."""
+
+
+class _Deadline:
+    """Forwards to a controller or filter and raises :class:`RunTimeout` past a wall-clock deadline.
+
+    The check runs before each call of ``command``/``filter``, so it cannot interrupt one long
+    solver call (planners bound their own solve times); it stops a run that keeps going.
+    """
+
+    def __init__(self, inner, deadline: float, limit_s: float):
+        self._inner = inner
+        self._deadline = deadline
+        self._limit_s = limit_s
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def _check(self, t):
+        if time.perf_counter() > self._deadline:
+            raise RunTimeout(f"run exceeded its time limit of {self._limit_s:g} s (wall) at t = {t:.2f} s")
+
+    def reset(self, *args):
+        return self._inner.reset(*args)
+
+    def command(self, view):
+        self._check(view.t)
+        return self._inner.command(view)
+
+    def filter(self, view, u_ref):
+        self._check(view.t)
+        return self._inner.filter(view, u_ref)
+
+
+def _resolve(scenario) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(str(scenario))
+
+
+def _failure(stage: str, exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{stage}: {type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None):
+    """Build ``method`` and fly it once.
+
+    Returns ``(log, None, wall_s)``, or ``(None, error text, wall_s)`` on failure, with ``wall_s``
+    the wall time spent building and flying. Failures caught: the method cannot be built for the
+    scenario ("build: ..."), the simulation raised ("simulation: ..."), the run went over
+    ``time_limit_s`` ("timeout: ..."). A planner's ``solve_times`` (if the controller has that
+    attribute) are copied to ``log.extra["planner_solve_times_s"]`` and its ``summary()`` (if it
+    has one) to ``log.extra["planner_summary"]`` (see
+    :data:`comparisons.metrics.PLANNER_SUMMARY_DEFAULTS`).
+    """
+    start = time.perf_counter()
+    try:
+        controller, safety_filter = build_method(method, scenario, seed)
+    except Exception as exc:  # a method that cannot be built for this scenario is a failed run
+        return None, _failure("build", exc), time.perf_counter() - start
+    inner = controller
+    if time_limit_s is not None:
+        deadline = start + float(time_limit_s)
+        controller = _Deadline(controller, deadline, time_limit_s)
+        if safety_filter is not None:
+            safety_filter = _Deadline(safety_filter, deadline, time_limit_s)
+    try:
+        log = simulate(scenario, controller, safety_filter, seed=seed, method=method)
+    except RunTimeout as exc:
+        return None, f"timeout: {exc}", time.perf_counter() - start
+    except Exception as exc:
+        return None, _failure("simulation", exc), time.perf_counter() - start
+    solve_times = getattr(inner, "solve_times", None)
+    if solve_times is not None:
+        log.extra["planner_solve_times_s"] = [float(x) for x in np.ravel(solve_times)]
+    summary = getattr(inner, "summary", None)
+    if callable(summary):
+        try:
+            log.extra["planner_summary"] = dict(summary())
+        except Exception as exc:  # a broken report is reported, not raised
+            log.extra["planner_summary"] = {"planner_error_last": _failure("planner summary", exc)}
+    return log, None, time.perf_counter() - start
+
+
+def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_limit_s: float | None = None,
+            keep_log: bool = True):
+    """Fly one method on one scenario with one seed and compute its metrics.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A scenario, or a built-in name / TOML path for :func:`fieldctl.scenario.load_scenario`
+        (whose :class:`~fieldctl.scenario.ScenarioError` propagates: bad input, not a failed run).
+    method : str
+        A registered method name (:class:`~comparisons.methods.UnknownMethodError` propagates).
+    seed : int
+    reference : bool
+        Also fly ``none`` on the same scenario and seed for DEP (``none`` itself is its own
+        reference: DEP 0 when it has conflicts). False leaves DEP NaN (the sweep fills it in).
+    time_limit_s : float, optional
+        Wall-time limit; a run over it becomes an error row.
+    keep_log : bool
+        Return the :class:`~fieldctl.simulator.RunLog` (False returns None, for workers).
+
+    Returns
+    -------
+    (RunLog or None, dict)
+        The log (None when the run failed before producing one, or with ``keep_log=False``)
+        and the metrics of :data:`comparisons.metrics.METRIC_KEYS`; a failed run has every key,
+        NaN, and ``error`` set (:func:`fly` lists the failures). A run the simulator stopped
+        (a non-finite state) has its metrics up to the stop and the simulator's ``error``.
+    """
+    sc = _resolve(scenario)
+    get_method(method)
+    log, error, wall = fly(sc, method, seed, time_limit_s)
+    if log is None:
+        return None, empty_metrics(error, wall_time_s=wall)
+    ref = None
+    if reference and method != REFERENCE_METHOD:
+        _, ref = run_one(sc, REFERENCE_METHOD, seed, reference=False, keep_log=False)
+    try:
+        metrics = compute_metrics(log, reference=ref)
+    except Exception as exc:
+        return (log if keep_log else None), empty_metrics(_failure("metrics", exc), wall_time_s=log.wall_time_s)
+    if reference and method == REFERENCE_METHOD:
+        metrics["dep"] = dep(metrics["conflicts"], metrics["conflicts"])
+        metrics["dep_episodes"] = dep(metrics["conflict_episodes"], metrics["conflict_episodes"])
+    return (log if keep_log else None), metrics
+
+
+# --------------------------------------------------------------------------------------------
+# sweeps
+@dataclass(frozen=True)
+class Task:
+    """One run of a sweep; ``scenario`` travels as the validated object (picklable)."""
+
+    scenario: Scenario
+    digest: str
+    method: str
+    seed: int
+    time_limit_s: float | None
+
+    @property
+    def key(self) -> tuple[str, str, str, int]:
+        return (self.scenario.name, self.digest, self.method, self.seed)
+
+
+def execute_task(task: Task) -> RunRecord:
+    """Run one task and return its row (the function pool and Dask workers execute)."""
+    _, metrics = run_one(task.scenario, task.method, task.seed, reference=False,
+                         time_limit_s=task.time_limit_s, keep_log=False)
+    return RunRecord(task.scenario.name, task.digest, task.method, task.seed, metrics, provenance())
+
+
+def _crash_record(task: Task, why: str) -> RunRecord:
+    return RunRecord(task.scenario.name, task.digest, task.method, task.seed,
+                     empty_metrics(f"worker crashed: {why}"), provenance())
+
+
+def _isolated(task: Task) -> RunRecord:
+    """Run a task alone in a fresh process: a crash there is this task's own (an error row)."""
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        try:
+            return pool.submit(execute_task, task).result()
+        except cf.process.BrokenProcessPool as exc:
+            return _crash_record(task, f"the process running it died ({exc})")
+
+
+def _run_pool(tasks: list[Task], workers: int, sink) -> None:
+    """Run ``tasks`` in a spawn process pool, handing each row to ``sink`` as it finishes.
+
+    If a worker dies (a segfault in a native solver), the pool breaks and every run in flight
+    is lost; those runs are then retried one by one in a fresh process each, so the one that
+    crashes becomes an error row and the others complete.
+    """
+    ctx = multiprocessing.get_context("spawn")
+    remaining = list(tasks)
+    while remaining:
+        suspects: list[Task] = []
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(execute_task, t): t for t in remaining}
+            try:
+                for fut in cf.as_completed(futures):
+                    try:
+                        record = fut.result()
+                    except cf.process.BrokenProcessPool:
+                        suspects.append(futures[fut])
+                        continue
+                    except Exception as exc:  # the task could not be shipped or returned
+                        record = _crash_record(futures[fut], _failure("pool", exc))
+                    sink(record)
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+        remaining = []
+        for t in suspects:
+            sink(_isolated(t))
+
+
+def _run_dask(tasks: list[Task], scheduler: str, sink) -> None:
+    """Run ``tasks`` on the Dask cluster at ``scheduler``; rows come back to this process."""
+    from distributed import Client, as_completed
+
+    with Client(scheduler) as client:
+        futures = {}
+        for t in tasks:
+            futures[client.submit(execute_task, t, pure=False)] = t
+        for fut in as_completed(list(futures)):
+            try:
+                sink(fut.result())
+            except Exception as exc:  # the worker died or the task could not be shipped
+                sink(_crash_record(futures[fut], _failure("dask", exc)))
+
+
+def _with_dep(records: list[RunRecord]) -> list[RunRecord]:
+    """Fill DEP (pairs and episodes) from the ``none`` row of the same scenario (digest) and seed."""
+    ref = {(r.scenario, r.scenario_digest, r.seed): r.metrics
+           for r in records if r.method == REFERENCE_METHOD and r.metrics.get("error") is None}
+    for r in records:
+        if r.metrics.get("error") is None:
+            base = ref.get((r.scenario, r.scenario_digest, r.seed), {})
+            r.metrics["dep"] = dep(r.metrics["conflicts"], base.get("conflicts"))
+            r.metrics["dep_episodes"] = dep(r.metrics["conflict_episodes"], base.get("conflict_episodes"))
+    return records
+
+
+def export_results(store: ResultStore, keys: list[tuple[str, str, str, int]], path: Path) -> Path:
+    """Write ``results.csv`` for the runs ``keys`` (in that order) from the store, atomically.
+
+    Columns: scenario, method, seed, then every key of :data:`METRIC_KEYS` (every method has
+    every column; undefined values are empty cells).
+    """
+    records = _with_dep(store.records())
+    by_key = {r.key: r for r in records}
+    rows = []
+    for k in keys:
+        r = by_key.get(k)
+        if r is not None:
+            rows.append({"scenario": r.scenario, "method": r.method, "seed": r.seed} | r.metrics)
+    return write_csv_atomic(path, ["scenario", "method", "seed", *METRIC_KEYS], rows)
+
+
+def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, workers: int = 2,
+              scheduler: str | None = None, progress: bool = True,
+              time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT_S) -> Path:
+    """Run scenario x method x seed, store every run as it finishes, export ``results.csv``.
+
+    Parameters
+    ----------
+    scenarios : list of str or Scenario
+        Built-in names, TOML paths or Scenario objects.
+    methods : list of str
+        Registered method names; ``none`` is run as well (for DEP) but exported only if listed.
+    seeds : int
+        Seeds 0 ... seeds - 1.
+    out : Path
+        The sweep directory: ``results.sqlite`` (the store of record), ``results.csv`` and
+        ``sweep.json`` (grid, time limit, machine, versions, date: read by the tables).
+    workers : int
+        Processes of the pool; 1 runs in this process (no pool). Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a Dask distributed scheduler: the cluster runs the sweep instead.
+    progress : bool
+        A tqdm progress bar on stderr.
+    time_limit_s : float or None
+        Wall-time limit per run (:data:`DEFAULT_RUN_TIME_LIMIT_S`); None for none.
+
+    Returns
+    -------
+    Path
+        ``out / "results.csv"``.
+
+    Notes
+    -----
+    A run is identified by (scenario name, scenario digest, method, seed); a failed run (an
+    error row) is a result too, so a second call does not repeat it: use a new ``out`` to run
+    failures again (e.g. with a larger time limit). Repeated scenarios or methods run once.
+    """
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"seeds: must be a whole number >= 1, got {seeds!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: must be a whole number >= 1, got {workers!r}")
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"time_limit_s: must be > 0 or None, got {time_limit_s!r}")
+    if not scenarios:
+        raise ValueError("scenarios: must name at least one scenario")
+    if not methods:
+        raise ValueError("methods: must name at least one method")
+    for m in methods:
+        get_method(m)
+    methods = list(dict.fromkeys(methods))
+    scs = [_resolve(s) for s in scenarios]
+    digests = [s.digest() for s in scs]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    run_methods = methods + ([REFERENCE_METHOD] if REFERENCE_METHOD not in methods else [])
+    tasks = list({t.key: t for t in (Task(sc, dg, m, seed, time_limit_s) for sc, dg in zip(scs, digests)
+                                     for seed in range(seeds) for m in run_methods)}.values())
+    export_keys = [t.key for t in tasks if t.method in methods]
+
+    with ResultStore(out / STORE_NAME) as store:
+        done = store.done_keys()
+        pending = [t for t in tasks if t.key not in done]
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(tasks), initial=len(tasks) - len(pending), file=sys.stderr,
+                       desc="runs", unit="run", dynamic_ncols=True)
+
+        def sink(record: RunRecord) -> None:
+            store.insert(record)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"{record.scenario} {record.method} seed {record.seed}", refresh=False)
+
+        try:
+            if scheduler is not None:
+                _run_dask(pending, scheduler, sink)
+            elif workers == 1 or len(pending) <= 1:
+                for t in pending:
+                    sink(execute_task(t))
+            else:
+                _run_pool(pending, min(workers, len(pending)), sink)
+        finally:
+            if bar is not None:
+                bar.close()
+        path = export_results(store, export_keys, out / RESULTS_NAME)
+
+    sweep = {
+        "scenarios": [{"name": s.name, "digest": d, "uav_count": s.count, "protection_radius": s.protection_radius,
+                       "protection_height": s.protection_height} for s, d in zip(scs, digests)],
+        "methods": methods,
+        "seeds": seeds,
+        "time_limit_s": time_limit_s,
+        "timing_columns": list(TIMING_KEYS),
+        "versions": software_versions(),
+        "machine": machine_info(),
+        "finished_at": provenance()["finished_at"],
+    }
+    atomic_write_text(out / SWEEP_NAME, json.dumps(sweep, indent=2) + "\n")
+    return path
+
+
+__all__ = ["run_one", "run_sweep", "fly", "execute_task", "export_results", "Task", "RunTimeout",
+           "DEFAULT_RUN_TIME_LIMIT_S", "REFERENCE_METHOD", "RESULTS_NAME", "SWEEP_NAME"]
