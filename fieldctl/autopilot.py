@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
+import functools
+
 import numpy as np
 
 from .vehicle import CHI, G0, GAMMA, H, V, FixedWing, clip, Particle, polar_from_velocity, velocity_vectors, wrap_angle
@@ -54,6 +55,8 @@ def linearized_model(vehicle: FixedWing, speed: float):
     ``A = [[-D_V/m, -g, 0], [0, 0, 0], [0, 0, 0]]``,
     ``B = [[1/m, -D_n/m, 0], [0, g/V, 0], [0, 0, g/V]]``.
     """
+    import control  # imported here: python-control costs about a second to import (scipy.signal)
+
     m = vehicle.airframe.mass
     d_v = float(vehicle.drag_speed_derivative(speed, 1.0))
     eps = 1e-4
@@ -61,6 +64,18 @@ def linearized_model(vehicle: FixedWing, speed: float):
     a = np.array([[-d_v / m, -G0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     b = np.array([[1.0 / m, -d_n / m, 0.0], [0.0, G0 / speed, 0.0], [0.0, 0.0, G0 / speed]])
     return control.ss(a, b, np.eye(3), np.zeros((3, 3)))
+
+
+@functools.lru_cache(maxsize=32)
+def _lqr_schedule(airframe, envelope, gains: AutopilotGains, points: int) -> np.ndarray:
+    """LQR gains (points, 3, 3) over the speed band, designed once per airframe/envelope/weights."""
+    import control
+
+    vehicle = FixedWing(airframe, envelope)
+    q = np.diag([gains.q_speed, gains.q_gamma, gains.q_heading])
+    r = np.diag([gains.r_thrust, gains.r_load, gains.r_bank])
+    speeds = np.linspace(envelope.v_min, envelope.v_max, points)
+    return np.stack([control.lqr(linearized_model(vehicle, s), q, r)[0] for s in speeds])
 
 
 class FixedWingAutopilot:
@@ -80,12 +95,7 @@ class FixedWingAutopilot:
         self.gains = gains or AutopilotGains()
         env = vehicle.envelope
         self.schedule_speeds = np.linspace(env.v_min, env.v_max, schedule_points)
-        g = self.gains
-        q = np.diag([g.q_speed, g.q_gamma, g.q_heading])
-        r = np.diag([g.r_thrust, g.r_load, g.r_bank])
-        self.schedule_gains = np.stack(
-            [control.lqr(linearized_model(vehicle, s), q, r)[0] for s in self.schedule_speeds]
-        )
+        self.schedule_gains = _lqr_schedule(vehicle.airframe, vehicle.envelope, self.gains, schedule_points)
 
     def gain_matrix(self, speed: np.ndarray) -> np.ndarray:
         """LQR gain K(V) per UAV, (N, 3, 3), interpolated linearly over the schedule."""

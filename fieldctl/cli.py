@@ -4,7 +4,9 @@ Sub-commands::
 
     fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot] [--animate]
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
+                     [--time-limit S]
     fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
+    fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W]
     fieldctl scenarios
     fieldctl methods
 
@@ -80,6 +82,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True)
     c.add_argument("--workers", default="2", help="worker processes")
     c.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+    c.add_argument("--time-limit", default="300", help="per-run wall-time limit [s]; a run over it is an error row")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     s = sub.add_parser("scaling", help="time methods against the number of UAVs (circle-N)")
@@ -89,6 +92,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", default="1")
     s.add_argument("--time-limit", default="120", help="per-run wall-time limit [s]; larger N is skipped past it")
     s.add_argument("--workers", default="1")
+
+    e = sub.add_parser("encounters", help="random pairwise and multi-UAV encounters: P(LoS) and risk ratio")
+    e.add_argument("--n", default="1000", help="number of encounters")
+    e.add_argument("--method", required=True, help="method name(s), comma-separated; none is always added")
+    e.add_argument("--seed", default="0")
+    e.add_argument("--out", required=True)
+    e.add_argument("--workers", default="2")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("methods", help="list the registered methods")
@@ -139,6 +150,16 @@ def _print_summary(name, method, seed, m, out, written):
     print(f"wrote {', '.join(written)} in {out}")
 
 
+def _seconds(text, what: str) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise UsageError(f"--{what}: expected a number of seconds, got {text!r}") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise UsageError(f"--{what}: must be a finite number > 0, got {text!r}")
+    return value
+
+
 def _cmd_compare(args) -> int:
     from comparisons.runner import run_sweep
     from comparisons.tables import write_tables
@@ -149,9 +170,10 @@ def _cmd_compare(args) -> int:
     methods = _methods(_csv_list(args.methods, "methods"))
     seeds = _int(args.seeds, "seeds", 1, 10000)
     workers = _int(args.workers, "workers", 1, 512)
+    limit = _seconds(args.time_limit, "time-limit")
     out = _out_dir(args.out)
     run_sweep(scenarios, methods, seeds, out, workers=workers, scheduler=args.scheduler,
-              progress=not args.no_progress)
+              progress=not args.no_progress, time_limit_s=limit)
     paths = write_tables(out)
     print(f"wrote {', '.join(p.name for p in paths)} in {out}")
     return 0
@@ -164,15 +186,25 @@ def _cmd_scaling(args) -> int:
     sizes = [_int(s, "sizes", 2, 100000) for s in _csv_list(args.sizes, "sizes")]
     out = _out_dir(args.out)
     seeds = _int(args.seeds, "seeds", 1, 1000)
-    try:
-        limit = float(args.time_limit)
-    except ValueError:
-        raise UsageError(f"--time-limit: expected a number of seconds, got {args.time_limit!r}") from None
-    if not limit > 0:
-        raise UsageError(f"--time-limit: must be > 0, got {args.time_limit!r}")
+    limit = _seconds(args.time_limit, "time-limit")
     workers = _int(args.workers, "workers", 1, 512)
     path = run_scaling(methods, sizes, out, seeds=seeds, time_limit_s=limit, workers=workers)
     print(f"wrote {path}")
+    return 0
+
+
+def _cmd_encounters(args) -> int:
+    from comparisons.encounters import run_encounters
+
+    n = _int(args.n, "n", 1, 10_000_000)
+    methods = _methods(_csv_list(args.method, "method"))
+    seed = _int(args.seed, "seed", 0, 2**31 - 1)
+    workers = _int(args.workers, "workers", 1, 512)
+    out = _out_dir(args.out)
+    summary = run_encounters(n, methods, seed, out, workers=workers, progress=not args.no_progress)
+    print(f"wrote the encounter study of {n} encounters in {out}")
+    for name, row in summary.get("methods", {}).items():
+        print(f"  {name:10s} P(LoS) {row.get('p_los', float('nan')):.4f}  risk ratio {row.get('risk_ratio', float('nan')):.3f}")
     return 0
 
 
@@ -195,7 +227,7 @@ def _cmd_methods(args) -> int:
     return 0
 
 
-COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "scaling": _cmd_scaling,
+COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "scaling": _cmd_scaling, "encounters": _cmd_encounters,
             "scenarios": _cmd_scenarios, "methods": _cmd_methods}
 
 
