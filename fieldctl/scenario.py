@@ -537,8 +537,114 @@ def circle_scenario(count: int) -> Scenario:
                     simulation=SimulationSettings(dt=0.05, t_max=t_max))
 
 
+SWARMS_RE = re.compile(r"^swarms-(headon|90)$")
+
+
+def two_swarms(kind: str) -> Scenario:
+    """``swarms-headon`` / ``swarms-90``: two swarms of 8 crossing head-on or at 90 degrees.
+
+    Each swarm starts as a 4 x 2 block at the equilibrium spacing (14 m), 300 m from the common
+    crossing point, and flies to a zone 300 m beyond it. The field is ``solid`` within a swarm;
+    between swarms the UAVs repel without attraction (:meth:`fieldctl.field.FieldController.reset`).
+    """
+    spacing = 14.0
+    block = np.array([(dx, dy) for dx in (-1.5, -0.5, 0.5, 1.5) for dy in (-0.5, 0.5)]) * spacing
+    angles = (0.0, np.pi) if kind == "headon" else (0.0, np.pi / 2)
+    uavs = []
+    for swarm, ang in enumerate(angles):
+        fwd = np.array([np.cos(ang), np.sin(ang)])
+        left = np.array([-fwd[1], fwd[0]])
+        centre = -300.0 * fwd
+        dest = 300.0 * fwd
+        for bx, by in block:
+            p = centre + bx * fwd + by * left
+            uavs.append(UAVSpec(position=(float(p[0]), float(p[1]), 80.0), speed=12.0,
+                                heading_deg=float(np.degrees(ang)), destination=(float(dest[0]), float(dest[1]), 80.0),
+                                swarm=swarm))
+    label = "head-on" if kind == "headon" else "at 90 degrees"
+    return Scenario(name=f"swarms-{kind}", uavs=tuple(uavs), destination_radius=30.0,
+                    description=f"two swarms of 8 crossing {label}, each to its own destination zone",
+                    field_params=FieldParams(preset="solid", equilibrium_distance=spacing, cruise_speed=12.0),
+                    simulation=SimulationSettings(dt=0.1, t_max=150.0))
+
+
+VARIANTS = {
+    "lose1": "1 UAV lost at t = 10 s", "lose3": "3 UAVs lost at t = 10, 12, 14 s",
+    "dropP": "P % of neighbour messages dropped (e.g. drop30)", "latencyS": "messages S s old (e.g. latency0.5)",
+    "noiseS": "position noise of S m std (e.g. noise0.5)", "manned": "a manned aircraft crossing the swarm's path",
+    "weather": "a bad-weather cell drifting across the path", "restricted": "a restricted area (prism) on the path",
+}
+_VARIANT_RE = re.compile(r"^(lose(?P<lose>\d+)|drop(?P<drop>\d+(\.\d+)?)|latency(?P<lat>\d+(\.\d+)?)|"
+                         r"noise(?P<noise>\d+(\.\d+)?)|(?P<word>manned|weather|restricted))$")
+
+
+def _path_geometry(sc: Scenario):
+    """Start centroid, destination centroid, unit direction, and the time the swarm takes between them."""
+    start = np.mean([u.position for u in sc.uavs], axis=0)
+    dest = sc.destinations()[0].mean(axis=0)
+    if np.linalg.norm((dest - start)[:2]) < 1.0:  # circle-N: everyone crosses the centre
+        dest = start + np.array([1.0, 0.0, 0.0]) * np.mean([np.linalg.norm(np.subtract(u.position, start)) for u in sc.uavs])
+        start = start - (dest - start)
+    direction = (dest - start)[:2] / np.linalg.norm((dest - start)[:2])
+    speed = sc.field_params.cruise_speed or (sc.envelope.v_min + 0.4 * (sc.envelope.v_max - sc.envelope.v_min))
+    return start, dest, direction, speed
+
+
+def apply_variant(sc: Scenario, token: str) -> Scenario:
+    """A fault or hazard variant of a scenario (the ``+VARIANT`` suffixes of a scenario name).
+
+    Variants (issue 5's fault list): ``loseK`` removes UAVs 0 .. K-1 at t = 10, 12, 14 ... s;
+    ``dropP`` drops P % of neighbour messages; ``latencyS`` makes every message S s old;
+    ``noiseS`` adds position noise of S m (std) to each UAV's own estimate; ``manned`` puts a
+    non-cooperative manned aircraft (40 m/s, protection zone 50 m x +/-15 m) on a level track
+    that crosses the swarm's path at right angles halfway along it, timed to arrive with the
+    swarm; ``weather`` a bad-weather cell (radius 40 m) drifting across the path at 3 m/s;
+    ``restricted`` a square restricted area (60 m) beside the straight path, offset so that the
+    straight line clips it.
+    """
+    m = _VARIANT_RE.match(token)
+    if not m:
+        raise ScenarioError(f"scenario variant {token!r}: unknown; allowed: {', '.join(VARIANTS)}")
+    f = sc.faults
+    if m.group("lose") is not None:
+        k = int(m.group("lose"))
+        if not 1 <= k < sc.count:
+            raise ScenarioError(f"scenario variant {token!r}: can lose 1 .. {sc.count - 1} UAVs, got {k}")
+        f = replace(f, losses=f.losses + tuple(UAVLoss(uav=i, time=10.0 + 2.0 * i) for i in range(k)))
+        return replace(sc, faults=f)
+    if m.group("drop") is not None:
+        p = float(m.group("drop")) / 100.0
+        if p > 1.0:
+            raise ScenarioError(f"scenario variant {token!r}: drop percentage must be 0 .. 100")
+        return replace(sc, faults=replace(f, drop_probability=p))
+    if m.group("lat") is not None:
+        return replace(sc, faults=replace(f, latency_s=float(m.group("lat"))))
+    if m.group("noise") is not None:
+        return replace(sc, faults=replace(f, position_noise_std=float(m.group("noise"))))
+    start, dest, direction, speed = _path_geometry(sc)
+    mid = 0.5 * (start + dest)
+    normal = np.array([-direction[1], direction[0]])
+    word = m.group("word")
+    if word == "manned":
+        t_cross = np.linalg.norm((mid - start)[:2]) / speed
+        vel = 40.0 * normal
+        p0 = mid[:2] - vel * t_cross
+        ob = Cylinder(center=tuple(p0.tolist()), radius=50.0, base=max(mid[2] - 15.0, 0.0), height=mid[2] + 15.0,
+                      velocity=tuple(vel.tolist()), label="manned-0")
+    elif word == "weather":
+        t_cross = np.linalg.norm((mid - start)[:2]) / speed
+        vel = 3.0 * normal
+        ob = Cylinder(center=tuple((mid[:2] - vel * t_cross).tolist()), radius=40.0, height=1.0e4,
+                      velocity=tuple(vel.tolist()), label="weather")
+    else:
+        c = mid[:2] + 25.0 * normal
+        corners = [c + 30.0 * (a * direction + b * normal) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        ob = Prism(vertices=tuple(tuple(float(x) for x in q) for q in corners), height=1.0e4, label="restricted")
+    return replace(sc, obstacles=sc.obstacles + (ob,))
+
+
 def builtin_names() -> list[str]:
-    return list(BUILTIN_FILES) + ["circle-N (N = 2 ... 100000, e.g. circle-16)"]
+    return list(BUILTIN_FILES) + ["swarms-headon", "swarms-90", "circle-N (N = 2 ... 100000, e.g. circle-16)"]
 
 
 def _builtin_text(name: str) -> str:
@@ -546,7 +652,20 @@ def _builtin_text(name: str) -> str:
 
 
 def load_scenario(spec: str) -> Scenario:
-    """A scenario from a built-in name or a TOML file path; raises :class:`ScenarioError`."""
+    """A scenario from a built-in name or a TOML file path, with optional ``+VARIANT`` suffixes.
+
+    ``paper-exp1+drop30+latency0.5`` is ``paper-exp1`` with 30 % of messages dropped and 0.5 s of
+    latency (see :func:`apply_variant`). Raises :class:`ScenarioError`.
+    """
+    if "+" in spec and not Path(spec).exists():
+        base, *tokens = spec.split("+")
+        sc = load_scenario(base)
+        for token in tokens:
+            sc = apply_variant(sc, token)
+        return replace(sc, name=spec)
+    m = SWARMS_RE.match(spec)
+    if m:
+        return two_swarms(m.group(1))
     m = CIRCLE_RE.match(spec)
     if m:
         return circle_scenario(int(m.group(1)))

@@ -120,3 +120,40 @@ def test_other_obstacle_shapes_parse():
     sc = scenario_from_dict(doc)
     assert [o.kind for o in sc.obstacles] == ["sphere", "prism"]
     assert sc.obstacles[1].center_at(10.0)[0] == pytest.approx(320.0)
+
+
+def test_variants_compose_and_name_the_scenario():
+    sc = load_scenario("paper-exp1+drop30+latency0.5+noise0.5+lose3")
+    assert sc.name == "paper-exp1+drop30+latency0.5+noise0.5+lose3"
+    f = sc.faults
+    assert f.drop_probability == pytest.approx(0.3) and f.latency_s == 0.5 and f.position_noise_std == 0.5
+    assert [(loss.uav, loss.time) for loss in f.losses] == [(0, 10.0), (1, 12.0), (2, 14.0)]
+    assert load_scenario("paper-exp1").faults.any is False
+
+
+def test_manned_variant_crosses_the_path_when_the_swarm_does():
+    sc = load_scenario("paper-exp1+manned")
+    manned = sc.obstacles[-1]
+    assert manned.label == "manned-0" and manned.radius == 50.0
+    speed = sc.field_params.cruise_speed
+    t_cross = 450.0 / speed  # halfway along the 900 m path (start centroid near the origin)
+    centre = manned.center_at(t_cross)
+    start = np.mean([u.position for u in sc.uavs], axis=0)
+    assert centre[0] == pytest.approx(0.5 * (start[0] + 900.0), abs=1e-6)
+    assert np.hypot(*manned.velocity) == pytest.approx(40.0)
+
+
+def test_two_swarms_builtin():
+    sc = load_scenario("swarms-90")
+    assert sc.count == 16 and set(sc.swarm_ids()) == {0, 1}
+    dest, _ = sc.destinations()
+    assert np.allclose(dest[sc.swarm_ids() == 0], [300.0, 0.0, 80.0])
+    assert np.allclose(dest[sc.swarm_ids() == 1], [0.0, 300.0, 80.0], atol=1e-9)
+
+
+@pytest.mark.parametrize("spec, message", [("paper-exp1+fog", "unknown; allowed"),
+                                           ("paper-exp1+lose8", "can lose 1 .. 7"),
+                                           ("paper-exp1+drop150", "0 .. 100")])
+def test_bad_variants(spec, message):
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(spec)
