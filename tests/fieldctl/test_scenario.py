@@ -135,11 +135,10 @@ def test_manned_variant_crosses_the_path_when_the_swarm_does():
     sc = load_scenario("paper-exp1+manned")
     manned = sc.obstacles[-1]
     assert manned.label == "manned-0" and manned.radius == 50.0
-    speed = sc.field_params.cruise_speed
-    t_cross = 450.0 / speed  # halfway along the 900 m path (start centroid near the origin)
-    centre = manned.center_at(t_cross)
-    start = np.mean([u.position for u in sc.uavs], axis=0)
-    assert centre[0] == pytest.approx(0.5 * (start[0] + 900.0), abs=1e-6)
+    start = np.mean([u.position for u in sc.uavs], axis=0)[:2]
+    mid = 0.5 * (start + np.array([900.0, 0.0]))  # halfway to the destination zone
+    t_cross = np.linalg.norm(mid - start) / sc.field_params.cruise_speed
+    np.testing.assert_allclose(manned.center_at(t_cross), mid, atol=1e-9)
     assert np.hypot(*manned.velocity) == pytest.approx(40.0)
 
 
