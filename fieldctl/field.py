@@ -163,6 +163,7 @@ class FieldController:
         self.vortex = sign * np.radians(p.vortex_angle_deg)
         self._attract, self._repel = pair_force_coefficients(p, mass, mass)
         self.swarm_ids = None
+        self.moving_lookahead_s = 10.0
 
     def reset(self, scenario, rng) -> None:
         """The field is memoryless; it only reads which swarm each UAV belongs to."""
@@ -194,14 +195,40 @@ class FieldController:
         vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
         return graph.sum_per_uav(vec)
 
-    def obstacle_forces(self, positions: np.ndarray, obstacles, t: float) -> np.ndarray:
-        """Boundary repulsion with the vortex rotation of eq. 18, per UAV (N, 3)."""
+    def obstacle_forces(self, positions: np.ndarray, obstacles, t: float,
+                        velocities: np.ndarray | None = None) -> np.ndarray:
+        """Boundary repulsion with the vortex rotation of eq. 18, per UAV (N, 3).
+
+        A moving obstacle (a manned aircraft, a drifting cell) repels from where it will be: with
+        ``velocities`` given, each UAV's distance to it is taken at their predicted closest
+        approach within ``moving_lookahead_s`` (straight-line projection of both), and it is
+        sensed from ``sensing_range + |v_obstacle| * moving_lookahead_s`` (a cooperative
+        surveillance picture such as ADS-B, not the UAV's own sensor). Static obstacles repel
+        from where they are.
+        """
         if not obstacles:
             return np.zeros((len(positions), 3))
         p = self.params
         dist, normal = obstacle_distances(obstacles, positions, t)
+        reach = np.full(len(obstacles), min(p.obstacle_range, p.sensing_range))
+        if velocities is not None:
+            for k, ob in enumerate(obstacles):
+                v_ob = np.zeros(3)
+                v_ob[: len(ob.velocity)] = ob.velocity
+                if not np.any(v_ob):
+                    continue
+                rel_v = velocities - v_ob
+                rel_p = positions - np.append(ob.center_at(t)[:2], 0.0) if len(ob.center) == 2 else positions - ob.center_at(t)
+                w2 = np.einsum("ij,ij->i", rel_v[:, :2], rel_v[:, :2])
+                tau = clip(-np.einsum("ij,ij->i", rel_p[:, :2], rel_v[:, :2]) / np.maximum(w2, 1e-9),
+                           0.0, self.moving_lookahead_s)
+                d_pred, n_pred = ob.signed_distance(positions + rel_v * tau[:, None], t)
+                now = dist[:, k] <= p.sensing_range + np.linalg.norm(v_ob) * self.moving_lookahead_s
+                dist[:, k] = np.where(now, np.minimum(d_pred, dist[:, k]), np.inf)
+                normal[:, k] = np.where((now & (d_pred < dist[:, k] + 1e-12))[:, None], n_pred, normal[:, k])
+                reach[k] = p.obstacle_range
         d0 = p.obstacle_range
-        sensed = (dist < min(d0, p.sensing_range))
+        sensed = dist < reach
         d = np.maximum(dist, 1e-3)
         mag = np.where(sensed, p.obstacle_gain * p.destination_pull * (d0 / d - 1.0), 0.0)
         vec = normal * mag[..., None]
@@ -221,7 +248,7 @@ class FieldController:
         """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""
         pos = view.state[:, :3]
         return (self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
-                + self.obstacle_forces(pos, view.obstacles, view.t)
+                + self.obstacle_forces(pos, view.obstacles, view.t, velocity_vectors(view.state))
                 + self.destination_forces(pos, view.destinations, view.arrived))
 
     def command(self, view) -> np.ndarray:

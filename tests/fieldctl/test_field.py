@@ -167,3 +167,19 @@ def test_heard_positions_are_used_for_neighbours():
     heard = own + [[0.0, 0.0, 0.0], [-6.0, 0.0, 0.0]]  # UAV 1's broadcast is 6 m behind its position
     f = c.neighbour_forces(own, NeighbourGraph.build(own, 60.0), heard)
     np.testing.assert_allclose(f[0], [0.0, 0.0, 0.0], atol=1e-12)  # UAV 0 hears it at r_cr
+
+
+def test_moving_obstacle_repels_from_its_predicted_closest_approach():
+    c = controller(obstacle_gain=2.0, obstacle_range=60.0)
+    # a zone 300 m south crossing northwards at 40 m/s; the UAV flies east at 12 m/s towards the
+    # crossing point: now far beyond the obstacle range, but its predicted closest approach is close
+    manned = (Cylinder(center=(100.0, -300.0), radius=30.0, base=35.0, height=65.0, velocity=(0.0, 40.0)),)
+    pos = np.array([[0.0, 0.0, 50.0]])
+    vel = np.array([[12.0, 0.0, 0.0]])
+    static_view = c.obstacle_forces(pos, manned, 0.0)
+    predicted = c.obstacle_forces(pos, manned, 0.0, vel)
+    np.testing.assert_allclose(static_view, 0.0)
+    assert np.linalg.norm(predicted) > 0.0
+    # a UAV flying away from the track is not repelled
+    away = c.obstacle_forces(np.array([[0.0, 0.0, 50.0]]), manned, 0.0, np.array([[-12.0, 0.0, 0.0]]))
+    assert np.linalg.norm(away) < np.linalg.norm(predicted)
