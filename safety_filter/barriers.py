@@ -1,0 +1,461 @@
+"""Control barrier functions of the safety filter, one small function each.
+
+Every barrier ``h(x)`` comes with its Lie derivatives along the fixed-wing model of the paper's
+eq. 1 (:class:`fieldctl.vehicle.FixedWing`) written in the virtual controls
+u = (V', chi', gamma'):
+
+    dh/dt = drift + gain . u          (the UAV's own u; every other body holds its velocity)
+
+and is returned as :class:`BarrierRows` ``(value, drift, gain)``. The safe set is ``h >= 0``;
+the filter imposes ``gain . u >= -w (k h + drift)`` (a first-order CBF condition with class-K
+gain ``k``, and responsibility share ``w`` for a pairwise barrier, Wang, Ames and Egerstedt 2017).
+
+The kinematics differentiated here are eq. 1's first three rows: the inertial velocity
+``v = V e_v`` with ``e_v = (cos g cos chi, cos g sin chi, sin g)``, so its rate is the
+acceleration ``a = V' e_v + V cos(g) chi' e_chi + V gamma' e_gamma`` with
+``e_chi = (-sin chi, cos chi, 0)`` and ``e_gamma = (-sin g cos chi, -sin g sin chi, cos g)``:
+u maps to the along-track, lateral and normal accelerations (V', V cos(g) chi', V gamma').
+These three unit vectors and the speed are :class:`Frame`.
+
+A fixed-wing UAV cannot stop, so no barrier here asks for it. Every barrier is of relative
+degree one in u and is built from a manoeuvre the rate box of
+:meth:`fieldctl.vehicle.FixedWing.rate_bounds` can fly:
+
+* collision cones (:func:`collision_cone`, Thontepu et al., "Control barrier functions in UGVs
+  for kinematic obstacle avoidance: a collision cone approach", C3BF) for the neighbours, spheres
+  and cylinder sides: the safe set asks that the relative velocity point outside the cone the
+  keep-out ball subtends, which straight flight preserves, so turning alone keeps it;
+* a turning-distance wall (:func:`turning_wall`), the analogue for a turn-rate-limited vehicle
+  of the braking-distance barrier of Wang, Ames and Egerstedt (2017) and an evasive-manoeuvre
+  (backup) barrier in the sense of Squires, Pierpaoli and Egerstedt (2018): the UAV must be able
+  to turn parallel to the wall at its guaranteed turn acceleration before reaching it;
+* vertical braking distances (:func:`altitude_floor`, :func:`altitude_ceiling`): the UAV must be
+  able to level off before the floor or ceiling at its guaranteed pull-up or push-over;
+* a loiter-circle keep-in (:func:`loiter_keep_in`, Squires et al.) for a geofence: some loiter
+  circle at the guaranteed turn must fit inside it.
+
+The speed band and the vertical-rate limits are plain first-order barriers on V and V sin g.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from fieldctl.vehicle import CHI, GAMMA, V
+
+
+class BarrierRows(NamedTuple):
+    """Barrier values and Lie-derivative rows: ``dh/dt = drift + gain . (V', chi', gamma')``.
+
+    ``value`` (M,), ``drift`` (M,), ``gain`` (M, 3).
+    """
+
+    value: np.ndarray
+    drift: np.ndarray
+    gain: np.ndarray
+
+
+class Frame(NamedTuple):
+    """Speed and the velocity-frame unit vectors of each UAV (see the module docstring)."""
+
+    speed: np.ndarray
+    cos_gamma: np.ndarray
+    sin_gamma: np.ndarray
+    e_v: np.ndarray
+    e_chi: np.ndarray
+    e_gamma: np.ndarray
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.speed[:, None] * self.e_v
+
+    def take(self, idx) -> "Frame":
+        """The frame rows of UAVs ``idx`` (one row per barrier)."""
+        return Frame(*(a[idx] for a in self))
+
+
+def frame(state: np.ndarray) -> Frame:
+    """The velocity frame of eq. 1's kinematics for every row of ``state`` (N, 6)."""
+    v = state[:, V]
+    cg, sg = np.cos(state[:, GAMMA]), np.sin(state[:, GAMMA])
+    cc, sc = np.cos(state[:, CHI]), np.sin(state[:, CHI])
+    zero = np.zeros_like(v)
+    e_v = np.stack((cg * cc, cg * sc, sg), axis=1)
+    e_chi = np.stack((-sc, cc, zero), axis=1)
+    e_gam = np.stack((-sg * cc, -sg * sc, cg), axis=1)
+    return Frame(v, cg, sg, e_v, e_chi, e_gam)
+
+
+def acceleration_gain(c: np.ndarray, fr: Frame) -> np.ndarray:
+    """Rows ``c . a`` expressed in u: ``(c.e_v, V cos(g) c.e_chi, V c.e_gamma)``, (M, 3).
+
+    ``c`` (M, 3) is the sensitivity of ``dh/dt`` to the UAV's own inertial acceleration.
+    """
+    return np.stack((np.einsum("mk,mk->m", c, fr.e_v),
+                     fr.speed * fr.cos_gamma * np.einsum("mk,mk->m", c, fr.e_chi),
+                     fr.speed * np.einsum("mk,mk->m", c, fr.e_gamma)), axis=1)
+
+
+# ------------------------------------------------------------------------------------------
+# envelope barriers (relative degree one in V' and gamma')
+def speed_min(fr: Frame, v_min: float) -> BarrierRows:
+    """Stall margin. Safe set ``V >= v_min``; ``h = V - v_min``, ``dh/dt = V'``."""
+    m = len(fr.speed)
+    gain = np.zeros((m, 3))
+    gain[:, 0] = 1.0
+    return BarrierRows(fr.speed - v_min, np.zeros(m), gain)
+
+
+def speed_max(fr: Frame, v_max: float) -> BarrierRows:
+    """Overspeed. Safe set ``V <= v_max``; ``h = v_max - V``, ``dh/dt = -V'``."""
+    m = len(fr.speed)
+    gain = np.zeros((m, 3))
+    gain[:, 0] = -1.0
+    return BarrierRows(v_max - fr.speed, np.zeros(m), gain)
+
+
+def _vertical_rate_gain(fr: Frame) -> np.ndarray:
+    """Gradient of the climb rate ``V sin g`` in u: ``d(V sin g)/dt = V' sin g + V cos g gamma'``."""
+    return np.stack((fr.sin_gamma, np.zeros_like(fr.speed), fr.speed * fr.cos_gamma), axis=1)
+
+
+def climb_rate(fr: Frame, climb_max: float) -> BarrierRows:
+    """Climb-rate limit. Safe set ``V sin(g) <= climb_max``; ``h = climb_max - V sin g``."""
+    return BarrierRows(climb_max - fr.speed * fr.sin_gamma, np.zeros(len(fr.speed)), -_vertical_rate_gain(fr))
+
+
+def descent_rate(fr: Frame, descent_max: float) -> BarrierRows:
+    """Descent-rate limit. Safe set ``-V sin(g) <= descent_max``; ``h = descent_max + V sin g``."""
+    return BarrierRows(descent_max + fr.speed * fr.sin_gamma, np.zeros(len(fr.speed)), _vertical_rate_gain(fr))
+
+
+def altitude_floor(altitude: np.ndarray, fr: Frame, floor, pull_up: float) -> BarrierRows:
+    """Altitude floor with the vertical braking distance of a pull-up.
+
+    Safe set ``h - floor >= w+^2 / (2 a_up)`` with the descent rate ``w = -V sin g`` and
+    ``w+ = max(w, 0)``: the UAV can level off above ``floor`` at the guaranteed vertical
+    acceleration ``a_up = pull_up`` (Wang, Ames and Egerstedt 2017, in one axis). Its rate is
+    ``V sin g + (w+ / a_up) (V' sin g + V cos g gamma')``, so pulling up is always admissible.
+    """
+    w = np.maximum(-fr.speed * fr.sin_gamma, 0.0)
+    value = altitude - floor - w * w / (2.0 * pull_up)
+    return BarrierRows(value, fr.speed * fr.sin_gamma, (w / pull_up)[:, None] * _vertical_rate_gain(fr))
+
+
+def altitude_ceiling(altitude: np.ndarray, fr: Frame, ceiling, push_over: float) -> BarrierRows:
+    """Altitude ceiling with the vertical braking distance of a push-over.
+
+    Safe set ``ceiling - h >= c+^2 / (2 a_down)`` with the climb rate ``c = V sin g``; mirror
+    image of :func:`altitude_floor` with ``a_down = push_over``.
+    """
+    c = np.maximum(fr.speed * fr.sin_gamma, 0.0)
+    value = ceiling - altitude - c * c / (2.0 * push_over)
+    return BarrierRows(value, -fr.speed * fr.sin_gamma, -(c / push_over)[:, None] * _vertical_rate_gain(fr))
+
+
+# ------------------------------------------------------------------------------------------
+# collision cone (C3BF)
+def _left_offset(d: np.ndarray, dd: np.ndarray, soft: float):
+    """Horizontal left-of-line-of-sight unit-ish vector and its rate.
+
+    ``l = (-d_y, d_x, 0) / sqrt(d_x^2 + d_y^2 + soft^2)`` (smooth where the line of sight is
+    vertical) and ``dl/dt`` for ``dd = d'``.
+    """
+    s2 = d[:, 0] ** 2 + d[:, 1] ** 2 + soft * soft
+    s = np.sqrt(s2)
+    perp = np.stack((-d[:, 1], d[:, 0], np.zeros(len(d))), axis=1)
+    perp_rate = np.stack((-dd[:, 1], dd[:, 0], np.zeros(len(d))), axis=1)
+    radial_rate = (d[:, 0] * dd[:, 0] + d[:, 1] * dd[:, 1]) / s2
+    return perp / s[:, None], (perp_rate - perp * radial_rate[:, None]) / s[:, None]
+
+
+def collision_cone(d: np.ndarray, dd: np.ndarray, radius, offset, accel_map: np.ndarray,
+                   soft: float | np.ndarray = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The collision-cone barrier (C3BF, Thontepu et al.) with a consistent right-hand rule.
+
+    Parameters
+    ----------
+    d : (M, 3)
+        Position of the keep-out centre relative to the UAV, in the barrier's coordinates
+        (the vertically scaled ones for a neighbour, horizontal only for a cylinder).
+    dd : (M, 3)
+        Its rate: the centre's velocity minus the UAV's, in the same coordinates.
+    radius : float or (M,)
+        Radius of the keep-out ball in those coordinates.
+    offset : float or (M,)
+        The right-hand rule: the ball is replaced by one of radius ``radius + offset`` whose
+        centre lies ``offset`` to the left of the line of sight,
+        ``p = d + offset * l(d)``. It contains the true ball, so its safe set is a subset of the
+        true one, and its cone reaches further to the left: a UAV on a symmetric collision
+        course turns right, and so does its neighbour, whose view is the mirror image
+        (``p_ji = -p_ij``), instead of both waiting on the degenerate axis.
+    accel_map : (M, 3, 3) or (3, 3)
+        ``d(dd)/da`` of the UAV's own acceleration ``a`` (``-S`` for scaling ``S``).
+
+    Returns
+    -------
+    value, drift, accel_gain, length
+        ``h = p . v + |v| L`` with ``v = dd`` and ``L = sqrt(|p|^2 - R^2)`` (the tangent length;
+        regularised as ``sqrt(max(|p|^2 - R^2, 0) + eps^2) - eps <= L`` with
+        ``eps = soft * R``, so ``h`` is conservative and its gradient bounded, and defined
+        inside the ball where it asks for divergence), its drift ``dh/dp . p'`` with both
+        bodies holding their velocity, the sensitivity of ``dh/dt`` to the UAV's acceleration
+        (M, 3), and ``L``.
+
+    Notes
+    -----
+    Safe set: ``h >= 0`` iff the relative velocity of the centre points outside the cone of
+    half-angle ``asin(R / |p|)`` round ``-p`` (or away). On the safe set the drift is
+    ``|v|^2 (1 + |p| cos(theta) / L) >= 0`` for a static ``p``, so zero acceleration keeps
+    ``dh/dt >= 0``: the barrier is keepable by a vehicle that can only turn (and in fact by one
+    that does nothing), which a plain distance barrier is not.
+    """
+    m = len(d)
+    radius = np.broadcast_to(np.asarray(radius, float), (m,))
+    offset = np.broadcast_to(np.asarray(offset, float), (m,))
+    r_tot = radius + offset
+    eps = soft * r_tot
+    ell, ell_rate = _left_offset(d, dd, r_tot)
+    p = d + offset[:, None] * ell
+    p_rate = dd + offset[:, None] * ell_rate
+    v = dd
+    p2 = np.einsum("mk,mk->m", p, p)
+    vn = np.sqrt(np.einsum("mk,mk->m", v, v))
+    under = np.maximum(p2 - r_tot * r_tot, 0.0)
+    root = np.sqrt(under + eps * eps)
+    length = root - eps
+    outside = under > 0.0
+    value = np.einsum("mk,mk->m", p, v) + vn * length
+    # dh/dp = v + |v| dL/dp, dL/dp = p / root outside the ball
+    dl_dp = np.where(outside[:, None], p / np.where(outside, root, 1.0)[:, None], 0.0)
+    dh_dp = v + vn[:, None] * dl_dp
+    vhat = v / np.maximum(vn, 1e-9)[:, None]
+    dh_dv = p + length[:, None] * vhat
+    drift = np.einsum("mk,mk->m", dh_dp, p_rate)
+    if accel_map.ndim == 2:
+        accel_gain = dh_dv @ accel_map
+    else:
+        accel_gain = np.einsum("mk,mkj->mj", dh_dv, accel_map)
+    return value, drift, accel_gain, length
+
+
+def separation(d: np.ndarray, dv: np.ndarray, fr_i: Frame, vertical_scale: float, radius: float,
+               offset: float) -> BarrierRows:
+    """Separation from a sensed neighbour: a collision cone on the enlarged protection zone.
+
+    Parameters
+    ----------
+    d, dv : (E, 3)
+        Neighbour position and velocity relative to the UAV (``x_j - x_i``, ``v_j - v_i``).
+    fr_i : Frame
+        The UAV's frame, one row per edge.
+    vertical_scale : float
+        ``s = R_h / R_v``: in coordinates ``(x, y, s h)`` the keep-out ellipsoid with semi-axes
+        ``R_h`` (horizontal) and ``R_v`` (vertical) is the ball of radius ``R_h``.
+    radius, offset : float
+        ``R_h`` and the right-hand-rule offset of :func:`collision_cone`.
+
+    Notes
+    -----
+    Safe set: the neighbour's relative velocity points outside the collision cone of the
+    ellipsoid, which contains the protection cylinder (horizontal ``< r_pr``, vertical
+    ``< h_pr``) of DESIGN.md; see :func:`collision_cone`. ``h(-p, -v) = h(p, v)``, so both UAVs
+    of a pair compute the same barrier and the responsibility split adds up. The drift assumes
+    the neighbour holds its velocity; the gain is the UAV's own share,
+    ``-(S dh/dv)^T a_i``.
+    """
+    s = np.array([1.0, 1.0, vertical_scale])
+    value, drift, cgain, _ = collision_cone(d * s, dv * s, radius, offset, -np.diag(s))
+    return BarrierRows(value, drift, acceleration_gain(cgain, fr_i))
+
+
+def cone_obstacle(d: np.ndarray, dv: np.ndarray, fr_i: Frame, radius, offset, horizontal: bool) -> BarrierRows:
+    """Keep-out of a ball (sphere) or a disc (a cylinder's side) by collision cone.
+
+    ``d`` is the centre relative to the UAV and ``dv`` its velocity relative to the UAV.
+    With ``horizontal`` the vertical components are dropped: the cone of the cylinder's
+    cross-section, exact for its side (an infinitely tall cylinder). Safe set as
+    :func:`collision_cone`.
+    """
+    if horizontal:
+        mask = np.array([1.0, 1.0, 0.0])
+        d, dv = d * mask, dv * mask
+        amap = -np.diag(mask)
+    else:
+        amap = -np.eye(3)
+    value, drift, cgain, _ = collision_cone(d, dv, radius, offset, amap)
+    return BarrierRows(value, drift, acceleration_gain(cgain, fr_i))
+
+
+# ------------------------------------------------------------------------------------------
+# turning-distance wall (a backup manoeuvre for a vehicle that cannot stop)
+WALL_ALLOWANCE = 0.04
+"""``q0`` of :func:`turning_wall`: the approach sine below which a flight is not yet counted as departing."""
+
+
+def turning_wall(dist: np.ndarray, normal: np.ndarray, wall_velocity: np.ndarray, fr_i: Frame,
+                 turn_accel: np.ndarray, horizontal: bool = True, allowance: float = WALL_ALLOWANCE,
+                 hold: float = 0.0) -> BarrierRows:
+    """Keep-out of a planar wall for a vehicle that can only turn.
+
+    Parameters
+    ----------
+    dist : (M,)
+        Distance to the wall beyond the required margin (the margin already subtracted).
+    normal : (M, 3)
+        Unit normal of the wall pointing to the allowed side (horizontal for a vertical wall).
+    wall_velocity : (M, 3)
+        Velocity of the wall (zero for a static one).
+    fr_i : Frame
+    turn_accel : (M,)
+        ``a_n``, the acceleration the UAV is guaranteed to have for rotating its velocity away
+        from the wall (the bank-limited turn for a vertical wall); at most ``0.92`` of what the
+        rate box allows, see the notes.
+    horizontal : bool
+        A vertical wall (prism sides, geofence): the approach angle and the evasive turn are
+        those of the horizontal velocity ``V cos(g)`` and the heading. Otherwise the wall is any
+        plane and the velocity rotates in the plane of the velocity and the normal.
+    allowance : float
+        ``q0``, see the notes.
+    hold : float
+        Sampled data: with the controls held for ``hold`` seconds, the approach rate ``n . v``
+        is taken at the middle of the hold, which adds ``hold / 2 * n . a`` to the gain (the
+        rows then see that a turn towards the wall during the hold brings it closer).
+
+    Notes
+    -----
+    With ``q = sin(beta) = -e . n`` the approach sine (``e`` the direction of flight) and
+    ``R_t = V^2 / a_n`` the radius of the evasive turn, the UAV flying a turn of radius ``R_t``
+    until parallel to the wall comes ``R_t (1 - cos beta)`` closer. The barrier counts a flight
+    as approaching until it departs at ``q < -q0``, with the approach sine stretched to
+    ``s = (q + q0) / (1 + q0) >= q``::
+
+        h = dist - R_t (1 - sqrt(1 - s^2))  for q > -q0,     h = dist  otherwise,
+
+    a subset of the manoeuvre-defined safe set ``dist >= R_t (1 - cos beta)`` (Squires,
+    Pierpaoli and Egerstedt 2018, backup "turn away at the guaranteed rate"; the turning
+    analogue of the braking distance of Wang, Ames and Egerstedt 2017). The allowance keeps a
+    turn gain when flying parallel to the wall, so that a UAV inside the margin is turned away
+    instead of creeping along it. The rate is ``(v - v_wall) . n - R_t' b - R_t (s / c_s)
+    s'`` with ``b = 1 - c_s``, ``c_s = sqrt(1 - s^2)``, ``R_t' = 2 V V' / a_n`` (a_n held) and
+    ``s' = q' / (1 + q0)``, ``q' = -cos(beta) (e' . m)``, ``m`` the unit direction of ``n``
+    orthogonal to the flight direction; for a vertical wall ``e' . m = sigma chi'`` with
+    ``sigma = sign(e_chi . n)``, and on an exact head-on approach (``|e_chi . n| < 1e-3``)
+    ``sigma = -1``: the consistent right turn. The backup turn at ``a_avail`` gives
+    ``dh/dt >= V (a_avail / a_n) s cos(beta) / ((1 + q0) c_s) - V q >= 0`` whenever
+    ``a_n / a_avail <= 1 / (1 + q0)^2`` (0.92 for q0 = 0.04): the constraint is then feasible
+    wherever the rate box contains the turn. For a convex obstacle the wall is its tangent plane
+    at the closest point, which contains the obstacle; ignoring the curvature of the boundary is
+    then conservative.
+    """
+    spd, cg, sg = fr_i.speed, fr_i.cos_gamma, fr_i.sin_gamma
+    if horizontal:
+        head = np.stack((fr_i.e_chi[:, 1], -fr_i.e_chi[:, 0], np.zeros(len(spd))), axis=1)
+        q = -np.einsum("mk,mk->m", head, normal)
+        side = np.einsum("mk,mk->m", fr_i.e_chi, normal)
+        sigma = np.where(np.abs(side) < 1e-3, -1.0, np.sign(side))
+        v_t = spd * cg
+        rel_v = v_t[:, None] * head + (spd * sg)[:, None] * np.array([0.0, 0.0, 1.0]) - wall_velocity
+        # d(e . m)/dt per unit of (V', chi', gamma')
+        turn_gain = np.stack((np.zeros_like(spd), sigma, np.zeros_like(spd)), axis=1)
+        speed_gain = np.stack((cg, np.zeros_like(spd), -spd * sg), axis=1)  # dV_t/dt
+    else:
+        ev = fr_i.e_v
+        q = -np.einsum("mk,mk->m", ev, normal)
+        n_perp = normal + q[:, None] * ev
+        cb = np.sqrt(np.einsum("mk,mk->m", n_perp, n_perp))
+        m_dir = np.where((cb > 1e-3)[:, None], n_perp / np.maximum(cb, 1e-12)[:, None], -fr_i.e_chi)
+        v_t = spd
+        rel_v = spd[:, None] * ev - wall_velocity
+        turn_gain = np.stack((np.zeros_like(spd), cg * np.einsum("mk,mk->m", fr_i.e_chi, m_dir),
+                              np.einsum("mk,mk->m", fr_i.e_gamma, m_dir)), axis=1)
+        speed_gain = np.stack((np.ones_like(spd), np.zeros_like(spd), np.zeros_like(spd)), axis=1)
+    q = np.clip(q, -1.0, 1.0)
+    cos_beta = np.sqrt(np.maximum(1.0 - q * q, 0.0))
+    approaching = q > -allowance
+    s = np.where(approaching, (q + allowance) / (1.0 + allowance), 0.0)
+    c_s = np.sqrt(np.maximum(1.0 - s * s, 0.0))
+    bend = 1.0 - c_s
+    r_t = v_t * v_t / turn_accel
+    # s / c_s * cos(beta): finite as q -> 1 (the ratio cos(beta) / c_s tends to sqrt(1 + q0))
+    ratio = np.where(c_s > 1e-12, cos_beta / np.maximum(c_s, 1e-12), np.sqrt(1.0 + allowance))
+    turn = r_t * s * ratio / (1.0 + allowance)
+    gain = turn[:, None] * turn_gain - (2.0 * v_t * bend / turn_accel)[:, None] * speed_gain
+    if hold:
+        gain = gain + 0.5 * hold * acceleration_gain(normal, fr_i)
+    value = dist - r_t * bend
+    drift = np.einsum("mk,mk->m", rel_v, normal)
+    return BarrierRows(value, drift, gain)
+
+
+def loiter_keep_in(position: np.ndarray, fr_i: Frame, normals: np.ndarray, offsets: np.ndarray,
+                   turn_accel: float, margin: float, hold: float = 0.0) -> tuple[BarrierRows, np.ndarray]:
+    """Keep-in of a convex polygon (a geofence) by the loiter-circle backup.
+
+    Parameters
+    ----------
+    position : (N, 3)
+    fr_i : Frame
+    normals : (W, 3)
+        Inward unit normals of the W walls (horizontal).
+    offsets : (W,)
+        ``n . x`` on each wall, so that the distance inside is ``n . x - offset``.
+    turn_accel : float
+        ``a_n``: the loiter radius is ``R_t = (V cos g)^2 / a_n``.
+    margin : float
+        Clearance kept from every wall [m].
+    hold : float
+        Sampled data, as in :func:`turning_wall`: the wall-normal speed is taken at the middle
+        of the hold (adds ``hold / 2 * n . a`` to each row's gain).
+
+    Returns
+    -------
+    rows : BarrierRows
+        Arrays (N, W) and gains (N, W, 3), one row per wall, for the loiter side chosen.
+    side : (N,)
+        +1 for the left loiter, -1 for the right one.
+
+    Notes
+    -----
+    The backup (Squires, Pierpaoli and Egerstedt 2018; Squires et al. 2019) is a loiter circle
+    at the guaranteed turn, centred ``c = x + s R_t e_chi`` (``s = +1`` left, ``-1`` right).
+    Safe set: for some side ``s`` the whole circle lies inside the polygon shrunk by the margin,
+    ``h = max_s min_w (n_w . c_s - offset_w - R_t - margin) >= 0``. On the loiter the centre is
+    fixed, so ``dh/dt = 0`` along the backup: the set is keepable wherever the rate box holds
+    the turn, including at the polygon's corners, where per-wall turning distances conflict. The
+    maximum over the sides is imposed on the side of larger value (nonsmooth max-composition,
+    Glotfelter, Cortez and Egerstedt 2017), the minimum over walls as one row per wall. Rate:
+    ``n . v + s R_t' (n . e_chi) - s R_t chi' (n . e_h) - R_t'`` with ``e_h`` the horizontal
+    heading and ``R_t' = 2 V_t (V' cos g - V sin g gamma') / a_n``.
+    """
+    spd, cg, sg = fr_i.speed, fr_i.cos_gamma, fr_i.sin_gamma
+    v_t = spd * cg
+    r_t = v_t * v_t / turn_accel
+    left = fr_i.e_chi
+    head = np.stack((left[:, 1], -left[:, 0], np.zeros(len(spd))), axis=1)
+    base = position @ normals.T - offsets[None, :]                      # (N, W)
+    n_left = left @ normals.T                                           # (N, W)
+    n_head = head @ normals.T
+    val_l = base + r_t[:, None] * n_left - r_t[:, None] - margin
+    val_r = base - r_t[:, None] * n_left - r_t[:, None] - margin
+    side = np.where(val_l.min(axis=1) >= val_r.min(axis=1), 1.0, -1.0)
+    value = np.where(side[:, None] > 0, val_l, val_r)
+    vel = v_t[:, None] * head
+    drift = vel @ normals.T
+    dr = 2.0 * v_t / turn_accel                                          # dR_t / dV_t
+    k = side[:, None] * n_left - 1.0                                     # (N, W): factor of R_t'
+    gain = np.zeros(value.shape + (3,))
+    gain[:, :, 0] = k * (dr * cg)[:, None]
+    gain[:, :, 1] = -side[:, None] * r_t[:, None] * n_head
+    gain[:, :, 2] = k * (-dr * spd * sg)[:, None]
+    if hold:
+        for w in range(len(normals)):
+            gain[:, w] += 0.5 * hold * acceleration_gain(np.broadcast_to(normals[w], (len(spd), 3)), fr_i)
+    return BarrierRows(value, drift, gain), side
+
+
+__all__ = ["BarrierRows", "Frame", "frame", "acceleration_gain", "speed_min", "speed_max", "climb_rate",
+           "descent_rate", "altitude_floor", "altitude_ceiling", "collision_cone", "separation",
+           "cone_obstacle", "turning_wall", "WALL_ALLOWANCE", "loiter_keep_in"]

@@ -1,0 +1,180 @@
+"""Configuration of the CBF-QP safety filter, validated at the edge.
+
+The options come from a scenario's ``[methods.cbf]`` table (and, for ``field+cbf``, a
+``[methods."field+cbf"]`` table on top of it). :meth:`FilterConfig.from_options` checks every
+key and raises ``ValueError`` naming the key, what was given and the allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Options of :class:`safety_filter.filter.CBFSafetyFilter`.
+
+    Attributes
+    ----------
+    solver : str
+        ``"osqp"`` (default): one persistent OSQP solver per UAV, warm-started and updated in
+        place. Any other name is a :mod:`qpsolvers` backend (``"daqp"``, ``"proxqp"``,
+        ``"quadprog"``, ...) solved fresh each step through its dense interface.
+    max_neighbour_rows : int
+        Separation rows per UAV (the QP's sparsity is fixed; unused rows are relaxed). A UAV
+        that senses more neighbours keeps the nearest ones.
+    max_obstacle_rows : int
+        Obstacle rows per UAV (the nearest sensed obstacles).
+    separation_gain, obstacle_gain, envelope_gain : float
+        Class-K gains ``k`` [1/s] of the CBF conditions ``dh/dt >= -k h``. Each must satisfy
+        ``k dt <= 1`` so that the sampled condition cannot overshoot (checked at reset).
+    horizontal_inflation : float
+        kappa > 1: the separation keep-out is the ellipsoid with horizontal semi-axis
+        ``kappa (r_pr + m)`` and vertical semi-axis ``(h_pr + m) / sqrt(1 - 1/kappa^2)``, the
+        smallest of that family containing the protection cylinder (margin ``m`` tied to dt).
+    head_on_offset : float
+        Right-hand rule: the keep-out ball is enlarged and shifted left of the line of sight by
+        this fraction of its radius (see :func:`safety_filter.barriers.collision_cone`).
+    obstacle_margin, obstacle_vertical_margin : float or None
+        Clearance kept from obstacle boundaries, horizontally and vertically [m]; ``None``: the
+        protection radius and height (the protection zone stays clear of obstacles).
+    turn_fraction : float
+        Share of the bank-limited turn (and pull-up, push-over) acceleration that the
+        manoeuvre-based barriers assume; the rest is authority left for the QP.
+    weight_speed, weight_turn, weight_climb : float
+        Weights of the along-track, lateral and normal acceleration changes in the cost
+        ``sum w_k (a_k - a_ref,k)^2``.
+    slack_linear, slack_quadratic : float
+        Exact penalty ``rho1 s + rho2 s^2`` on each slack [per m/s^2]; ``rho1`` above the
+        constraints' multipliers makes the slack zero whenever the hard QP is feasible.
+    envelope_priority : float
+        Factor >= 1 on ``rho1`` for the envelope rows' slack: when not everything can hold, the
+        flight envelope (speed band, vertical rates, altitude) gives way last.
+    look_ahead : float or None
+        Conflict look-ahead T [s]. A neighbour whose time to reach the keep-out at the current
+        closing speed (at least 1 m/s) is below T is held to the full collision-cone condition;
+        between T and 2T the condition is phased in linearly, beyond 2T it is not imposed (the
+        cone ignores time, so without a look-ahead any slow drift towards a neighbour tens of
+        metres away is an intervention). ``None``: every sensed neighbour, always.
+    cooperative : tuple of bool or None
+        Per-UAV flag: a cooperative UAV runs this filter and takes half of each pairwise
+        constraint; a non-cooperative one (a manned aircraft) is left unfiltered and its
+        neighbours take the whole constraint. ``None``: all cooperative.
+    geofence : (x_min, x_max, y_min, y_max) or None
+        Optional horizontal keep-in box [m], each side a turning-distance wall.
+    sensing_range : float or None
+        Range within which obstacles are sensed [m]; ``None``: the scenario's field sensing
+        range (neighbours are always the simulator's sensing graph).
+    intervention_tol : float
+        An acceleration change above this [m/s^2] counts as an intervention.
+    eps_abs, eps_rel, max_iter : float, float, int
+        OSQP tolerances and iteration cap.
+    """
+
+    solver: str = "osqp"
+    max_neighbour_rows: int = 12
+    max_obstacle_rows: int = 4
+    separation_gain: float = 1.0
+    obstacle_gain: float = 1.0
+    envelope_gain: float = 2.0
+    horizontal_inflation: float = 1.2
+    head_on_offset: float = 0.15
+    obstacle_margin: float | None = None
+    obstacle_vertical_margin: float | None = None
+    turn_fraction: float = 0.9
+    weight_speed: float = 1.0
+    weight_turn: float = 1.0
+    weight_climb: float = 1.0
+    slack_linear: float = 300.0
+    slack_quadratic: float = 100.0
+    envelope_priority: float = 10.0
+    look_ahead: float | None = 5.0
+    cooperative: tuple | None = None
+    geofence: tuple | None = None
+    sensing_range: float | None = None
+    intervention_tol: float = 1e-2
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    max_iter: int = 4000
+
+    def __post_init__(self):
+        _validate(self, "FilterConfig")
+
+    @classmethod
+    def from_options(cls, table: dict | None, where: str = "methods.cbf") -> "FilterConfig":
+        """Build from a scenario's option table; unknown keys and bad values raise ``ValueError``."""
+        table = {} if table is None else table
+        if not isinstance(table, dict):
+            raise ValueError(f"{where}: must be a table, got {type(table).__name__} {table!r}")
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(table) - set(names))
+        if unknown:
+            raise ValueError(f"{where}.{unknown[0]}: unknown key; allowed keys: {', '.join(names)}")
+        values = {}
+        for k, v in table.items():
+            if k in ("cooperative", "geofence") and isinstance(v, list):
+                v = tuple(v)
+            values[k] = v
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            msg = str(exc)
+            if msg.startswith("FilterConfig."):
+                msg = f"{where}." + msg[len("FilterConfig."):]
+            raise ValueError(msg) from None
+
+
+_POSITIVE = ("separation_gain", "obstacle_gain", "envelope_gain", "weight_speed", "weight_turn", "weight_climb",
+             "slack_linear", "intervention_tol", "eps_abs", "eps_rel")
+_NONNEG = ("slack_quadratic",)
+_INTS = {"max_neighbour_rows": (1, 256), "max_obstacle_rows": (0, 64), "max_iter": (10, 1_000_000)}
+
+
+def _num(value, where, key):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise ValueError(f"{where}.{key}: must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _validate(cfg: FilterConfig, where: str) -> None:
+    if not isinstance(cfg.solver, str) or not cfg.solver:
+        raise ValueError(f"{where}.solver: must be a solver name such as 'osqp' or 'daqp', got {cfg.solver!r}")
+    for key, (lo, hi) in _INTS.items():
+        v = getattr(cfg, key)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ValueError(f"{where}.{key}: must be a whole number in [{lo}, {hi}], got {v!r}")
+    for key in _POSITIVE:
+        if _num(getattr(cfg, key), where, key) <= 0.0:
+            raise ValueError(f"{where}.{key}: must be > 0, got {getattr(cfg, key)!r}")
+    for key in _NONNEG:
+        if _num(getattr(cfg, key), where, key) < 0.0:
+            raise ValueError(f"{where}.{key}: must be >= 0, got {getattr(cfg, key)!r}")
+    if _num(cfg.horizontal_inflation, where, "horizontal_inflation") <= 1.0 or cfg.horizontal_inflation > 3.0:
+        raise ValueError(f"{where}.horizontal_inflation: must be in (1, 3], got {cfg.horizontal_inflation!r}")
+    if _num(cfg.envelope_priority, where, "envelope_priority") < 1.0:
+        raise ValueError(f"{where}.envelope_priority: must be >= 1, got {cfg.envelope_priority!r}")
+    if not 0.0 <= _num(cfg.head_on_offset, where, "head_on_offset") <= 1.0:
+        raise ValueError(f"{where}.head_on_offset: must be in [0, 1], got {cfg.head_on_offset!r}")
+    if not 0.0 < _num(cfg.turn_fraction, where, "turn_fraction") <= 1.0:
+        raise ValueError(f"{where}.turn_fraction: must be in (0, 1], got {cfg.turn_fraction!r}")
+    if cfg.look_ahead is not None and _num(cfg.look_ahead, where, "look_ahead") <= 0.0:
+        raise ValueError(f"{where}.look_ahead: must be > 0 seconds or omitted, got {cfg.look_ahead!r}")
+    for key in ("obstacle_margin", "obstacle_vertical_margin", "sensing_range"):
+        v = getattr(cfg, key)
+        if v is not None and _num(v, where, key) < (1e-9 if key == "sensing_range" else 0.0):
+            raise ValueError(f"{where}.{key}: must be {'> 0' if key == 'sensing_range' else '>= 0'} "
+                             f"or omitted, got {v!r}")
+    if cfg.cooperative is not None:
+        if not isinstance(cfg.cooperative, tuple) or not all(isinstance(b, bool) for b in cfg.cooperative):
+            raise ValueError(f"{where}.cooperative: must be a list of true/false, one per UAV, got {cfg.cooperative!r}")
+    if cfg.geofence is not None:
+        g = cfg.geofence
+        if not isinstance(g, tuple) or len(g) != 4:
+            raise ValueError(f"{where}.geofence: must be [x_min, x_max, y_min, y_max], got {g!r}")
+        vals = [_num(x, where, "geofence") for x in g]
+        if not (vals[0] < vals[1] and vals[2] < vals[3]):
+            raise ValueError(f"{where}.geofence: needs x_min < x_max and y_min < y_max, got {g!r}")
+
+
+__all__ = ["FilterConfig"]

@@ -1,0 +1,333 @@
+"""The per-UAV quadratic programs: one fixed layout, a persistent OSQP bank, a qpsolvers path.
+
+Every UAV solves the same small QP in the variables ``x = (z, s_sep, s_env)``::
+
+    minimise    |z - z_ref|^2 + rho1 (s_sep + c s_env) + rho2 (s_sep^2 + s_env^2)
+    subject to  z_lo <= z <= z_hi                       (the rate box, hard)
+                s_sep >= 0,  s_env >= 0
+                a_k . z + s_env >= b_k                  (envelope rows)
+                a_k . z + s_sep >= b_k                  (separation, obstacle, geofence rows)
+
+with ``c >= 1`` the priority of the envelope over separation, where ``z`` are the weighted
+accelerations (along-track, lateral, normal) that the virtual controls (V', chi', gamma')
+produce, and every row is normalised so that a slack is measured in m/s^2. The slack vector
+has one entry per group of rows: the penalty is linear (L1) over the groups and, within a group, one slack bounds every row's violation (an L-infinity relaxation,
+which keeps the QP at five variables whatever the number of neighbours; its price is that a
+hopeless row relaxes its group-mates by as much, which the filter limits by capping every row
+at what the rate box can reach). The linear term is an exact penalty: the slack is zero
+whenever the hard QP is feasible, for rho1 above the sum of the group's multipliers; the
+quadratic term keeps the problem strictly convex (the request of CBF-library users for an
+exact, linear slack penalty; see REFERENCES.md).
+
+:class:`QPLayout` fixes the row order and the sparsity of ``A`` once, so each UAV's solver is
+set up once and then only updated in place: unused rows keep their place with zero coefficients
+and an infinite lower bound. :class:`OSQPBank` holds one warm-started OSQP solver per UAV
+(polishing off: OSQP prints "Polishing not needed" when polishing is on, even when quiet).
+:class:`QpsolversBank` hands the same QP, with the unused rows dropped, to any backend of
+:mod:`qpsolvers` by name.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+INF = 1.0e30
+"""OSQP's infinity (``OSQP_INFTY``); bounds beyond it are clipped to it."""
+
+N_VARS = 5
+Z = slice(0, 3)
+S_SEP, S_ENV = 3, 4
+
+
+@dataclass(frozen=True)
+class QPLayout:
+    """Row layout of the QP: 3 box rows, 2 slack rows, then the barrier rows.
+
+    Barrier rows run ``n_env`` envelope rows, then ``n_sep`` separation rows, ``n_obs`` obstacle
+    rows and ``n_geo`` geofence rows. Columns 0-2 (``z``) are dense over the box row of their own
+    and every barrier row; column 3 (``s_sep``) covers its slack row and the separation, obstacle
+    and geofence rows, column 4 (``s_env``) its slack row and the envelope rows.
+    """
+
+    n_env: int
+    n_sep: int
+    n_obs: int
+    n_geo: int
+
+    @property
+    def n_barrier(self) -> int:
+        return self.n_env + self.n_sep + self.n_obs + self.n_geo
+
+    @property
+    def n_rows(self) -> int:
+        return 5 + self.n_barrier
+
+    @property
+    def first_barrier(self) -> int:
+        return 5
+
+    def pattern(self) -> sp.csc_matrix:
+        """The constraint matrix with ones wherever an entry may be non-zero (sorted CSC)."""
+        nb = self.n_barrier
+        brow = np.arange(5, 5 + nb)
+        rows, cols = [], []
+        for c in range(3):
+            rows.append(np.concatenate(([c], brow)))
+            cols.append(np.full(1 + nb, c))
+        soft_sep = brow[self.n_env:]
+        rows.append(np.concatenate(([S_SEP], soft_sep)))
+        cols.append(np.full(1 + len(soft_sep), S_SEP))
+        soft_env = brow[:self.n_env]
+        rows.append(np.concatenate(([S_ENV], soft_env)))
+        cols.append(np.full(1 + len(soft_env), S_ENV))
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        a = sp.csc_matrix((np.ones(len(r)), (r, c)), shape=(self.n_rows, N_VARS))
+        a.sort_indices()
+        return a
+
+    def values(self, rows_z: np.ndarray) -> np.ndarray:
+        """CSC values (N, nnz) of ``A`` for barrier rows ``rows_z`` (N, n_barrier, 3), in :meth:`pattern` order."""
+        n, nb = rows_z.shape[0], self.n_barrier
+        n_sep_side = nb - self.n_env
+        out = np.empty((n, 3 * (1 + nb) + (1 + n_sep_side) + (1 + self.n_env)))
+        k = 0
+        for c in range(3):
+            out[:, k] = 1.0
+            out[:, k + 1:k + 1 + nb] = rows_z[:, :, c]
+            k += 1 + nb
+        out[:, k:] = 1.0
+        return out
+
+    def bounds(self, z_lo: np.ndarray, z_hi: np.ndarray, b: np.ndarray):
+        """Lower and upper bounds (N, n_rows) from the box (N, 3) and the barrier rows' ``b`` (N, n_barrier)."""
+        n = len(z_lo)
+        lower = np.empty((n, self.n_rows))
+        upper = np.full((n, self.n_rows), INF)
+        lower[:, :3] = z_lo
+        upper[:, :3] = z_hi
+        lower[:, 3:5] = 0.0
+        lower[:, 5:] = np.maximum(b, -INF)
+        return lower, upper
+
+    def cost_matrix(self, slack_quadratic: float) -> sp.csc_matrix:
+        """``P`` of ``1/2 x' P x``: 2 for each z, ``2 rho2`` for each slack (constant)."""
+        return sp.diags([2.0, 2.0, 2.0, 2.0 * slack_quadratic, 2.0 * slack_quadratic]).tocsc()
+
+    def linear_cost(self, z_ref: np.ndarray, slack_linear: float, envelope_priority: float = 1.0) -> np.ndarray:
+        """``q`` (N, 5): ``-2 z_ref``, ``rho1`` for ``s_sep`` and ``envelope_priority * rho1`` for ``s_env``."""
+        q = np.empty((len(z_ref), N_VARS))
+        q[:, Z] = -2.0 * z_ref
+        q[:, S_SEP] = slack_linear
+        q[:, S_ENV] = envelope_priority * slack_linear
+        return q
+
+
+def osqp_settings(eps_abs: float = 1e-3, eps_rel: float = 1e-3, max_iter: int = 4000) -> dict:
+    """The OSQP settings of the filter: quiet, polishing off, warm-started, scaled.
+
+    ``rho`` starts at 1 (the rows are unit vectors in m/s^2), Ruiz scaling is on and termination
+    is checked every 5 iterations; osqp >= 1.0 calls the polishing switch ``polishing``.
+    """
+    import osqp
+
+    major = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
+    return {"verbose": False, ("polishing" if major >= 1 else "polish"): False, "warm_starting": True,
+            "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter, "check_termination": 5,
+            "scaling": 10, "adaptive_rho": True, "rho": 1.0}
+
+
+OSQP_STATUS = {1: "solved", 2: "solved inaccurate", 3: "primal infeasible", 4: "primal infeasible inaccurate",
+               5: "dual infeasible", 6: "dual infeasible inaccurate", 7: "maximum iterations reached",
+               8: "run time limit reached", 9: "problem non convex", 10: "interrupted", 11: "unsolved"}
+OSQP_OK = (1, 2)
+
+
+class OSQPBank:
+    """One persistent OSQP solver per UAV, set up once on :class:`QPLayout`'s fixed sparsity.
+
+    Each step every UAV's solver is updated in place (``q``, bounds, the values of ``A``) and
+    re-solved from its previous solution (warm start); a solve that fails is retried once from a
+    cold start with the initial step size, since a stale warm start can stall ADMM on these
+    small degenerate QPs. Quiet: ``verbose`` and polishing off.
+    The bank talks to OSQP's compiled solver object directly when the installed wrapper exposes
+    it (osqp >= 1.0): the public ``OSQP.solve`` of osqp 1.x spends some 20 microseconds per
+    call in Python (a deprecation warning and a copy of the info record), more than the solve.
+    """
+
+    def __init__(self, layout: QPLayout, count: int, slack_quadratic: float, eps_abs: float = 1e-5,
+                 eps_rel: float = 1e-5, max_iter: int = 4000):
+        import osqp
+
+        self.layout = layout
+        self.name = "osqp"
+        a0 = layout.pattern()
+        p = layout.cost_matrix(slack_quadratic)
+        lower, upper = layout.bounds(np.full((1, 3), -1.0), np.full((1, 3), 1.0),
+                                     np.full((1, layout.n_barrier), -INF))
+        settings = osqp_settings(eps_abs, eps_rel, max_iter)
+        self.solvers = []
+        self._raw = []
+        for _ in range(count):
+            s = osqp.OSQP()
+            s.setup(P=p, q=np.zeros(N_VARS), A=a0, l=lower[0], u=upper[0], **settings)
+            self.solvers.append(s)
+            self._raw.append(getattr(s, "_solver", None))
+        self._fast = all(r is not None and hasattr(r, "update_data_vec") for r in self._raw)
+        self.rho = settings["rho"]
+        self._x0 = np.zeros(N_VARS)
+        self._y0 = np.zeros(layout.n_rows)
+        self.retries = 0
+        """Cold retries after a failed warm-started solve (each counted in that UAV's solve time)."""
+
+    def solve(self, idx: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, ax: np.ndarray):
+        """Solve the QPs of UAVs ``idx`` (data rows aligned with ``idx``).
+
+        Returns ``x`` (len(idx), 5), the status codes, and the wall time of each UAV's update
+        and solve [s].
+        """
+        m = len(idx)
+        x = np.full((m, N_VARS), np.nan)
+        status = np.zeros(m, dtype=int)
+        times = np.zeros(m)
+        iters = np.zeros(m, dtype=int)
+        clock = time.perf_counter
+        if self._fast:
+            raw = self._raw
+            ok_codes = OSQP_OK
+            for r, (i, qr, lr, ur, ar) in enumerate(zip(idx.tolist(), q, lower, upper, ax)):
+                s = raw[i]
+                t0 = clock()
+                s.update_data_vec(q=qr, l=lr, u=ur)
+                s.update_data_mat(P_x=None, P_i=None, A_x=ar, A_i=None)
+                s.solve()
+                info = s.info
+                st = info.status_val
+                if st not in ok_codes:
+                    # a warm start (and the step size adapted to it) can stall ADMM: one cold retry
+                    s.update_rho(self.rho)
+                    s.warm_start(self._x0, self._y0)
+                    s.solve()
+                    info = s.info
+                    st = info.status_val
+                    self.retries += 1
+                x[r] = s.solution.x
+                times[r] = clock() - t0
+                status[r] = st
+                iters[r] = info.iter
+        else:
+            for r in range(m):
+                s = self.solvers[idx[r]]
+                t0 = clock()
+                s.update(q=q[r], l=lower[r], u=upper[r], Ax=ax[r])
+                res = s.solve(raise_error=False)
+                if int(res.info.status_val) not in OSQP_OK:
+                    s.warm_start(x=self._x0, y=self._y0)
+                    res = s.solve(raise_error=False)
+                    self.retries += 1
+                times[r] = clock() - t0
+                status[r] = int(res.info.status_val)
+                iters[r] = int(res.info.iter)
+                x[r] = res.x
+        self.last_iterations = iters
+        return x, status, times
+
+    def status_text(self, code: int) -> str:
+        return OSQP_STATUS.get(int(code), f"osqp status {int(code)}")
+
+    def ok(self, status: np.ndarray) -> np.ndarray:
+        return np.isin(status, OSQP_OK)
+
+
+def available_solvers() -> list[str]:
+    """Solver names the filter accepts here: ``osqp`` (persistent) and every installed qpsolvers backend."""
+    import qpsolvers
+
+    return ["osqp"] + [s for s in qpsolvers.available_solvers if s != "osqp"] + (
+        ["qpsolvers:osqp"] if "osqp" in qpsolvers.available_solvers else [])
+
+
+def check_solver(name: str) -> str:
+    """Validate a solver name; ``ValueError`` lists the available ones."""
+    avail = available_solvers()
+    if name not in avail:
+        import qpsolvers
+
+        known = {n[: -len("_solve_qp")] for n in dir(qpsolvers.solvers) if n.endswith("_solve_qp")}
+        hint = ""
+        if name in known:
+            hint = f" ({name!r} is a qpsolvers backend that is not installed here)"
+        raise ValueError(f"solver: unknown or unavailable QP solver {name!r}{hint}; available: {', '.join(avail)}")
+    return name
+
+
+class QpsolversBank:
+    """The same QPs through :func:`qpsolvers.solve_qp` with backend ``name`` (dense, fresh each step).
+
+    Rows whose lower bound is infinite are dropped; the box and the slack signs become the
+    variable bounds. ``qpsolvers:osqp`` selects OSQP through this path.
+    """
+
+    def __init__(self, layout: QPLayout, name: str, slack_quadratic: float, eps_abs: float = 1e-5):
+        import qpsolvers
+
+        self.layout = layout
+        self.name = name
+        self.backend = name.split(":", 1)[1] if name.startswith("qpsolvers:") else name
+        self._solve_qp = qpsolvers.solve_qp
+        self.p = np.diag([2.0, 2.0, 2.0, 2.0 * slack_quadratic, 2.0 * slack_quadratic])
+        if slack_quadratic == 0.0:
+            self.p[3, 3] = self.p[4, 4] = 1e-9
+        self.eps_abs = eps_abs
+        self._slack_col = np.zeros(layout.n_barrier, dtype=int)
+        self._slack_col[:layout.n_env] = S_ENV
+        self._slack_col[layout.n_env:] = S_SEP
+        self._kw = {"osqp": osqp_settings(eps_abs, eps_abs)}.get(self.backend, {})
+        # sparse backends get sparse matrices (qpsolvers warns on every dense one otherwise)
+        self._sparse = self.backend in getattr(qpsolvers, "sparse_solvers", [])
+        if self._sparse:
+            self.p = sp.csc_matrix(self.p)
+
+    def solve(self, idx: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, rows_z: np.ndarray):
+        """As :meth:`OSQPBank.solve`, with the barrier rows (len(idx), n_barrier, 3) instead of ``A`` values."""
+        m = len(idx)
+        x = np.full((m, N_VARS), np.nan)
+        status = np.zeros(m, dtype=int)
+        times = np.zeros(m)
+        clock = time.perf_counter
+        b_all = lower[:, 5:]
+        for r in range(m):
+            use = b_all[r] > -INF
+            k = int(use.sum())
+            g = np.zeros((k, N_VARS))
+            g[:, Z] = -rows_z[r, use]
+            g[np.arange(k), self._slack_col[use]] = -1.0
+            h = -b_all[r, use]
+            lb = np.concatenate((lower[r, :3], [0.0, 0.0]))
+            ub = np.concatenate((upper[r, :3], [np.inf, np.inf]))
+            if self._sparse and k:
+                g = sp.csc_matrix(g)
+            t0 = clock()
+            try:
+                sol = self._solve_qp(self.p, q[r], g if k else None, h if k else None, lb=lb, ub=ub,
+                                     solver=self.backend, **self._kw)
+            except Exception:  # a backend's own failure is reported as a failed solve, never raised
+                sol = None
+            times[r] = clock() - t0
+            if sol is not None and np.all(np.isfinite(sol)):
+                x[r] = sol
+                status[r] = 1
+        return x, status, times
+
+    def status_text(self, code: int) -> str:
+        return f"{self.backend}: solved" if code == 1 else f"{self.backend}: no solution"
+
+    def ok(self, status: np.ndarray) -> np.ndarray:
+        return status == 1
+
+
+__all__ = ["INF", "N_VARS", "QPLayout", "osqp_settings", "OSQPBank", "QpsolversBank", "available_solvers",
+           "check_solver"]
