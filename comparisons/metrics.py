@@ -641,9 +641,13 @@ def filter_slack_max(log) -> float:
 
 
 def filter_solve_us(log, q: float) -> float:
-    """Percentile ``q`` of the filter's per-UAV QP solve time [us]; NaN without a filter."""
+    """Percentile ``q`` of the filter's per-UAV QP solve time [us]; NaN without a filter.
+
+    Entries of 0 are UAVs that solved no QP that step (non-cooperative ones, lost ones) and are
+    left out, so the percentiles describe real solves.
+    """
     s = _filter_array(log, "solve_time_s").astype(float)
-    s = s[np.isfinite(s)]
+    s = s[np.isfinite(s) & (s > 0.0)]
     return float(np.percentile(s, q) * 1e6) if s.size else NAN
 
 

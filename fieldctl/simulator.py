@@ -229,11 +229,11 @@ class Simulator:
                              broadcast=None if heard is own else heard, heard_age_s=lag_steps * dt)
             t0 = time.perf_counter()
             v_des = np.asarray(self.controller.command(view), float)
-            t1 = time.perf_counter()
-            ctrl_time.append(t1 - t0)
+            ctrl_time.append(time.perf_counter() - t0)
             u_ref = self.autopilot.rates(state, v_des)
             u = u_ref
             if self.safety_filter is not None:
+                t1 = time.perf_counter()
                 u, rep = self.safety_filter.filter(view, u_ref)
                 filt_time.append(time.perf_counter() - t1)
                 for k in reports:
