@@ -137,6 +137,8 @@ from fieldctl.vehicle import CHI, GAMMA, G0, H, V, FixedWing, wrap_angle
 from .methods import get_method
 from .metrics import arrived_fraction, envelope_violations, filter_count, flying, time_weights
 from .runner import DEFAULT_RUN_TIME_LIMIT_S, REFERENCE_METHOD, fly
+from fieldctl.output import json_safe
+
 from .store import (ResultStore, RunRecord, atomic_write_text, machine_info, provenance, software_versions,
                     write_csv_atomic)
 
@@ -1329,23 +1331,11 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
         "versions": software_versions(), "machine": machine_info(),
         "finished_at": provenance()["finished_at"],
     })
-    atomic_write_text(out / SUMMARY_JSON, json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(out / SUMMARY_JSON, json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
     atomic_write_text(out / SUMMARY_MD, summary_markdown(summary))
     from fieldctl.plots import save_figure
     save_figure(histogram_figure(table, methods, template.protection_radius), out / HISTOGRAM_NAME)
     return summary
-
-
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 __all__ = ["run_encounters", "run_study", "EncounterModel", "Encounter", "EncounterError", "encounter_template",

@@ -26,9 +26,7 @@ import concurrent.futures as cf
 import dataclasses
 import math
 import multiprocessing
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -102,11 +100,12 @@ def _skipped(method: str, n: int, seed: int, at: int, status: str) -> dict:
 
 
 def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s: float) -> Path:
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    from fieldctl.plots import save_figure
+
+    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    ax = fig.add_subplot()
     methods = list(dict.fromkeys(r["method"] for r in rows))
     all_n = []
     for m in methods:
@@ -147,17 +146,7 @@ def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s:
                  f"per solve {solve_limit_s:g} s)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=120)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return save_figure(fig, path)
 
 
 def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,

@@ -30,9 +30,10 @@ import os
 import platform
 import socket
 import sqlite3
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from fieldctl.output import atomic_write_text
 
 from .metrics import STRING_KEYS, from_jsonable, to_jsonable
 
@@ -215,36 +216,6 @@ def count_rows(path: Path) -> int:
         return 0
     finally:
         conn.close()
-
-
-def _umask() -> int:
-    old = os.umask(0)
-    os.umask(old)
-    return old
-
-
-_FILE_MODE = 0o666 & ~_umask()
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically: a temporary file in the same directory, then
-    :func:`os.replace`, so a reader sees the old file or the new one, never half of one."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
 
 
 def format_cell(value) -> str:

@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -214,29 +212,16 @@ def _latex(summaries: list[dict], sweep: dict) -> str:
     return "\n".join(lines)
 
 
-def _save_figure(fig, path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=120)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, sweep: dict) -> Path:
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
+
+    from fieldctl.plots import save_figure
 
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     width = 0.8 / max(1, len(scenarios))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(methods) + 2.0), 4.0), layout="constrained")
+    fig = Figure(figsize=(max(6.0, 1.1 * len(methods) + 2.0), 4.0), layout="constrained")
+    ax = fig.add_subplot()
     for si, sc in enumerate(scenarios):
         xs, means, lo, hi = [], [], [], []
         for mi, m in enumerate(methods):
@@ -263,10 +248,7 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
     ax.set_title(f"{label}: mean over seeds, whiskers min to max, dots: runs", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
-    try:
-        return _save_figure(fig, path)
-    finally:
-        plt.close(fig)
+    return save_figure(fig, path)
 
 
 def write_tables(out: Path) -> list[Path]:

@@ -165,6 +165,16 @@ class FieldController:
         self.swarm_ids = None
         self.moving_lookahead_s = 10.0
 
+    @classmethod
+    def for_scenario(cls, scenario) -> "FieldController":
+        """The field of a scenario: its ``[field]`` table, protection zone, speed band and mass."""
+        if scenario.vehicle == "particle":
+            band = (0.0, scenario.particle.speed_max)
+        else:
+            band = (scenario.envelope.v_min, scenario.envelope.v_max)
+        return cls(scenario.field_params, scenario.protection_radius, scenario.protection_height, band,
+                   mass=scenario.airframe.mass)
+
     def reset(self, scenario, rng) -> None:
         """The field is memoryless; it only reads which swarm each UAV belongs to."""
         ids = scenario.swarm_ids()

@@ -148,18 +148,8 @@ def _cruise_altitude(source) -> float:
 
 
 def field_controller_for(scenario) -> FieldController:
-    """The scenario's field controller, built as the ``field`` method builds it.
-
-    Same construction as ``comparisons.methods.field.field_controller`` (this package may not
-    import ``comparisons``): the scenario's ``[field]`` table, its protection zone, the speed band
-    of its vehicle and the airframe mass.
-    """
-    if scenario.vehicle == "particle":
-        band = (0.0, scenario.particle.speed_max)
-    else:
-        band = (scenario.envelope.v_min, scenario.envelope.v_max)
-    return FieldController(scenario.field_params, scenario.protection_radius, scenario.protection_height,
-                           band, mass=scenario.airframe.mass)
+    """The scenario's field controller, built as the ``field`` method builds it."""
+    return FieldController.for_scenario(scenario)
 
 
 def _temp_name(path: Path) -> Path:

@@ -9,12 +9,7 @@ from . import register
 
 def field_controller(scenario) -> FieldController:
     """The scenario's field controller (its ``[field]`` table, its protection zone and speed band)."""
-    if scenario.vehicle == "particle":
-        band = (0.0, scenario.particle.speed_max)
-    else:
-        band = (scenario.envelope.v_min, scenario.envelope.v_max)
-    return FieldController(scenario.field_params, scenario.protection_radius, scenario.protection_height,
-                           band, mass=scenario.airframe.mass)
+    return FieldController.for_scenario(scenario)
 
 
 @register("field", "the paper's potential/vortex field, through the autopilot")
