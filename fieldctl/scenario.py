@@ -569,7 +569,7 @@ def two_swarms(kind: str) -> Scenario:
 
 
 VARIANTS = {
-    "lose1": "1 UAV lost at t = 10 s", "lose3": "3 UAVs lost at t = 10, 12, 14 s",
+    "loseK": "K UAVs lost at 25, 30, 35 ... % of the nominal flight time (e.g. lose3)",
     "dropP": "P % of neighbour messages dropped (e.g. drop30)", "latencyS": "messages S s old (e.g. latency0.5)",
     "noiseS": "position noise of S m std (e.g. noise0.5)", "manned": "a manned aircraft crossing the swarm's path",
     "weather": "a bad-weather cell drifting across the path", "restricted": "a restricted area (prism) on the path",
@@ -593,7 +593,9 @@ def _path_geometry(sc: Scenario):
 def apply_variant(sc: Scenario, token: str) -> Scenario:
     """A fault or hazard variant of a scenario (the ``+VARIANT`` suffixes of a scenario name).
 
-    Variants (issue 5's fault list): ``loseK`` removes UAVs 0 .. K-1 at t = 10, 12, 14 ... s;
+    Variants (issue 5's fault list): ``loseK`` removes UAVs 0 .. K-1 at 25 %, 30 %, 35 % ... of the
+    nominal flight time (path length over cruise speed: for ``circle-N`` before the swarm meets
+    in the centre, for the paper scenarios after the aggregation phase);
     ``dropP`` drops P % of neighbour messages; ``latencyS`` makes every message S s old;
     ``noiseS`` adds position noise of S m (std) to each UAV's own estimate; ``manned`` puts a
     non-cooperative manned aircraft (40 m/s, protection zone 50 m x +/-15 m) on a level track
@@ -610,7 +612,10 @@ def apply_variant(sc: Scenario, token: str) -> Scenario:
         k = int(m.group("lose"))
         if not 1 <= k < sc.count:
             raise ScenarioError(f"scenario variant {token!r}: can lose 1 .. {sc.count - 1} UAVs, got {k}")
-        f = replace(f, losses=f.losses + tuple(UAVLoss(uav=i, time=10.0 + 2.0 * i) for i in range(k)))
+        start, dest, _, speed = _path_geometry(sc)
+        t_nominal = float(np.linalg.norm((dest - start)[:2]) / speed)
+        times = [round(t_nominal * (0.25 + 0.05 * i), 1) for i in range(k)]
+        f = replace(f, losses=f.losses + tuple(UAVLoss(uav=i, time=t) for i, t in enumerate(times)))
         return replace(sc, faults=f)
     if m.group("drop") is not None:
         p = float(m.group("drop")) / 100.0

@@ -193,6 +193,10 @@ class CBFSafetyFilter:
         self.obs_vmargin = (scenario.protection_height if cfg.obstacle_vertical_margin is None
                             else cfg.obstacle_vertical_margin)
         self.obstacles = tuple(scenario.obstacles)
+        # A moving obstacle (a manned aircraft) is sensed from further away, as on a cooperative
+        # surveillance picture (ADS-B): the sensing range plus what it covers in 2 look-aheads.
+        speeds = np.array([float(np.hypot(*ob.velocity[:2])) for ob in self.obstacles])
+        self._obstacle_reach = speeds * 2.0 * (cfg.look_ahead if cfg.look_ahead is not None else 5.0)
         self.sensing_range = (scenario.field_params.sensing_range if cfg.sensing_range is None else cfg.sensing_range)
         if cfg.geofence is not None:
             x0, x1, y0, y1 = (float(v) for v in cfg.geofence)
@@ -404,7 +408,7 @@ class CBFSafetyFilter:
         base_obs = ne + lay.n_sep
         if lay.n_obs and self.obstacles:
             dist_all, _ = obstacle_distances(self.obstacles, st[:, :3], view.t)
-            sensed = (dist_all < self.sensing_range) & filtered[:, None]
+            sensed = (dist_all < self.sensing_range + self._obstacle_reach[None, :]) & filtered[:, None]
             k_all = dist_all.shape[1]
             masked = np.where(sensed, dist_all, np.inf)
             if k_all > lay.n_obs:

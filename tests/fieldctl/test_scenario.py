@@ -127,7 +127,12 @@ def test_variants_compose_and_name_the_scenario():
     assert sc.name == "paper-exp1+drop30+latency0.5+noise0.5+lose3"
     f = sc.faults
     assert f.drop_probability == pytest.approx(0.3) and f.latency_s == 0.5 and f.position_noise_std == 0.5
-    assert [(loss.uav, loss.time) for loss in f.losses] == [(0, 10.0), (1, 12.0), (2, 14.0)]
+    start = np.mean([u.position for u in sc.uavs], axis=0)
+    t_nominal = np.hypot(900.0 - start[0], start[1]) / sc.field_params.cruise_speed
+    assert [loss.uav for loss in f.losses] == [0, 1, 2]
+    np.testing.assert_allclose([loss.time for loss in f.losses], t_nominal * np.array([0.25, 0.30, 0.35]), atol=0.05)
+    circle = load_scenario("circle-16+lose1").faults.losses[0]
+    assert circle.time < 150.0 / 16.0  # before the swarm meets in the centre
     assert load_scenario("paper-exp1").faults.any is False
 
 
