@@ -40,7 +40,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from fieldctl.obstacles import obstacle_distances
+from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.vehicle import GAMMA, H, N_LOAD, PHI, THRUST, V, velocity_vectors
 
 CONFLICT_LOOKAHEAD_S = 10.0
@@ -81,7 +81,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s",
     "conflicts", "conflict_episodes", "ipr", "dep", "dep_episodes",
     "intrusion_severity_max", "intrusion_severity_mean",
-    "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m",
+    "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m", "min_manned_clearance_m",
     "path_efficiency", "extra_distance_pct", "work_J", "control_effort",
     "envelope_violations",
     *[f"envelope_{lim}_{part}" for lim in ENVELOPE_LIMITS for part in ("count", "time_s", "excess")],
@@ -422,14 +422,14 @@ def time_to_destination(log) -> float:
     return float(arr.max())
 
 
-def min_obstacle_clearance(log, chunk_points: int = 200_000) -> float:
+def min_obstacle_clearance(log, chunk_points: int = 200_000, obstacles=None) -> float:
     """Smallest signed distance [m] of any UAV to any obstacle boundary over the run.
 
     Uses :func:`fieldctl.obstacles.obstacle_distances`, the function the field and the filter
     use, at each logged sample's time (moving obstacles move). Negative: a UAV was inside.
-    NaN for a scenario without obstacles.
+    NaN for a scenario without obstacles. ``obstacles`` restricts it to some of them.
     """
-    obstacles = log.scenario.obstacles
+    obstacles = log.scenario.obstacles if obstacles is None else tuple(obstacles)
     if not obstacles:
         return NAN
     states = np.asarray(log.states)
@@ -449,6 +449,13 @@ def min_obstacle_clearance(log, chunk_points: int = 200_000) -> float:
             d, _ = obstacle_distances(obstacles, pts[lo:lo + chunk_points])
             best = min(best, float(d.min()))
     return best
+
+
+def min_manned_clearance(log) -> float:
+    """Smallest distance [m] of any UAV to a manned aircraft's own protection zone (the moving
+    zones labelled ``manned-K``); negative: a loss of separation with the manned aircraft. NaN
+    when the scenario has none."""
+    return min_obstacle_clearance(log, obstacles=[ob for ob in log.scenario.obstacles if is_manned(ob)])
 
 
 def path_lengths(log) -> tuple[np.ndarray, np.ndarray]:
@@ -837,6 +844,7 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "arrived_fraction": arrived_fraction(log),
         "time_to_destination_s": time_to_destination(log),
         "min_obstacle_clearance_m": min_obstacle_clearance(log),
+        "min_manned_clearance_m": min_manned_clearance(log),
         "path_efficiency": path_efficiency(log),
         "extra_distance_pct": extra_distance_pct(log),
         "work_J": work(log),

@@ -483,3 +483,26 @@ def test_planner_summary_figures_and_defaults():
     assert m["planner_plan_min_separation_m"] == 3.4
     assert m["planner_error_last"] == "time limit without an incumbent"
     assert "planner_plans" not in m
+
+
+def test_min_manned_clearance_counts_only_the_manned_zones():
+    import dataclasses
+
+    from comparisons.metrics import min_manned_clearance, min_obstacle_clearance
+    from fieldctl.obstacles import Cylinder
+    from fieldctl.scenario import load_scenario
+    from fieldctl.simulator import RunLog
+
+    sc = load_scenario("paper-exp1")
+    building = Cylinder(center=(0.0, 10.0), radius=2.0, height=100.0)
+    manned = Cylinder(center=(0.0, -100.0), radius=30.0, base=35.0, height=65.0, velocity=(0.0, 10.0), label="manned-0")
+    sc = dataclasses.replace(sc, obstacles=(building, manned))
+    states = np.zeros((2, 1, 6))
+    states[:, 0, 2] = 50.0  # a UAV parked at the origin, 50 m up
+    nan3 = np.full((2, 1, 3), np.nan)
+    log = RunLog(scenario=sc, seed=0, method="x", t=np.array([0.0, 5.0]), states=states, controls=nan3,
+                 rates_ref=nan3, rates=nan3, arrival_time=np.array([np.nan]), active=np.ones(1, bool), steps=1,
+                 wall_time_s=0.0, controller_time_s=np.zeros(1), filter_time_s=np.zeros(0))
+    # the manned zone's centre moves from y = -100 to -50: at t = 5 s the UAV is 50 - 30 = 20 m clear
+    assert min_manned_clearance(log) == pytest.approx(20.0)
+    assert min_obstacle_clearance(log) == pytest.approx(8.0)  # the building: 10 - 2
