@@ -1,0 +1,28 @@
+"""The paper's future work, measured: field+cbf under faults, a manned aircraft, swarm against swarm.
+
+Each case flies the fault variant of a built-in scenario (``fieldctl.scenario.apply_variant``)
+with ``field+cbf`` and checks what issue 5 asks: no loss of separation (the manned aircraft's own
+zone included), no envelope violation, every surviving UAV arrives.
+"""
+
+import pytest
+
+from comparisons.runner import run_one
+from fieldctl.scenario import load_scenario
+
+
+@pytest.mark.parametrize("spec", ["paper-exp1+manned", "paper-exp1+lose3", "circle-16+drop30",
+                                  "circle-16+latency0.5", "circle-16+noise0.5", "swarms-headon"])
+def test_field_cbf_holds_separation_under_faults(spec):
+    _, m = run_one(load_scenario(spec), "field+cbf", 0, reference=False)
+    assert m["error"] is None
+    assert m["los_pairs"] == 0, m["min_separation_m"]
+    assert m["envelope_violations"] == 0
+    assert m["arrived_fraction"] == 1.0  # of the UAVs still flying
+    if spec.endswith("manned"):
+        assert m["min_manned_clearance_m"] > 0.0
+
+
+def test_the_pure_field_loses_separation_where_the_filter_does_not():
+    _, m = run_one(load_scenario("circle-16+latency0.5"), "field", 0, reference=False)
+    assert m["los_pairs"] > 0
