@@ -68,6 +68,10 @@ class FilterConfig:
         range (neighbours are always the simulator's sensing graph).
     intervention_tol : float
         An acceleration change above this [m/s^2] counts as an intervention.
+    batched : bool
+        Solve all UAVs' QPs together in one vectorized ADMM pass
+        (:class:`safety_filter.batched.BatchedCBFSafetyFilter`), OSQP re-solving any UAV that has
+        not converged; needs ``solver = "osqp"``. Faster from a few hundred UAVs on.
     eps_abs, eps_rel, max_iter : float, float, int
         OSQP tolerances and iteration cap.
     """
@@ -97,6 +101,7 @@ class FilterConfig:
     eps_abs: float = 1e-3
     eps_rel: float = 1e-3
     max_iter: int = 4000
+    batched: bool = False
 
     def __post_init__(self):
         _validate(self, "FilterConfig")
@@ -140,6 +145,10 @@ def _num(value, where, key):
 def _validate(cfg: FilterConfig, where: str) -> None:
     if not isinstance(cfg.solver, str) or not cfg.solver:
         raise ValueError(f"{where}.solver: must be a solver name such as 'osqp' or 'daqp', got {cfg.solver!r}")
+    if not isinstance(cfg.batched, bool):
+        raise ValueError(f"{where}.batched: must be true or false, got {cfg.batched!r}")
+    if cfg.batched and cfg.solver != "osqp":
+        raise ValueError(f"{where}.batched: needs solver = 'osqp' (its re-solve path), got solver {cfg.solver!r}")
     for key, (lo, hi) in _INTS.items():
         v = getattr(cfg, key)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:

@@ -7,10 +7,8 @@ No field: this isolates what the filter alone does. Filter options come from the
 from __future__ import annotations
 
 from fieldctl.guidance import cruise_speed
-from safety_filter import CBFSafetyFilter
-
 from . import register
-from .field_cbf import filter_config
+from .field_cbf import filter_config, make_filter
 from .none import StraightToGoal
 
 
@@ -18,4 +16,4 @@ from .none import StraightToGoal
 def build(scenario, seed: int = 0):
     controller = StraightToGoal(cruise_speed(scenario))
     controller.name = "cbf"
-    return controller, CBFSafetyFilter(filter_config(scenario))
+    return controller, make_filter(filter_config(scenario))

@@ -1,0 +1,223 @@
+"""BatchedCBFSafetyFilter against the per-UAV OSQP filter, the batched ADMM on hand-computed QPs, and closed loop.
+
+Tolerances. Both solvers stop at OSQP's criterion, whose dual tolerance is relative to
+``|q|_inf`` (3000 here: the envelope's exact slack penalty), so a "solved" acceleration is only
+accurate to about ``eps_rel * 3000 / 2``. The equivalence tests therefore run both filters at
+``eps_abs = eps_rel = 1e-7`` (accurate to about 2e-4 m/s^2) and require the commands to agree within
+``U_TOL = 1e-3`` (in m/s^2 for V', rad/s for chi' and gamma'), and both to agree with the exact
+active-set solution (DAQP through the filter's qpsolvers path) within the same bound.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from comparisons.methods import build_method
+from fieldctl.neighbours import NeighbourGraph
+from fieldctl.scenario import load_scenario, scenario_from_dict
+from fieldctl.simulator import SwarmView, make_vehicle, simulate
+from fieldctl.vehicle import CHI, GAMMA, H, V
+from safety_filter import CBFSafetyFilter, FilterConfig
+from safety_filter.batched import BatchedADMMBank, BatchedCBFSafetyFilter
+from safety_filter.filter import ACTIVE_TOL
+from safety_filter.qp import INF, QPLayout
+
+U_TOL = 1e-3
+TIGHT = dict(eps_abs=1e-7, eps_rel=1e-7)
+
+
+def random_scenario(count=48, side=220.0, seed=3):
+    """``count`` UAVs over a square of ``side`` m (several neighbours each within the 80 m sensing range)."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(0.0, side, (count, 2))
+    uavs = [dict(position=[float(p[0]), float(p[1]), 100.0], speed=15.0, heading_deg=0.0,
+                 destination=[float(side - p[0]), float(side - p[1]), 100.0]) for p in pos]
+    doc = dict(name="batched-random", uavs=uavs, simulation=dict(dt=0.05, t_max=5.0),
+               jitter=dict(position_std=0.0, heading_std_deg=0.0),
+               field=dict(preset="gas", sensing_range=80.0))
+    return scenario_from_dict(doc)
+
+
+def random_view(sc, veh, rng):
+    """A view with random headings, speeds, flight-path angles and altitudes inside the envelope."""
+    env = sc.envelope
+    pos, speed, heading = sc.initial_conditions(0)
+    st = veh.initial_state(pos, speed, heading)
+    n = len(st)
+    st[:, V] = rng.uniform(env.v_min + 0.5, env.v_max - 0.5, n)
+    st[:, CHI] = rng.uniform(-np.pi, np.pi, n)
+    st[:, GAMMA] = rng.uniform(-0.05, 0.05, n)
+    st[:, H] += rng.uniform(-4.0, 4.0, n)
+    dest, rad = sc.destinations()
+    active = np.ones(n, bool)
+    graph = NeighbourGraph.build(st[:, :3], sc.field_params.sensing_range, active)
+    view = SwarmView(t=0.0, dt=sc.simulation.dt, state=st, neighbours=graph, obstacles=sc.obstacles,
+                     destinations=dest, destination_radius=rad, arrived=np.zeros(n, bool), active=active, scenario=sc)
+    lo, hi = veh.rate_bounds(st)
+    return view, rng.uniform(lo, hi)
+
+
+def filters(sc, veh, **batched_options):
+    ref = CBFSafetyFilter(FilterConfig(**TIGHT))
+    bat = BatchedCBFSafetyFilter(FilterConfig(**TIGHT), **batched_options)
+    exact = CBFSafetyFilter(FilterConfig(solver="daqp"))
+    for f in (ref, bat, exact):
+        f.reset(sc, veh)
+    return ref, bat, exact
+
+
+def well_conditioned(f, view, report):
+    """UAVs none of whose rows or rate-box bounds sits within 30 % of the filter's active threshold.
+
+    The box is compared in the QP's coordinates ``z = scale * u`` (unit weights: ``scale = (1,
+    V cos(gamma), V)``, as :meth:`CBFSafetyFilter.filter` builds it).
+    """
+    last = f.last
+    d = np.abs(last["deficit"])
+    b = np.where(np.isfinite(last["b"]), last["b"], 0.0)
+    tol = ACTIVE_TOL * np.maximum(1.0, np.abs(b))
+    near = (np.isfinite(d) & (np.abs(d - tol) < 0.3 * tol)).any(axis=1)
+    st = view.state
+    v = np.maximum(st[:, V], 1.0)
+    scale = np.column_stack((np.ones(len(st)), v * np.maximum(np.cos(st[:, GAMMA]), 0.05), v))
+    lo, hi = f.vehicle.rate_bounds(st)
+    for bound in (lo * scale, hi * scale):
+        tb = ACTIVE_TOL * np.maximum(1.0, np.abs(bound))
+        near |= (np.abs(np.abs(last["z"] - bound) - tb) < 0.3 * tb).any(axis=1)
+    return ~near & ~report.infeasible & ~report.fallback
+
+
+# ------------------------------------------------------------------------------------------
+def test_batched_equals_per_uav_osqp_on_random_views():
+    sc = random_scenario()
+    veh = make_vehicle(sc)
+    ref, bat, exact = filters(sc, veh, max_iter=3000)
+    rng = np.random.default_rng(11)
+    n_same = n_cond = n_active = n_resolved = 0
+    for _ in range(4):
+        view, u_ref = random_view(sc, veh, rng)
+        assert np.median(np.bincount(view.neighbours.src, minlength=sc.count)) >= 3
+        ua, ra = ref.filter(view, u_ref)
+        ub, rb = bat.filter(view, u_ref)
+        ue, re_ = exact.filter(view, u_ref)
+        # nearly every UAV solved by the batched pass itself; at this accuracy a QP whose solution is
+        # a vertex of the box can need more than 3000 ADMM iterations, and is handed to OSQP
+        resolved = bat.last["batched_resolved"]
+        n_resolved += len(resolved)
+        mine = np.setdiff1d(np.flatnonzero(~rb.fallback), resolved)
+        assert all(rb.status[i].startswith("batched admm: solved") for i in mine)
+        assert all("osqp re-solve: solved" in rb.status[i] for i in resolved)
+        assert np.abs(ub - ua).max() <= U_TOL
+        assert np.abs(ub - ue).max() <= U_TOL and np.abs(ua - ue).max() <= U_TOL
+        # the same report wherever the answer is not borderline
+        np.testing.assert_array_equal(ra.fallback, rb.fallback)
+        np.testing.assert_array_equal(ra.infeasible, rb.infeasible)
+        np.testing.assert_allclose(rb.slack, ra.slack, atol=U_TOL)
+        cond = well_conditioned(ref, view, ra)
+        for i in np.flatnonzero(cond):
+            n_cond += 1
+            n_active += bool(ra.active_barriers[i])
+            n_same += set(ra.active_barriers[i]) == set(rb.active_barriers[i])
+        assert rb.intervened.sum() > 0.3 * sc.count  # the views exercise the filter
+    assert n_resolved <= 0.02 * 4 * sc.count
+    assert n_cond > 0.7 * 4 * sc.count and n_active > 0.3 * n_cond
+    assert n_same == n_cond
+
+
+def test_warm_started_steps_keep_matching():
+    """Consecutive steps of one slowly changing view: warm starts change nothing in the answer."""
+    sc = random_scenario(count=24, side=150.0, seed=5)
+    veh = make_vehicle(sc)
+    ref, bat, _ = filters(sc, veh, max_iter=3000)
+    rng = np.random.default_rng(2)
+    view, u_ref = random_view(sc, veh, rng)
+    iters = []
+    for k in range(4):
+        st = view.state.copy()
+        st[:, :3] += k * sc.simulation.dt * np.column_stack(
+            (st[:, V] * np.cos(st[:, CHI]), st[:, V] * np.sin(st[:, CHI]), np.zeros(len(st))))
+        v = dataclasses.replace(view, state=st, t=k * sc.simulation.dt)
+        ua, _ = ref.filter(v, u_ref)
+        ub, _ = bat.filter(v, u_ref)
+        assert np.abs(ua - ub).max() <= U_TOL
+        iters.append(np.median(bat.last["batched_iterations"]))
+    assert iters[-1] < iters[0]  # the warm start pays
+
+
+def test_admm_on_hand_computed_qps():
+    """One row ``z_V >= 2`` from ``z_ref = (1, 0, 0)``; and a row the box cannot meet (slack 2)."""
+    lay = QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0)
+    bank = BatchedADMMBank(lay, 2, slack_quadratic=100.0, eps_abs=1e-8, eps_rel=1e-8, max_iter=5000)
+    z_ref = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    rows = np.zeros((2, 2, 3))
+    rows[0, 1] = [1.0, 0.0, 0.0]          # separation row: z_V + s_sep >= 2
+    rows[1, 1] = [1.0, 0.0, 0.0]          # separation row: z_V + s_sep >= 5, but z_V <= 3
+    b = np.array([[-INF, 2.0], [-INF, 5.0]])
+    lower, upper = lay.bounds(np.full((2, 3), -3.0), np.full((2, 3), 3.0), b)
+    q = lay.linear_cost(z_ref, 300.0, 10.0)
+    x, status, times = bank.solve(np.arange(2), q, lower, upper, rows)
+    assert bank.ok(status).all() and np.all(times > 0.0)
+    np.testing.assert_allclose(x[0], [2.0, 0.0, 0.0, 0.0, 0.0], atol=1e-5)
+    # z_V = 3 (the box), s_sep = 5 - 3 = 2: the penalty 300 s + 100 s^2 is paid; s_env = 0
+    np.testing.assert_allclose(x[1], [3.0, 0.0, 0.0, 2.0, 0.0], atol=1e-5)
+
+
+def test_admm_detects_primal_infeasibility():
+    """``x_0 <= 1`` and ``x_0 >= 2`` with no slack: OSQP's certificate, status 2."""
+    bank = BatchedADMMBank(QPLayout(1, 1, 0, 0), 1, slack_quadratic=1.0, max_iter=2000)
+    a = np.zeros((1, 2, 5))
+    a[0, :, 0] = 1.0
+    a[0, 0, 1:] = 0.0
+    lo = np.array([[-np.inf, 2.0]])
+    up = np.array([[1.0, np.inf]])
+    q = np.zeros((1, 5))
+    _, _, _, iters, code = bank.admm(q, a, lo, up, np.zeros((1, 5)), np.zeros((1, 2)), np.ones(1))
+    assert code[0] == 2 and iters[0] < 2000
+
+
+def test_unconverged_uavs_are_re_solved_by_osqp_and_counted():
+    sc = random_scenario(count=16, side=120.0, seed=8)
+    veh = make_vehicle(sc)
+    ref = CBFSafetyFilter(FilterConfig())
+    bat = BatchedCBFSafetyFilter(FilterConfig(), max_iter=1, check_every=1)
+    ref.reset(sc, veh)
+    bat.reset(sc, veh)
+    view, u_ref = random_view(sc, veh, np.random.default_rng(4))
+    ua, ra = ref.filter(view, u_ref)
+    ub, rb = bat.filter(view, u_ref)
+    # one iteration from a cold start converges nowhere: every UAV goes to its own OSQP solver,
+    # which starts cold like the reference's, so the answers are the reference's
+    assert len(bat.last["batched_resolved"]) == sc.count == bat.bank.resolved
+    assert all(s.startswith("batched admm: max-iterations; osqp re-solve: solved") for s in rb.status)
+    np.testing.assert_allclose(ub, ua, atol=1e-9)
+    np.testing.assert_array_equal(ra.intervened, rb.intervened)
+    assert np.all(rb.solve_time_s > 0.0)
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="solver"):
+        BatchedCBFSafetyFilter(FilterConfig(solver="daqp"))
+    with pytest.raises(ValueError, match="max_iter"):
+        BatchedCBFSafetyFilter(max_iter=0)
+    with pytest.raises(ValueError, match="check_every"):
+        BatchedCBFSafetyFilter(check_every=1.5)
+
+
+def test_cbf_with_batched_filter_keeps_circle_16_separated():
+    """circle-16 through the crossing (16 s: every pair meets near the centre at about 10 s)."""
+    sc = load_scenario("circle-16")
+    sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=16.0))
+    controller, ref = build_method("cbf", sc)
+    filt = BatchedCBFSafetyFilter(ref.config)
+    log = simulate(sc, controller, filt, seed=0, method="cbf")
+    assert log.error is None
+    p = log.states[:, :, :3]
+    i, j = np.triu_indices(p.shape[1], 1)
+    dh = np.linalg.norm(p[:, i, :2] - p[:, j, :2], axis=2)
+    dv = np.abs(p[:, i, 2] - p[:, j, 2])
+    assert not ((dh < sc.protection_radius) & (dv < sc.protection_height)).any()
+    assert dh.min() < 30.0  # the pairs did meet
+    rep = log.filter_reports
+    assert rep["intervened"].any() and not rep["fallback"].any()
+    assert np.all(rep["solve_time_s"] > 0.0)
