@@ -13,8 +13,8 @@ Conventions
   is defined (NaN values, e.g. the time to destination of a run where not all arrived, are left
   out; the cell says how many runs it averages when that is fewer than all). A single value
   has no standard deviation.
-* Success: the run finished without error, had no LoS pair, every UAV arrived and no envelope
-  limit was violated.
+* Success: the run finished without error, had no LoS pair, every UAV arrived, no envelope
+  limit was violated and no UAV entered an obstacle (see :func:`is_success`).
 * Runtime: the run's wall time ``wall_time_s``; a failed run counts at the sweep's time limit
   (``sweep.json``; without one, the longest run of the sweep). ``shgeom(v, s) = exp(mean(log(v +
   s))) - s`` with ``s = 10`` s over the seeds, divided by the best method's value on the same
@@ -48,6 +48,7 @@ MAIN_METRICS: tuple[tuple[str, str, str], ...] = (
     ("time_to_destination_s", "time to dest [s]", r"$t_\mathrm{dest}$ [s]"),
     ("extra_distance_pct", "extra dist [%]", r"extra dist [\%]"),
     ("envelope_violations", "envelope viol.", r"env.\ viol."),
+    ("min_obstacle_clearance_m", "obstacle clearance [m]", r"obst.\ clear. [m]"),
     ("filter_infeasible", "QP infeasible", r"QP infeas."),
     ("compute_us_per_uav_step_p50", "compute p50 [us/UAV/step]", r"compute p50 [$\mu$s]"),
 )
@@ -69,12 +70,17 @@ def shifted_geometric_mean(values, shift: float = SHIFT_S) -> float:
 
 
 def is_success(row: dict) -> bool:
-    """No error, no LoS pair, every UAV arrived, no envelope violation."""
+    """No error, no LoS pair, every UAV arrived, no envelope violation, no obstacle entered.
+
+    DESIGN.md's success rate has the first four; a UAV inside an obstacle (a building, a
+    restricted area, a manned aircraft's zone) has crashed or infringed, so it fails too.
+    """
     def val(k):
         x = row.get(k)
-        return float("nan") if x is None else float(x)
+        return float("nan") if x is None or x == "" else float(x)
+    clearance = val("min_obstacle_clearance_m")
     return (row.get("error") in (None, "")) and val("los_pairs") == 0 and val("arrived_fraction") == 1.0 \
-        and val("envelope_violations") == 0
+        and val("envelope_violations") == 0 and not clearance < 0.0
 
 
 def _mean_std(values) -> tuple[float, float, int]:
@@ -163,7 +169,7 @@ def _markdown(summaries: list[dict], sweep: dict) -> str:
     head = ["method", "runs", "errors", "success", "runtime (shgeom, x best)", *[h for _, h, _ in MAIN_METRICS]]
     lines = ["# Method comparison", "",
              "Mean ± standard deviation over seeds; (n/runs) when a value is defined for fewer runs. "
-             "Success: no error, no LoS, all arrived, no envelope violation. Runtime: shifted geometric "
+             "Success: no error, no LoS, all arrived, no envelope violation, no obstacle entered. Runtime: shifted geometric "
              f"mean (shift {SHIFT_S:g} s) of the run's wall time, failed runs at the time limit, "
              "divided by the best method's.", ""]
     lines += [f"- {t}" for t in _context_lines(sweep)]
@@ -206,7 +212,7 @@ def _latex(summaries: list[dict], sweep: dict) -> str:
         ctx = " ".join(tex_escape(t) for t in _context_lines(sweep))
         lines += [r"\bottomrule", r"\end{tabular}",
                   r"\caption{" + tex_escape(sc) + ": mean $\\pm$ standard deviation over seeds. Success: no error, "
-                  "no LoS, all arrived, no envelope violation. Runtime: shifted geometric mean (shift "
+                  "no LoS, all arrived, no envelope violation, no obstacle entered. Runtime: shifted geometric mean (shift "
                   f"{SHIFT_S:g}\\,s) of the wall time, failed runs at the time limit, relative to the best method. "
                   + ctx + "}", r"\end{table}", ""]
     return "\n".join(lines)

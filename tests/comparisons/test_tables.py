@@ -96,3 +96,14 @@ def test_tex_escape():
 def test_write_tables_without_results_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="run the sweep first"):
         tables.write_tables(tmp_path)
+
+
+def test_success_needs_every_obstacle_kept_out():
+    from comparisons.tables import is_success
+
+    ok = {"error": "", "los_pairs": 0, "arrived_fraction": 1.0, "envelope_violations": 0,
+          "min_obstacle_clearance_m": 2.5}
+    assert is_success(ok)
+    assert is_success(ok | {"min_obstacle_clearance_m": ""})  # a scenario without obstacles
+    assert not is_success(ok | {"min_obstacle_clearance_m": -0.1})
+    assert not is_success(ok | {"los_pairs": 1})
