@@ -53,8 +53,16 @@ STATUSES = ("ok", "over run limit", "over solve limit", "error", "skipped")
 
 def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit_s: float,
                 t_max_s: float | None = None) -> dict:
-    """Fly ``method`` on ``circle-n`` once and return its row of ``scaling.csv``."""
+    """Fly ``method`` on ``circle-n`` once and return its row of ``scaling.csv``.
+
+    The centralized planners get the study's per-solve limit as their own solver limit (IPOPT's
+    CPU time, HiGHS's time limit) and one solve round per plan, so that a solve that would take
+    longer stops at the limit and shows as over it, instead of being cut short by the planner's
+    default limit and looking fast (the growth of paper Fig. 4 must show).
+    """
     sc = circle_scenario(n)
+    sc = dataclasses.replace(sc, methods={"milp": {"time_limit": float(solve_limit_s), "max_rounds": 1},
+                                          "nlp": {"max_cpu_time": float(solve_limit_s), "max_rounds": 1}})
     if t_max_s is not None:
         sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=float(t_max_s)))
     log, error, wall = fly(sc, method, seed, time_limit_s)
@@ -77,7 +85,7 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
                    step_ms_max=float(step.max() * 1e3), us_per_uav_step_p50=float(np.percentile(step, 50) / n * 1e6))
     if log.error is not None:
         row.update(status="error", error=log.error)
-    elif solve_max > solve_limit_s:
+    elif solve_max >= 0.98 * solve_limit_s:
         row.update(status="over solve limit",
                    error=f"a solve took {solve_max:.3g} s, over the per-solve limit of {solve_limit_s:g} s")
     elif log.wall_time_s > time_limit_s:

@@ -212,6 +212,8 @@ def _cmd_scenarios(args) -> int:
     for name in builtin_names():
         if name.startswith("circle-N"):
             print(f"{name:28s} generator: N UAVs on a circle, each flying to its antipode")
+        elif name.startswith("traffic-N"):
+            print(f"{name:28s} generator: N UAVs of random traffic at one UAV per hectare")
         else:
             print(f"{name:28s} {load_scenario(name).description}")
     return 0

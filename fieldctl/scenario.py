@@ -23,6 +23,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .field import PRESETS, SIDE_RULES, FieldParams
 from .obstacles import Cylinder, Prism, Sphere, obstacle_distances
@@ -538,6 +539,42 @@ def circle_scenario(count: int) -> Scenario:
 
 
 SWARMS_RE = re.compile(r"^swarms-(headon|90)$")
+TRAFFIC_RE = re.compile(r"^traffic-(\d+)$")
+
+
+def traffic_scenario(count: int) -> Scenario:
+    """``traffic-N``: random traffic, N UAVs in a square airspace at constant density.
+
+    The square's side is ``100 sqrt(N)`` m (one UAV per hectare), altitudes 80-120 m; each UAV
+    flies to a random point of the square at least 40 % of the side away. Positions are drawn
+    from a fixed generator (the scenario is the same every time; the run seed jitters it) and
+    kept at least 20 m apart. Per-UAV destinations: the ``gas`` preset, as in ``circle-N``.
+    """
+    if not 2 <= count <= 100000:
+        raise ScenarioError(f"traffic-{count}: the number of UAVs must be between 2 and 100000, got {count}")
+    rng = np.random.default_rng(20261214 + count)
+    side = 100.0 * np.sqrt(count)
+    pos = rng.uniform(0.0, side, (count, 2))
+    for _ in range(50):  # push apart the few that start closer than 20 m
+        pairs = cKDTree(pos).query_pairs(20.0, output_type="ndarray")
+        if len(pairs) == 0:
+            break
+        pos[pairs[:, 1]] = rng.uniform(0.0, side, (len(pairs), 2))
+    dest = rng.uniform(0.0, side, (count, 2))
+    far = np.linalg.norm(dest - pos, axis=1) < 0.4 * side
+    while far.any():
+        dest[far] = rng.uniform(0.0, side, (int(far.sum()), 2))
+        far = np.linalg.norm(dest - pos, axis=1) < 0.4 * side
+    alt = rng.uniform(80.0, 120.0, count)
+    heading = np.degrees(np.arctan2(dest[:, 1] - pos[:, 1], dest[:, 0] - pos[:, 0]))
+    uavs = tuple(UAVSpec(position=(float(p[0]), float(p[1]), float(h)), speed=15.0, heading_deg=float(hd),
+                         destination=(float(d[0]), float(d[1]), float(h)))
+                 for p, d, h, hd in zip(pos, dest, alt, heading))
+    longest = float(np.max(np.linalg.norm(dest - pos, axis=1)))
+    return Scenario(name=f"traffic-{count}", uavs=uavs, destination_radius=25.0,
+                    description=f"{count} UAVs of random traffic in a {side:.0f} m square airspace",
+                    field_params=FieldParams(preset="gas", equilibrium_distance=20.0, sensing_range=80.0),
+                    simulation=SimulationSettings(dt=0.1, t_max=longest / 10.0 + 120.0))
 
 
 def two_swarms(kind: str) -> Scenario:
@@ -649,7 +686,8 @@ def apply_variant(sc: Scenario, token: str) -> Scenario:
 
 
 def builtin_names() -> list[str]:
-    return list(BUILTIN_FILES) + ["swarms-headon", "swarms-90", "circle-N (N = 2 ... 100000, e.g. circle-16)"]
+    return list(BUILTIN_FILES) + ["swarms-headon", "swarms-90", "circle-N (N = 2 ... 100000, e.g. circle-16)",
+                                  "traffic-N (N = 2 ... 100000, e.g. traffic-2000)"]
 
 
 def _builtin_text(name: str) -> str:
@@ -671,6 +709,9 @@ def load_scenario(spec: str) -> Scenario:
     m = SWARMS_RE.match(spec)
     if m:
         return two_swarms(m.group(1))
+    m = TRAFFIC_RE.match(spec)
+    if m:
+        return traffic_scenario(int(m.group(1)))
     m = CIRCLE_RE.match(spec)
     if m:
         return circle_scenario(int(m.group(1)))

@@ -161,3 +161,16 @@ def test_two_swarms_builtin():
 def test_bad_variants(spec, message):
     with pytest.raises(ScenarioError, match=message):
         load_scenario(spec)
+
+
+def test_traffic_generator():
+    sc = load_scenario("traffic-200")
+    pos = np.array([u.position for u in sc.uavs])
+    dest = np.array([u.destination for u in sc.uavs])
+    side = 100.0 * np.sqrt(200)
+    assert sc.count == 200 and (pos[:, :2] >= 0).all() and (pos[:, :2] <= side).all()
+    assert (np.linalg.norm(dest[:, :2] - pos[:, :2], axis=1) >= 0.4 * side).all()
+    from scipy.spatial.distance import pdist
+
+    assert pdist(pos).min() >= 20.0 - 1e-9
+    np.testing.assert_array_equal(pos, np.array([u.position for u in load_scenario("traffic-200").uavs]))
