@@ -28,9 +28,15 @@ def _umask() -> int:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file and a rename (ordinary permissions)."""
+    """Write ``data`` to ``path`` through a temporary file and a rename (ordinary permissions).
+
+    A temporary file of an earlier writer of the same path that was killed mid-write (the only
+    way one survives) is removed first, so an interrupted run leaves nothing behind for long.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:

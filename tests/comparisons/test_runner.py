@@ -334,3 +334,32 @@ def test_store_rejects_duplicates_and_round_trips_exactly(tmp_path):
     conn.close()
     with pytest.raises(ValueError, match="schema version 0"):
         ResultStore(tmp_path / "x.sqlite")
+
+
+def test_sweep_killed_at_random_moments_resumes_to_the_same_results(serial_sweep, tiny, tmp_path):
+    """Kill the sweep process at seeded random moments (mid-run, mid-commit, mid-export), three
+    times over, then let it finish: every run is stored exactly once and the results equal an
+    uninterrupted sweep's."""
+    import random
+
+    out = tmp_path / "random-kills"
+    db = out / "results.sqlite"
+    script = ("from comparisons.runner import run_sweep\n"
+              f"run_sweep([{tiny!r}], {METHODS!r}, {SEEDS}, {str(out)!r}, workers=1, progress=False)\n")
+    rng = random.Random(20261214)
+    total = len(METHODS) * SEEDS
+    for _ in range(3):
+        proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(rng.uniform(1.0, 4.0))  # start-up takes about a second: some kills land before any run
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        if count_rows(db) >= total:
+            break
+    path = runner.run_sweep([tiny], METHODS, SEEDS, out, workers=1, progress=False)
+    conn = sqlite3.connect(db)
+    keys = conn.execute("SELECT scenario, scenario_digest, method, seed FROM runs").fetchall()
+    conn.close()
+    assert len(keys) == total and len(set(keys)) == total
+    assert deterministic(path) == deterministic(serial_sweep / "results.csv")
+    assert not list(out.glob(".*.tmp"))  # no torn temporary file left behind
