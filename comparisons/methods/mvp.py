@@ -58,22 +58,44 @@ the speeds are 10-25 m/s. The defaults of :class:`MVPOptions`:
   adds the vertical change (3-D MVP) and ``"vertical"`` keeps the current track and speed and
   resolves by vertical speed only (``RMETHV``).
 
-Each is overridable from the scenario's ``[methods.mvp]`` table. Obstacles are not avoided (as in
-BlueSky's MVP): this is a traffic-resolution baseline.
+Each is overridable from the scenario's ``[methods.mvp]`` table.
+
+Obstacles (our extension)
+-------------------------
+BlueSky's MVP resolves aircraft-aircraft conflicts only; area avoidance is a separate module
+there. So that the baseline does not fly through buildings, each *sensed* obstacle is treated
+as one more intruder that holds its velocity (0 for a static obstacle, the track velocity of a
+manned aircraft, :func:`fieldctl.obstacles.is_manned`), with the zone radius ``r_ob + r_pr`` and
+full responsibility (the obstacle does not move out of the way, so nothing is halved):
+
+* the obstacle is reduced to a vertical disc at the UAV's altitude (:func:`sensed_obstacle_discs`):
+  a cylinder by its centre and radius, a prism by its vertex centroid and circumscribed radius
+  (conservative), a sphere by its widest cross-section within ``h +/- h_pr``; an obstacle whose
+  top is below ``h - h_pr`` or whose base is above ``h + h_pr`` is ignored;
+* it is sensed within the scenario's ``sensing_range`` of its boundary (a moving one from
+  ``sensing_range + |v| * 10 s``, as the field controller senses it);
+* the horizontal conflict test and the MVP push-out are those of a UAV intruder
+  (:func:`mvp_velocity_changes`, with ``R' = resolution_margin * (r_ob + r_pr)``), so the
+  predicted miss vector is moved out of the enlarged zone; the change is horizontal only (a
+  building is not climbed over), also in the ``"vertical"`` mode, where an area cannot be left
+  by vertical speed alone;
+* a UAV stays in resolution for an obstacle until past its CPA and outside R' (``resumenav``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 
 from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.scenario import ScenarioError
 from fieldctl.vehicle import CHI, wrap_angle, velocity_vectors
 
-from ..conflicts import ConflictSet, detect_conflicts, pair_keys
+from ..conflicts import ZERO_SPEED, ConflictSet, detect_conflicts, pair_keys
 from . import register
 
 RESOLUTION_MODES = ("horizontal", "combined", "vertical")
@@ -175,7 +197,8 @@ def mvp_velocity_changes(conf: ConflictSet, resolution_margin: float = 1.05, ver
     Parameters
     ----------
     conf : ConflictSet
-        The pairs to resolve (normally ``cs.select(cs.conflict)``); ``src`` is the ownship.
+        The pairs to resolve (normally ``cs.select(cs.conflict)``); ``src`` is the ownship. Its
+        ``radius`` may be an (E,) array, one zone per pair (the obstacle discs).
     resolution_margin, vertical_margin : float
         R' = margin R and H' = margin H.
     min_solve_time : float
@@ -208,7 +231,7 @@ def mvp_velocity_changes(conf: ConflictSet, resolution_margin: float = 1.05, ver
                        np.where((conf.src < conf.dst)[:, None], [[1.0, 0.0]], [[-1.0, 0.0]]))
     left = np.stack((-los_dir[:, 1], los_dir[:, 0]), axis=1)
     guard = m_h <= eps
-    m = np.where(guard[:, None], eps * left, m)
+    m = np.where(guard[:, None], (eps[:, None] if np.ndim(eps) else eps) * left, m)
     m_h = np.where(guard, eps, m_h)
 
     t_abs = np.maximum(np.abs(conf.t_cpa), min_solve_time)
@@ -226,6 +249,130 @@ def mvp_velocity_changes(conf: ConflictSet, resolution_margin: float = 1.05, ver
     t_solve = np.maximum(t_in, min_solve_time)
     out[:, 2] = 0.5 * away * missing / t_solve
     return out
+
+
+MOVING_OBSTACLE_LOOKAHEAD_S = 10.0
+"""A moving obstacle is sensed from ``sensing_range + |v| *`` this [s] (as the field controller does)."""
+
+
+@dataclass(frozen=True)
+class ObstacleDiscs:
+    """The sensed obstacles as horizontal discs, one entry per (UAV, obstacle) pair.
+
+    Attributes
+    ----------
+    src, obstacle : ndarray of int, (E,)
+        UAV index and obstacle index (into the obstacle tuple) of each pair.
+    rel_pos : ndarray, (E, 2)
+        Disc centre minus the UAV's horizontal position [m].
+    velocity : ndarray, (E, 2)
+        Horizontal velocity of the obstacle [m/s] (0 for a static one).
+    radius : ndarray, (E,)
+        Radius of the disc at the UAV's altitude band [m] (without the protection radius).
+    manned : ndarray of bool, (E,)
+        The obstacle is a non-cooperative manned aircraft.
+    """
+
+    src: np.ndarray
+    obstacle: np.ndarray
+    rel_pos: np.ndarray
+    velocity: np.ndarray
+    radius: np.ndarray
+    manned: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.src)
+
+
+def sensed_obstacle_discs(obstacles, positions, t: float, sensing_range: float, height: float,
+                          lookahead: float = MOVING_OBSTACLE_LOOKAHEAD_S) -> ObstacleDiscs:
+    """The obstacles each UAV senses, reduced to discs at its altitude (shared by ``mvp`` and ``orca``).
+
+    Parameters
+    ----------
+    obstacles : sequence of Cylinder, Sphere or Prism
+    positions : ndarray, (N, 3)
+        UAV positions (x, y, h) [m].
+    t : float
+        Time [s]; moving obstacles are taken where they are at ``t``.
+    sensing_range : float
+        A static obstacle is sensed when its boundary (:func:`fieldctl.obstacles.obstacle_distances`)
+        is within this [m]; a moving one within ``sensing_range + |v| * lookahead``.
+    height : float
+        The protection height h_pr [m]: the UAV's altitude band is ``h +/- h_pr``.
+
+    Returns
+    -------
+    ObstacleDiscs
+        A cylinder is its centre and radius; a prism its vertex centroid and circumscribed radius
+        (a conservative disc instead of RVO2's polygon edges); a sphere its widest cross-section
+        within the altitude band, ``sqrt(R^2 - g^2)`` with ``g = max(|h - z_c| - h_pr, 0)``. Obstacles
+        wholly above or below the band are left out.
+    """
+    pos = np.asarray(positions, float)
+    n, k = len(pos), len(obstacles)
+    empty = ObstacleDiscs(np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros((0, 2)),
+                          np.zeros(0), np.zeros(0, bool))
+    if n == 0 or k == 0:
+        return empty
+    dist, _ = obstacle_distances(obstacles, pos, t)
+    h = pos[:, 2]
+    parts = []
+    for j, ob in enumerate(obstacles):
+        vel = np.zeros(2)
+        vel[:] = np.asarray(ob.velocity, float)[:2]
+        speed = float(np.linalg.norm(np.asarray(ob.velocity, float)))
+        reach = sensing_range + speed * lookahead if speed > 0.0 else sensing_range
+        centre = ob.center_at(t)
+        if ob.kind == "sphere":
+            gap = np.maximum(np.abs(h - centre[2]) - height, 0.0)
+            in_band = gap < ob.radius
+            radius = np.sqrt(np.maximum(ob.radius**2 - gap**2, 0.0))
+        else:
+            in_band = (ob.height >= h - height) & (ob.base <= h + height)
+            radius = np.full(n, float(ob.radius))
+        rows = np.flatnonzero(in_band & (dist[:, j] <= reach))
+        if rows.size:
+            parts.append((rows, np.full(rows.size, j, np.intp), centre[None, :2] - pos[rows, :2],
+                          np.repeat(vel[None, :], rows.size, axis=0), radius[rows],
+                          np.full(rows.size, is_manned(ob))))
+    if not parts:
+        return empty
+    return ObstacleDiscs(*(np.concatenate(c) for c in zip(*parts)))
+
+
+def obstacle_conflicts(discs: ObstacleDiscs, velocities, protection_radius: float, height: float,
+                       lookahead: float) -> ConflictSet:
+    """Horizontal state-based detection of the UAVs against their sensed obstacle discs.
+
+    As :func:`comparisons.conflicts.detect_conflicts` with the obstacle as an intruder that holds
+    its velocity, the zone radius ``r_ob + r_pr`` per pair (``ConflictSet.radius`` is then an
+    (E,) array) and no vertical window (the altitude band was applied when sensing): a conflict
+    when the projected horizontal track enters the zone before ``lookahead`` and leaves it after
+    now. ``dst`` holds the obstacle index.
+    """
+    vel = np.asarray(velocities, float)
+    d = discs.rel_pos
+    dv = discs.velocity - vel[discs.src, :2]
+    zone = discs.radius + protection_radius
+    dv2 = np.einsum("ij,ij->i", dv, dv)
+    dist2 = np.einsum("ij,ij->i", d, d)
+    moving = dv2 > ZERO_SPEED**2
+    dv2_safe = np.where(moving, dv2, 1.0)
+    t_cpa = np.where(moving, -np.einsum("ij,ij->i", d, dv) / dv2_safe, 0.0)
+    d_cpa2 = np.where(moving, np.maximum(dist2 - t_cpa**2 * dv2, 0.0), dist2)
+    hor = d_cpa2 < zone**2
+    half = np.sqrt(np.maximum(zone**2 - d_cpa2, 0.0)) / np.sqrt(dv2_safe)
+    t_in = np.where(hor, np.where(moving, t_cpa - half, -np.inf), np.inf)
+    t_out = np.where(hor, np.where(moving, t_cpa + half, np.inf), -np.inf)
+    dist = np.sqrt(dist2)
+    conflict = hor & (t_out > 0.0) & (t_in < lookahead)
+    e = discs.count
+    return ConflictSet(src=discs.src, dst=discs.obstacle, conflict=conflict, los=dist < zone, t_cpa=t_cpa,
+                       d_cpa=np.sqrt(d_cpa2), t_in=t_in, t_out=t_out, dist=dist, rel_pos=d, rel_vel=dv,
+                       dh=np.zeros(e), dvs=np.zeros(e), radius=zone, height=float(height),
+                       lookahead=float(lookahead))
 
 
 def cap_velocity(vel: np.ndarray, v_min: float, v_max: float, climb: float, descent: float) -> np.ndarray:
@@ -275,8 +422,10 @@ class MVPController:
         self._held = None
         self._resolving = None
         self._reso_keys = np.zeros(0, np.int64)
+        self._obst_keys = np.zeros(0, np.int64)
         self._next_detection = -np.inf
-        self.stats = {"conflict_pair_steps": 0, "resolving_uav_steps": 0, "detections": 0}
+        self.stats = {"conflict_pair_steps": 0, "resolving_uav_steps": 0, "detections": 0,
+                      "obstacle_conflict_pair_steps": 0}
 
     def _init_arrays(self, n: int):
         self._n = n
@@ -320,13 +469,45 @@ class MVPController:
         min_t = opt.min_solve_time if opt.min_solve_time is not None else view.dt
         dv = mvp_velocity_changes(conf, opt.resolution_margin, opt.vertical_margin, min_t, opt.headon_guard)
         in_conf = np.bincount(conf.src, minlength=n) > 0
-        if np.any(in_conf):
+
+        # sensed obstacles: intruders that hold their velocity, zone r_ob + r_pr, full push-out
+        discs = sensed_obstacle_discs(view.obstacles, pos, view.t, view.scenario.field_params.sensing_range,
+                                      self.height)
+        ocs = obstacle_conflicts(discs, vel, self.radius, self.height, opt.lookahead)
+        omask = ocs.conflict
+        oconf = dataclasses.replace(ocs.select(omask), radius=ocs.radius[omask])
+        self.stats["obstacle_conflict_pair_steps"] += oconf.count
+        odv = mvp_velocity_changes(oconf, opt.resolution_margin, opt.vertical_margin, min_t, opt.headon_guard)
+        odv[:, 2] = 0.0  # horizontal only: a building is gone round, not climbed over
+        in_obst = np.bincount(oconf.src, minlength=n) > 0
+
+        if np.any(in_conf | in_obst):
             total = np.stack([np.bincount(conf.src, weights=dv[:, c], minlength=n) for c in range(3)], axis=1)
             new = vel + total
             if opt.resolution == "vertical":
                 new[:, :2] = vel[:, :2]  # BlueSky RMETHV: keep the current track and ground speed
+            if oconf.count:
+                new[:, :2] += np.stack([np.bincount(oconf.src, weights=odv[:, c], minlength=n)
+                                        for c in range(2)], axis=1)
             new = cap_velocity(new, *self.limits)
-            self._held[in_conf] = new[in_conf]
+            both = in_conf | in_obst
+            self._held[both] = new[both]
+
+        # obstacle pairs stay in resolution until past CPA and outside R' (as resumenav does)
+        k = max(len(view.obstacles), 1)
+        okeys = pair_keys(ocs.src, ocs.dst, k)
+        oreso = np.union1d(self._obst_keys, pair_keys(oconf.src, oconf.dst, k))
+        o_order = np.argsort(okeys, kind="stable")
+        o_sorted = okeys[o_order]
+        o_where = np.minimum(np.searchsorted(o_sorted, oreso), max(len(o_order) - 1, 0))
+        o_sensed = (o_sorted[o_where] == oreso) if len(o_order) else np.zeros(len(oreso), dtype=bool)
+        oreso = oreso[o_sensed]
+        oidx = o_order[o_where[o_sensed]]
+        o_past = np.einsum("ij,ij->i", ocs.rel_pos[oidx], ocs.rel_vel[oidx]) >= 0.0
+        o_inside = ocs.dist[oidx] < opt.resolution_margin * ocs.radius[oidx]
+        o_keep = ~o_past | o_inside
+        self._obst_keys = oreso[o_keep]
+        obst_held = (np.bincount(ocs.src[oidx[o_keep]], minlength=n) > 0) | in_obst
 
         # resumenav: pairs stay in resolution until past CPA and clear (BlueSky resolution.py)
         edge_keys = pair_keys(cs.src, cs.dst, n)
@@ -344,7 +525,7 @@ class MVPController:
         bouncing = (track_diff < BOUNCE_TRACK_DIFF) & (cs.dist[idx] < self.radius * opt.resolution_margin)
         keep = ~past_cpa | hor_los | bouncing
         self._reso_keys = reso[keep]
-        self._resolving = (np.bincount(cs.src[idx[keep]], minlength=n) > 0) | in_conf
+        self._resolving = (np.bincount(cs.src[idx[keep]], minlength=n) > 0) | in_conf | obst_held
 
 
 @register("mvp", "state-based conflict detection and Modified Voltage Potential resolution (BlueSky)")

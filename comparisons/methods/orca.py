@@ -48,15 +48,32 @@ These lines always have a common point (``V e`` for any V in the band), so the L
 them. When the neighbour half-planes cannot all be met inside this set (the fixed-wing reaches
 fewer velocities than ORCA assumes), ``linearProgram3`` minimizes the worst violation; such
 steps are counted in :attr:`ORCAController.stats` (``lp_fallbacks``), never hidden. For the
-particle vehicle only the speed disc is used (plain ORCA). Obstacles are not avoided (RVO2's
-polygon obstacles are not built): this is a traffic-resolution baseline.
+particle vehicle only the speed disc is used (plain ORCA).
+
+Obstacles
+---------
+RVO2 gives static obstacles their own velocity-obstacle constraints, built with the obstacle
+time horizon ``timeHorizonObst`` and full responsibility (the obstacle does not move). We do the
+same with the simpler, documented form: each sensed obstacle
+(:func:`comparisons.methods.mvp.sensed_obstacle_discs`: a cylinder by its centre and radius, a
+prism by its circumscribed disc instead of RVO2's polygon edges, a sphere by its widest
+cross-section within ``h +/- h_pr``; obstacles wholly above or below that band are ignored;
+sensed within ``sensing_range`` of the boundary, a moving one from ``sensing_range + |v| * 10 s``)
+is a non-cooperative agent of radius ``r_ob + radius_margin * r_pr`` with its own velocity (0 for
+a static obstacle, the track velocity of a manned aircraft), horizon ``time_horizon_obst`` and
+responsibility 1 (no 1/2 split). Its half-plane is :func:`orca_lines` for that agent. The
+obstacle lines come right after the envelope's hard lines and before the neighbours' (RVO2 also
+puts obstacle lines first), but they are soft: RVO2 can keep them hard because its agents can
+always stop, a fixed-wing cannot, so when the lines have no common point ``linearProgram3``
+minimizes the worst violation over obstacles and neighbours alike.
 
 Defaults (all overridable in ``[methods.orca]``): ``time_horizon = 5 s`` (about the time to turn
 90 degrees at full bank, so that an avoidance that needs a large turn starts in time; RVO2's
 circle example uses 10 s with agents that can stop), ``radius_margin = 1.05`` (BlueSky's
 resolution margin, so that the three baselines resolve to the same zone), ``responsibility =
 0.5``, ``max_neighbours = 10`` (RVO2's example), ``reach_horizon = 1 s`` (about 1.5 time constants
-of the autopilot's heading loop, 0.67 s at 16 m/s).
+of the autopilot's heading loop, 0.67 s at 16 m/s), ``time_horizon_obst = 5 s`` (as the agent
+horizon: the time to turn away from a wall, which a vehicle that cannot stop needs in full).
 """
 
 from __future__ import annotations
@@ -73,7 +90,7 @@ from fieldctl.vehicle import CHI, V, FixedWing, velocity_vectors
 
 from ..conflicts import vertical_window
 from . import register
-from .mvp import check_option_number
+from .mvp import check_option_number, sensed_obstacle_discs
 
 LP_EPSILON = 1e-5
 """RVO2's tolerance for parallel lines (``RVO_EPSILON``)."""
@@ -102,8 +119,8 @@ def orca_lines(rel_pos, rel_vel, own_vel, radius: float, time_horizon: float, ti
         Own velocity minus neighbour velocity ``v_i - v_j``.
     own_vel : ndarray, (E, 2)
         Own current velocity ``v_i``.
-    radius : float
-        Combined radius R [m].
+    radius : float or ndarray, (E,)
+        Combined radius R [m] (one per row for the obstacle discs).
     time_horizon, time_step : float
         tau [s], and the cut-off time used when the pair is already inside R [s].
     responsibility : float
@@ -322,6 +339,8 @@ class ORCAOptions:
     envelope_cut : bool
         Cut the permitted set by the fixed-wing envelope (``False``: plain ORCA, speed disc of
         ``v_max`` only, the autopilot then clips what it cannot fly).
+    time_horizon_obst : float
+        RVO2's ``timeHorizonObst``: tau of the obstacles' velocity obstacles [s], in (0, 60].
     """
 
     time_horizon: float = 5.0
@@ -330,6 +349,7 @@ class ORCAOptions:
     max_neighbours: int = 10
     reach_horizon: float = 1.0
     envelope_cut: bool = True
+    time_horizon_obst: float = 5.0
 
     def __post_init__(self):
         w = "methods.orca"
@@ -343,6 +363,7 @@ class ORCAOptions:
         check_option_number(f"{w}.reach_horizon", self.reach_horizon, 0.0, 30.0, lo_open=True)
         if not isinstance(self.envelope_cut, bool):
             raise ScenarioError(f"{w}.envelope_cut: must be true or false, got {self.envelope_cut!r}")
+        check_option_number(f"{w}.time_horizon_obst", self.time_horizon_obst, 0.0, 60.0, lo_open=True)
 
     @classmethod
     def from_scenario(cls, scenario) -> "ORCAOptions":
@@ -387,7 +408,28 @@ class ORCAController:
 
     def reset(self, scenario, rng) -> None:
         """Zero the counters (the controller is stateless and deterministic)."""
-        self.stats = {"lp_uav_steps": 0, "lp_fallbacks": 0, "half_planes": 0}
+        self.stats = {"lp_uav_steps": 0, "lp_fallbacks": 0, "half_planes": 0, "obstacle_half_planes": 0}
+
+    def obstacle_lines(self, view, vel):
+        """The half-planes of the sensed obstacles: ``(src, slot, point, direction)``.
+
+        Each obstacle disc is a non-cooperative agent (module docstring): radius
+        ``r_ob + radius_margin * r_pr``, its own velocity, ``time_horizon_obst``, responsibility 1.
+        Slots count per UAV from 0, in obstacle order.
+        """
+        state = view.state
+        discs = sensed_obstacle_discs(view.obstacles, state[:, :3], view.t,
+                                      view.scenario.field_params.sensing_range, self.height)
+        src = discs.src
+        order = np.argsort(src, kind="stable")
+        src = src[order]
+        first = np.searchsorted(src, src, side="left")
+        slot = np.arange(len(src)) - first
+        rel_pos = discs.rel_pos[order]
+        point, direction = orca_lines(rel_pos, vel[src, :2] - discs.velocity[order], vel[src, :2],
+                                      discs.radius[order] + self.radius, self.options.time_horizon_obst,
+                                      view.dt, 1.0)
+        return src, slot, point, direction
 
     def neighbour_lines(self, view, vel):
         """The ORCA half-planes of the sensed neighbours that count: ``(src, slot, point, direction)``.
@@ -424,8 +466,10 @@ class ORCAController:
         goal = goal_velocity(state[:, :3], view.destinations, view.arrived, self.speed)
         pref = goal[:, :2]
         src, slot, point, direction = self.neighbour_lines(view, vel)
+        o_src, o_slot, o_point, o_dir = self.obstacle_lines(view, vel)
+        n_obst = int(o_slot.max()) + 1 if len(o_slot) else 0
         n_soft = int(slot.max()) + 1 if len(slot) else 0
-        n_lines = HARD_LINES + n_soft
+        n_lines = HARD_LINES + n_obst + n_soft
         P = np.zeros((n, n_lines, 2))
         D = np.zeros((n, n_lines, 2))
         valid = np.zeros((n, n_lines), dtype=bool)
@@ -440,9 +484,12 @@ class ORCAController:
                 state[:, CHI], speed_lo, hi[:, 1] * t)
         else:
             radius = np.full(n, self.v_max)
-        P[src, HARD_LINES + slot] = point
-        D[src, HARD_LINES + slot] = direction
-        valid[src, HARD_LINES + slot] = True
+        P[o_src, HARD_LINES + o_slot] = o_point
+        D[o_src, HARD_LINES + o_slot] = o_dir
+        valid[o_src, HARD_LINES + o_slot] = True
+        P[src, HARD_LINES + n_obst + slot] = point
+        D[src, HARD_LINES + n_obst + slot] = direction
+        valid[src, HARD_LINES + n_obst + slot] = True
         valid &= view.active[:, None]
 
         fail, result = linear_program2(P, D, valid, radius, pref)
@@ -453,6 +500,7 @@ class ORCAController:
         self.stats["lp_uav_steps"] += int(view.active.sum())
         self.stats["lp_fallbacks"] += int(bad.size)
         self.stats["half_planes"] += int(len(src))
+        self.stats["obstacle_half_planes"] += int(len(o_src))
         cmd = goal.copy()
         act = view.active
         cmd[act, :2] = result[act]

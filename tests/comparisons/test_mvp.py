@@ -1,6 +1,7 @@
 """The ``mvp`` baseline: MVP resolution vectors by hand, and closed-loop encounters."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -214,3 +215,46 @@ def test_circle8_fewer_losses_than_no_resolution():
     for sep, los, arrived in results.values():
         assert los < los0
         assert arrived == 1.0
+
+
+# ---- obstacles ------------------------------------------------------------------------------
+
+def test_single_uav_goes_round_a_cylinder_on_its_path():
+    # one UAV at 14 m/s straight at a 6 m cylinder 150 m ahead (0.5 m off its track): flown
+    # without resolution it would hit it; with mvp it keeps out and still arrives
+    from fieldctl.obstacles import obstacle_distances
+    doc = dict(name="cyl", uavs=[dict(position=[-150.0, 0.0, 100.0], speed=14.0, heading_deg=0.0,
+                                      destination=[150.0, 0.0, 100.0])],
+               obstacles=[dict(type="cylinder", center=[0.0, 0.5], radius=6.0, height=200.0)],
+               destination_radius=15.0, simulation=dict(dt=0.05, t_max=35.0),
+               field=dict(preset="gas", equilibrium_distance=20.0, sensing_range=80.0))
+    sc = scenario_from_dict(doc)
+    base, _ = fly("none", sc)
+    clear0 = float(np.min(obstacle_distances(sc.obstacles, base.states[:, 0, :3])[0]))
+    assert clear0 < 0.0, "the straight track must cross the cylinder"
+    log, ctrl = fly("mvp", sc)
+    clear = float(np.min(obstacle_distances(sc.obstacles, log.states[:, 0, :3])[0]))
+    print(f"\nmvp: clearance none {clear0:.2f} m, mvp {clear:.2f} m, {ctrl.stats}")
+    assert log.error is None
+    assert clear > 0.0
+    assert np.isfinite(log.arrival_time[0])
+
+
+def test_sensed_obstacle_discs_by_hand():
+    from comparisons.methods.mvp import sensed_obstacle_discs
+    from fieldctl.obstacles import Cylinder, Sphere
+    obs = (Cylinder(center=(50.0, 0.0), radius=6.0, height=40.0),  # top 40 m
+           Sphere(center=(0.0, 50.0, 105.0), radius=5.0),
+           Cylinder(center=(-200.0, 0.0), radius=6.0, height=200.0, velocity=(10.0, 0.0)))
+    # UAV at h = 100: the cylinder's top is 60 m below the band (ignored); the sphere's centre is
+    # 5 m up, g = 5 - 3 = 2 m, disc sqrt(25 - 4) = 4.583 m; the moving cylinder's boundary is
+    # 194 m away, beyond its reach 80 + |v| 10 s = 180 m, so it is not sensed
+    d = sensed_obstacle_discs(obs, np.array([[0.0, 0.0, 100.0]]), 0.0, 80.0, 3.0)
+    assert list(d.obstacle) == [1]
+    np.testing.assert_allclose(d.radius, [math.sqrt(21.0)])
+    np.testing.assert_allclose(d.rel_pos, [[0.0, 50.0]])
+    # at h = 42 the first cylinder's top is within h_pr; at t = 2 s the moving one is 174 m away
+    d = sensed_obstacle_discs(obs, np.array([[0.0, 0.0, 42.0]]), 2.0, 80.0, 3.0)
+    assert list(d.obstacle) == [0, 2]
+    np.testing.assert_allclose(d.rel_pos, [[50.0, 0.0], [-180.0, 0.0]])
+    np.testing.assert_allclose(d.velocity, [[0.0, 0.0], [10.0, 0.0]])

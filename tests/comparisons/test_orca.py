@@ -267,3 +267,26 @@ def test_circle8_fewer_losses_than_no_resolution():
     print(f"\ncircle-8: none LoS pairs {los0}; orca min sep {sep:.2f} m, LoS pairs {los}, arrived {arrived:.2f}, "
           f"{ctrl.stats}")
     assert los < los0 and arrived == 1.0
+
+
+# ---- obstacles ------------------------------------------------------------------------------
+
+def test_single_uav_goes_round_a_cylinder_on_its_path():
+    # one UAV at 14 m/s straight at a 6 m cylinder 150 m ahead (0.5 m off its track): flown
+    # without resolution it would hit it; with orca it keeps out and still arrives
+    from fieldctl.obstacles import obstacle_distances
+    doc = dict(name="cyl", uavs=[dict(position=[-150.0, 0.0, 100.0], speed=14.0, heading_deg=0.0,
+                                      destination=[150.0, 0.0, 100.0])],
+               obstacles=[dict(type="cylinder", center=[0.0, 0.5], radius=6.0, height=200.0)],
+               destination_radius=15.0, simulation=dict(dt=0.05, t_max=35.0),
+               field=dict(preset="gas", equilibrium_distance=20.0, sensing_range=80.0))
+    sc = scenario_from_dict(doc)
+    base, _ = fly("none", sc)
+    clear0 = float(np.min(obstacle_distances(sc.obstacles, base.states[:, 0, :3])[0]))
+    assert clear0 < 0.0, "the straight track must cross the cylinder"
+    log, ctrl = fly("orca", sc)
+    clear = float(np.min(obstacle_distances(sc.obstacles, log.states[:, 0, :3])[0]))
+    print(f"\norca: clearance none {clear0:.2f} m, orca {clear:.2f} m, {ctrl.stats}")
+    assert log.error is None
+    assert clear > 0.0
+    assert np.isfinite(log.arrival_time[0])
