@@ -44,7 +44,7 @@ DEFAULT_SOLVE_LIMIT_S = 10.0
 """Per-solve wall-time limit of the scaling study [s]."""
 
 COLUMNS = ("method", "uav_count", "seed", "status", "error", "steps", "sim_time_s", "wall_time_s",
-           "step_ms_p50", "step_ms_p99", "step_ms_max", "us_per_uav_step_p50", "planner_solves",
+           "step_ms_mean", "step_ms_p50", "step_ms_p99", "step_ms_max", "us_per_uav_step_p50", "planner_solves",
            "planner_solve_max_s", "solve_max_s", "arrived_fraction")
 """Columns of ``scaling.csv``; times per step are controller + filter wall time."""
 
@@ -81,7 +81,7 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
                planner_solve_max_s=float(np.max(solves)) if solves else float("nan"), solve_max_s=solve_max,
                arrived_fraction=float(np.mean(np.isfinite(log.arrival_time))))
     if step.size:
-        row.update(step_ms_p50=float(np.percentile(step, 50) * 1e3), step_ms_p99=float(np.percentile(step, 99) * 1e3),
+        row.update(step_ms_mean=float(step.mean() * 1e3), step_ms_p50=float(np.percentile(step, 50) * 1e3), step_ms_p99=float(np.percentile(step, 99) * 1e3),
                    step_ms_max=float(step.max() * 1e3), us_per_uav_step_p50=float(np.percentile(step, 50) / n * 1e6))
     if log.error is not None:
         row.update(status="error", error=log.error)
@@ -119,10 +119,11 @@ def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s:
     for m in methods:
         ns, t50, t99, bad_n, bad_t = [], [], [], [], []
         for n in sorted({r["uav_count"] for r in rows if r["method"] == m}):
-            rs = [r for r in rows if r["method"] == m and r["uav_count"] == n and math.isfinite(r["step_ms_p50"])]
+            rs = [r for r in rows if r["method"] == m and r["uav_count"] == n and math.isfinite(r["step_ms_mean"])]
             if not rs:
                 continue
-            med = float(np.median([r["step_ms_p50"] for r in rs]))
+            # the mean over all steps: a planner's cost is its re-plan steps, which p50 would hide
+            med = float(np.median([r["step_ms_mean"] for r in rs]))
             if all(r["status"] == "ok" for r in rs):
                 ns.append(n)
                 t50.append(med)
@@ -138,8 +139,8 @@ def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s:
             ax.plot(bad_n, bad_t, "x", color=line.get_color(), ms=9, mew=2)
     if all_n:
         lo, hi = min(all_n), max(all_n)
-        ok = [(r["uav_count"], r["step_ms_p50"]) for r in rows
-              if r["status"] == "ok" and math.isfinite(r["step_ms_p50"])]
+        ok = [(r["uav_count"], r["step_ms_mean"]) for r in rows
+              if r["status"] == "ok" and math.isfinite(r["step_ms_mean"])]
         if ok and hi > lo:
             n0, t0 = min(ok)
             ax.plot([lo, hi], [t0 * lo / n0, t0 * hi / n0], "k:", lw=1, label="linear in N")
@@ -149,7 +150,7 @@ def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s:
     else:
         ax.text(0.5, 0.5, "no run finished within the limits", transform=ax.transAxes, ha="center")
     ax.set_xlabel("number of UAVs N (circle-N)")
-    ax.set_ylabel("compute time per step [ms] (p50, band to p99)")
+    ax.set_ylabel("compute time per step [ms] (mean, band to p99)")
     ax.set_title(f"Compute time per step vs N (x: over a limit; per run {time_limit_s:g} s, "
                  f"per solve {solve_limit_s:g} s)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
