@@ -237,8 +237,9 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
             if vals.size:
                 xs.append(x)
                 means.append(vals.mean())
-                lo.append(vals.mean() - vals.min())
-                hi.append(vals.max() - vals.mean())
+                # max(0, .): the mean of equal values can round a hair outside them
+                lo.append(max(0.0, vals.mean() - vals.min()))
+                hi.append(max(0.0, vals.max() - vals.mean()))
                 ax.plot(np.full(vals.size, x), vals, "k.", ms=3, zorder=3)
         ax.bar(xs, means, width * 0.9, yerr=[lo, hi], capsize=3, label=sc, alpha=0.8)
     if key == "min_separation_m":

@@ -107,3 +107,12 @@ def test_success_needs_every_obstacle_kept_out():
     assert is_success(ok | {"min_obstacle_clearance_m": ""})  # a scenario without obstacles
     assert not is_success(ok | {"min_obstacle_clearance_m": -0.1})
     assert not is_success(ok | {"los_pairs": 1})
+
+
+def test_plot_survives_equal_values_whose_mean_rounds_outside_them(tmp_path):
+    from comparisons.tables import _plot
+
+    v = 57.7  # three equal floats whose mean is not exactly 57.7
+    rows = [{"scenario": "s", "method": "m", "time_to_destination_s": v} for _ in range(3)]
+    path = _plot(rows, "time_to_destination_s", "t", tmp_path / "t.png", False, {})
+    assert path.stat().st_size > 1000
