@@ -96,14 +96,24 @@ class FixedWingAutopilot:
         env = vehicle.envelope
         self.schedule_speeds = np.linspace(env.v_min, env.v_max, schedule_points)
         self.schedule_gains = _lqr_schedule(vehicle.airframe, vehicle.envelope, self.gains, schedule_points)
+        self._tabulate()
 
     def gain_matrix(self, speed: np.ndarray) -> np.ndarray:
-        """LQR gain K(V) per UAV, (N, 3, 3), interpolated linearly over the schedule."""
+        """LQR gain K(V) per UAV, (N, 3, 3), interpolated linearly over the schedule.
+
+        The interpolation is tabulated once at 0.01 m/s (:attr:`_gain_table`), so a step costs a
+        lookup, not an interpolation.
+        """
+        i = np.rint((speed - self._table_v0) / self._table_dv).astype(np.intp)
+        return self._gain_table[np.clip(i, 0, len(self._gain_table) - 1)]
+
+    def _tabulate(self, resolution: float = 0.01) -> None:
         grid = self.schedule_speeds
-        sp = clip(speed, grid[0], grid[-1])
-        i = clip(np.searchsorted(grid, sp) - 1, 0, len(grid) - 2)
-        w = ((sp - grid[i]) / (grid[i + 1] - grid[i]))[:, None, None]
-        return (1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1]
+        self._table_v0, self._table_dv = grid[0], resolution
+        fine = np.arange(grid[0], grid[-1] + 0.5 * resolution, resolution)
+        i = np.clip(np.searchsorted(grid, fine) - 1, 0, len(grid) - 2)
+        w = ((fine - grid[i]) / (grid[i + 1] - grid[i]))[:, None, None]
+        self._gain_table = (1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1]
 
     def setpoints(self, state: np.ndarray, v_des: np.ndarray):
         """(V, gamma, chi) set-points from desired velocities, with the envelope protected."""

@@ -28,13 +28,14 @@ costs O(edges), not O(N^2).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .obstacles import obstacle_distances
 from .guidance import goal_velocity
-from .vehicle import clip, velocity_vectors
+from .vehicle import clip, row_norm, velocity_vectors
 
 PRESETS: dict[str, dict[str, float]] = {
     # alpha/beta sets the aggregate state (Sect. 4): a steep repulsion and a strong bond for a
@@ -134,6 +135,18 @@ def rotate_horizontal(vectors: np.ndarray, angle) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _moving(obstacles: tuple) -> tuple:
+    """(index, obstacle, 3-D velocity) of the obstacles that move (worked out once per tuple)."""
+    out = []
+    for k, ob in enumerate(obstacles):
+        v = np.zeros(3)
+        v[: len(ob.velocity)] = ob.velocity
+        if np.any(v):
+            out.append((k, ob, v))
+    return tuple(out)
+
+
 class FieldController:
     """The potential/vortex field as a controller for the simulator (decentralized, vectorized).
 
@@ -193,7 +206,7 @@ class FieldController:
         heard = positions if heard is None else heard
         d = heard[graph.dst] - positions[graph.src]
         d[:, 2] *= self.h_scale
-        r = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+        r = np.maximum(row_norm(d), 1e-6)
         attract = self._attract / r**self.params.alpha
         if self.swarm_ids is not None:
             attract = np.where(self.swarm_ids[graph.src] == self.swarm_ids[graph.dst], attract, 0.0)
@@ -222,11 +235,7 @@ class FieldController:
         dist, normal = obstacle_distances(obstacles, positions, t)
         reach = np.full(len(obstacles), min(p.obstacle_range, p.sensing_range))
         if velocities is not None:
-            for k, ob in enumerate(obstacles):
-                v_ob = np.zeros(3)
-                v_ob[: len(ob.velocity)] = ob.velocity
-                if not np.any(v_ob):
-                    continue
+            for k, ob, v_ob in _moving(tuple(obstacles)):
                 rel_v = velocities - v_ob
                 rel_p = positions - np.append(ob.center_at(t)[:2], 0.0) if len(ob.center) == 2 else positions - ob.center_at(t)
                 w2 = np.einsum("ij,ij->i", rel_v[:, :2], rel_v[:, :2])
@@ -254,11 +263,13 @@ class FieldController:
         return goal_velocity(positions, destinations, arrived, self.params.destination_pull, self.loiter_radius,
                              approach_radius=None)
 
-    def resultant(self, view) -> np.ndarray:
+    def resultant(self, view, velocities: np.ndarray | None = None) -> np.ndarray:
         """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""
         pos = view.state[:, :3]
+        if velocities is None:
+            velocities = velocity_vectors(view.state)
         return (self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
-                + self.obstacle_forces(pos, view.obstacles, view.t, velocity_vectors(view.state))
+                + self.obstacle_forces(pos, view.obstacles, view.t, velocities)
                 + self.destination_forces(pos, view.destinations, view.arrived))
 
     def command(self, view) -> np.ndarray:
@@ -269,8 +280,9 @@ class FieldController:
         neighbours speeds up to catch the swarm, one pulled back or sideways slows towards
         V_min, where its turn radius is smallest.
         """
-        force = self.resultant(view)
-        mag = np.linalg.norm(force, axis=1, keepdims=True)
-        along = np.einsum("ij,ij->i", force, velocity_vectors(view.state)) / np.maximum(view.state[:, 3], 1e-6)
+        vel = velocity_vectors(view.state)
+        force = self.resultant(view, vel)
+        mag = row_norm(force)[:, None]
+        along = np.einsum("ij,ij->i", force, vel) / np.maximum(view.state[:, 3], 1e-6)
         speed = clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
         return force / np.maximum(mag, 1e-12) * speed[:, None]

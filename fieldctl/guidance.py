@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .vehicle import clip
+from .vehicle import clip, row_norm
 
 
 APPROACH_RADIUS = 60.0
@@ -29,7 +29,7 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
     that distance of the destination (not once arrived).
     """
     to_dest = destinations - positions
-    dist = np.maximum(np.linalg.norm(to_dest, axis=1, keepdims=True), 1e-9)
+    dist = np.maximum(row_norm(to_dest), 1e-9)[:, None]
     v = to_dest / dist
     if approach_radius is not None:
         v = v * np.where(np.asarray(arrived)[:, None], 1.0, np.minimum(1.0, dist / approach_radius))

@@ -32,11 +32,12 @@ class NeighbourGraph:
         then directed and may be asymmetric, as a real capped receiver would be).
         """
         n = len(positions)
-        idx = np.arange(n) if active is None else np.flatnonzero(active)
-        if len(idx) < 2 or sensing_range <= 0:
+        everyone = active is None or bool(np.all(active))
+        idx = None if everyone else np.flatnonzero(active)
+        if (n if everyone else len(idx)) < 2 or sensing_range <= 0:
             empty = np.zeros(0, dtype=np.intp)
             return cls(empty, empty, n)
-        pts = positions[idx]
+        pts = positions if everyone else positions[idx]
         tree = cKDTree(pts)
         if max_neighbours is None:
             radius = sensing_range if np.isfinite(sensing_range) else np.inf
@@ -44,13 +45,15 @@ class NeighbourGraph:
             src = np.concatenate((pairs[:, 0], pairs[:, 1]))
             dst = np.concatenate((pairs[:, 1], pairs[:, 0]))
         else:
-            k = min(max_neighbours + 1, len(idx))
+            k = min(max_neighbours + 1, len(pts))
             dist, nb = tree.query(pts, k=k, distance_upper_bound=sensing_range)
             dist, nb = dist[:, 1:], nb[:, 1:]
             ok = np.isfinite(dist)
-            src = np.repeat(np.arange(len(idx)), ok.sum(axis=1))
+            src = np.repeat(np.arange(len(pts)), ok.sum(axis=1))
             dst = nb[ok]
-        return cls(idx[src].astype(np.intp), idx[dst].astype(np.intp), n)
+        if not everyone:
+            src, dst = idx[src], idx[dst]
+        return cls(src.astype(np.intp, copy=False), dst.astype(np.intp, copy=False), n)
 
     def subset(self, keep: np.ndarray) -> "NeighbourGraph":
         """The edges where ``keep`` is True (e.g. the messages that got through)."""

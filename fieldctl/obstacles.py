@@ -43,7 +43,10 @@ def _extrude(q_r, e_r, h, base, top):
     side_face = ~is_out & (q_r >= q_v)
     w_r = np.where(side_face, 1.0, out_r * inv)
     w_v = np.where(~is_out & ~side_face, 1.0, out_v * inv)
-    normal = np.stack((w_r * e_r[..., 0], w_r * e_r[..., 1], w_v * e_v), axis=-1)
+    normal = np.empty(dist.shape + (3,))
+    normal[..., 0] = w_r * e_r[..., 0]
+    normal[..., 1] = w_r * e_r[..., 1]
+    normal[..., 2] = w_v * e_v
     return dist, normal
 
 

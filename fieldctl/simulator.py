@@ -25,14 +25,14 @@ import numpy as np
 from .autopilot import autopilot_for
 from .neighbours import NeighbourGraph
 from .scenario import Scenario
-from .vehicle import STATE_DIM, FixedWing, Particle, wrap_angle
+from .vehicle import STATE_DIM, FixedWing, Particle, row_norm, wrap_angle
 
 
 class SimulationError(RuntimeError):
     """A run that cannot go on (a non-finite state, a filter that returned garbage)."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SwarmView:
     """What the UAVs know at one step, handed to the controller and the filter.
 
@@ -247,14 +247,14 @@ class Simulator:
             new_state[~active] = state[~active]
             step += 1
             t = step * dt
-            if not np.all(np.isfinite(new_state[active])):
+            if not np.isfinite(new_state.sum()) and not np.all(np.isfinite(new_state[active])):
                 bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
                 error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
                 break
             state = new_state
             if lag_steps:
                 history = history[1:] + [self._estimate(state, faults, fault_rng) if faults.any else state]
-            d = np.linalg.norm(state[:, :3] - destinations, axis=1)
+            d = row_norm(state[:, :3] - destinations)
             newly = (d <= dest_radius) & ~arrived & active
             arrival_time[newly] = t
             arrived = arrived | newly

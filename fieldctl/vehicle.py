@@ -99,8 +99,17 @@ def wrap_angle(angle):
 def velocity_vectors(state: np.ndarray) -> np.ndarray:
     """Inertial velocity (N, 3) from the polar state: the kinematic rows of eq. 1."""
     v, gam, chi = state[:, V], state[:, GAMMA], state[:, CHI]
-    cg = np.cos(gam)
-    return np.stack((v * cg * np.cos(chi), v * cg * np.sin(chi), v * np.sin(gam)), axis=1)
+    vcg = v * np.cos(gam)
+    out = np.empty((len(state), 3))
+    out[:, 0] = vcg * np.cos(chi)
+    out[:, 1] = vcg * np.sin(chi)
+    out[:, 2] = v * np.sin(gam)
+    return out
+
+
+def row_norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean norm of each row of ``a`` (cheaper than ``np.linalg.norm(a, axis=1)`` on small arrays)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
 
 
 def polar_from_velocity(vel: np.ndarray, chi_default: np.ndarray | None = None):
@@ -263,11 +272,16 @@ class FixedWing:
         chi_rate = G0 * b_max / (v * cg)
         gam_lo = G0 * (a_lo - cg) / v
         gam_hi = G0 * (a_hi - cg) / v
-        n_worst = np.hypot(a_hi, b_max)
-        d_lo = self.drag(v, a_lo)
-        d_hi = self.drag(v, n_worst)
-        vdot_lo = -d_lo / m - G0 * np.sin(gam)
-        vdot_hi = (e.thrust_max - d_hi) / m - G0 * np.sin(gam)
+        # D(V, n) = q S CD0 + K (n m g)^2 / (q S): one q S for both bounds
+        a = self.airframe
+        qs = 0.5 * a.air_density * a.wing_area * v * v
+        induced = a.induced_drag_k * (m * G0) ** 2 / qs
+        parasite = qs * a.cd0
+        d_lo = parasite + induced * a_lo**2
+        d_hi = parasite + induced * (a_hi**2 + b_max**2)
+        g_sin = G0 * np.sin(gam)
+        vdot_lo = -d_lo / m - g_sin
+        vdot_hi = (e.thrust_max - d_hi) / m - g_sin
         lower = np.empty((len(state), 3))
         upper = np.empty((len(state), 3))
         lower[:, 0], lower[:, 1], lower[:, 2] = vdot_lo, -chi_rate, gam_lo
@@ -335,5 +349,5 @@ class Particle:
 __all__ = [
     "G0", "X", "Y", "H", "V", "GAMMA", "CHI", "STATE_DIM", "STATE_NAMES", "CONTROL_NAMES",
     "PHI", "N_LOAD", "THRUST", "Airframe", "Envelope", "FixedWing", "Particle", "ParticleLimits",
-    "velocity_vectors", "polar_from_velocity", "wrap_angle", "clip",
+    "velocity_vectors", "polar_from_velocity", "wrap_angle", "clip", "row_norm",
 ]
