@@ -32,6 +32,7 @@ always fly, scaled by ``envelope_fraction`` so that the tracker keeps authority 
 
 from __future__ import annotations
 
+import abc
 import math
 import time
 from dataclasses import dataclass, fields
@@ -704,7 +705,7 @@ def options_from_table(cls, table, method: str):
 
 # ------------------------------------------------------------------------------------------
 # the receding-horizon planner skeleton
-class CentralizedPlanner:
+class CentralizedPlanner(abc.ABC):
     """Receding-horizon planning with constraint generation; subclasses implement :meth:`solve`.
 
     Per plan: the straight-line plan (:func:`straight_line_plan`) from the measured state; the
@@ -812,9 +813,24 @@ class CentralizedPlanner:
         plan.solve_time_s = time.perf_counter() - start
         return plan
 
+    @abc.abstractmethod
     def solve(self, t, state, active, reference: Plan, pairs, obstacle_pairs) -> Plan:
-        """One optimisation with the given constrained pairs and (UAV, obstacle) pairs (subclasses)."""
-        raise NotImplementedError(f"{type(self).__name__} does not implement solve()")
+        """One optimisation with the given constrained pairs and (UAV, obstacle) pairs."""
+
+    @staticmethod
+    def _failed(t, active, status, error, solver_time) -> Plan:
+        """The plan of a solve that produced nothing usable: its status, error and solver time."""
+        plan = failed_plan(t, len(active), status, error, planned=active)
+        plan.solver_time_s = solver_time
+        return plan
+
+
+def planner_method(scenario, name: str, planner) -> "PlanTracker":
+    """The controller of a centralized method: ``planner`` flown by a :class:`PlanTracker`."""
+    if scenario.vehicle != "fixed-wing":
+        raise ValueError(f"{name} plans for the fixed-wing vehicle; scenario {scenario.name!r} flies the "
+                         f"{scenario.vehicle!r} vehicle")
+    return PlanTracker(planner, name)
 
 
 # ------------------------------------------------------------------------------------------

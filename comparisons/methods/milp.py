@@ -80,8 +80,8 @@ import numpy as np
 
 from fieldctl.vehicle import polar_from_velocity
 
-from ..planning import (CentralizedPlanner, Plan, PlannerOptions, PlanTracker, failed_plan, obstacle_disc,
-                        options_from_table, ramp_bound)
+from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
+                        planner_method, ramp_bound)
 from . import register
 
 SOLVERS = ("highs", "cbc")
@@ -493,12 +493,6 @@ class MILPPlanner(CentralizedPlanner):
                     interpolation="linear", status=status, solver_time_s=solver_time,
                     objective=float(val(objective)), gap=gap, states=st, slack=max(slack, 0.0))
 
-    @staticmethod
-    def _failed(t, active, status, error, solver_time) -> Plan:
-        plan = failed_plan(t, len(active), status, error, planned=active)
-        plan.solver_time_s = solver_time
-        return plan
-
 
 def milp_options(scenario) -> MILPOptions:
     """The validated ``[methods.milp]`` options of ``scenario``."""
@@ -508,7 +502,4 @@ def milp_options(scenario) -> MILPOptions:
 @register("milp", "centralized MILP (Euler, Big-M separation; CasADi with HiGHS or CBC), receding horizon",
           centralized=True)
 def build(scenario, seed: int = 0):
-    if scenario.vehicle != "fixed-wing":
-        raise ValueError(f"milp plans for the fixed-wing vehicle; scenario {scenario.name!r} flies the "
-                         f"{scenario.vehicle!r} vehicle")
-    return PlanTracker(MILPPlanner(milp_options(scenario)), "milp"), None
+    return planner_method(scenario, "milp", MILPPlanner(milp_options(scenario))), None

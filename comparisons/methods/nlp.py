@@ -69,8 +69,8 @@ import numpy as np
 from fieldctl.obstacles import Sphere
 from fieldctl.vehicle import CHI, G0, GAMMA, H, V, X, Y, velocity_vectors
 
-from ..planning import (CentralizedPlanner, Plan, PlannerOptions, PlanTracker, failed_plan,
-                        obstacle_disc, options_from_table, ramp_bound)
+from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
+                        planner_method, ramp_bound)
 from . import register
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -318,12 +318,6 @@ class NLPPlanner(CentralizedPlanner):
             rel_times[None, :] / o.keep_recovery, 0.0, 1.0)
         return np.where(g0[:, None] >= 1.0, 1.0, lvl)
 
-    @staticmethod
-    def _failed(t, active, status, error, solver_time) -> Plan:
-        plan = failed_plan(t, len(active), status, error, planned=active)
-        plan.solver_time_s = solver_time
-        return plan
-
 
 def nlp_options(scenario) -> NLPOptions:
     """The validated ``[methods.nlp]`` options of ``scenario``."""
@@ -333,7 +327,4 @@ def nlp_options(scenario) -> NLPOptions:
 @register("nlp", "centralized optimal control by direct collocation (CasADi, IPOPT), receding horizon",
           centralized=True)
 def build(scenario, seed: int = 0):
-    if scenario.vehicle != "fixed-wing":
-        raise ValueError(f"nlp plans for the fixed-wing vehicle; scenario {scenario.name!r} flies the "
-                         f"{scenario.vehicle!r} vehicle")
-    return PlanTracker(NLPPlanner(nlp_options(scenario)), "nlp"), None
+    return planner_method(scenario, "nlp", NLPPlanner(nlp_options(scenario))), None
