@@ -22,7 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .scenario import ScenarioError, builtin_names, load_scenario
+from .scenario import VARIANTS, ScenarioError, builtin_names, load_scenario
 
 
 class UsageError(ValueError):
@@ -211,11 +211,12 @@ def _cmd_encounters(args) -> int:
 def _cmd_scenarios(args) -> int:
     for name in builtin_names():
         if name.startswith("circle-N"):
-            print(f"{name:28s} generator: N UAVs on a circle, each flying to its antipode")
+            print(f"{name}\n    generator: N UAVs on a circle, each flying to its antipode")
         elif name.startswith("traffic-N"):
-            print(f"{name:28s} generator: N UAVs of random traffic at one UAV per hectare")
+            print(f"{name}\n    generator: N UAVs of random traffic at one UAV per hectare")
         else:
-            print(f"{name:28s} {load_scenario(name).description}")
+            print(f"{name}\n    {load_scenario(name).description}")
+    print("variants, appended with +: " + ", ".join(VARIANTS) + " (e.g. paper-exp1+drop30+latency0.5)")
     return 0
 
 
@@ -245,6 +246,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fieldctl: interrupted; finished runs are kept in the output store", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our output went away (``fieldctl ... | head``): every file is already
+        # written; stop quietly, as Unix tools do
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
