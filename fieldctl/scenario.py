@@ -299,6 +299,7 @@ FIELD_NUMBER_BOUNDS = {
     "destination_pull": (0.0, None, True), "obstacle_gain": (0.0, None, False),
     "obstacle_range": (0.0, None, True), "vortex_angle_deg": (0.0, 90.0, False),
     "sensing_range": (0.0, None, True), "cruise_speed": (0.0, None, True),
+    "pair_force_cap": (0.0, None, True),
 }
 
 

@@ -174,3 +174,25 @@ def test_traffic_generator():
 
     assert pdist(pos).min() >= 20.0 - 1e-9
     np.testing.assert_array_equal(pos, np.array([u.position for u in load_scenario("traffic-200").uavs]))
+
+
+def test_the_readme_scenario_example_is_valid():
+    import re
+    import tomllib
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    block = re.findall(r"```toml\n(.*?)```", text, re.S)[0]
+    sc = scenario_from_dict(tomllib.loads(block), "README.md")
+    assert sc.count == 1 and len(sc.obstacles) == 3  # two obstacles and the manned intruder
+    assert sc.field_params.pair_force_cap == 2.0 and sc.faults.losses[0].uav == 0
+
+
+def test_every_field_parameter_is_validated():
+    import dataclasses
+
+    from fieldctl.field import FieldParams
+    from fieldctl.scenario import FIELD_NUMBER_BOUNDS
+
+    special = {"preset", "side_rule", "max_neighbours"}
+    assert {f.name for f in dataclasses.fields(FieldParams)} - special == set(FIELD_NUMBER_BOUNDS)
