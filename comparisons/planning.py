@@ -825,6 +825,32 @@ class CentralizedPlanner(abc.ABC):
         return plan
 
 
+def solve_opti(opti):
+    """Solve a configured ``casadi.Opti`` and read back what it ended with, without raising.
+
+    Returns ``(solver_time_s, status, value, violation)``: ``value`` is ``opti.debug.value``
+    (the last iterate or incumbent) and ``violation`` the largest constraint violation of that
+    iterate (NaN when the solver left none to read). A failed solve is a result to report, so
+    CasADi's RuntimeError is absorbed here and the caller decides from status and violation.
+    """
+    tic = time.perf_counter()
+    try:
+        opti.solve()
+    except RuntimeError:
+        pass
+    solver_time = time.perf_counter() - tic
+    status = str(opti.debug.stats().get("return_status", "unknown"))
+    value = opti.debug.value
+    try:
+        g = np.atleast_1d(np.asarray(value(opti.g), float)).ravel()
+        lbg = np.atleast_1d(np.asarray(value(opti.lbg), float)).ravel()
+        ubg = np.atleast_1d(np.asarray(value(opti.ubg), float)).ravel()
+        violation = float(np.max(np.maximum(np.maximum(lbg - g, g - ubg), 0.0))) if len(g) else 0.0
+    except RuntimeError:
+        violation = math.nan
+    return solver_time, status, value, violation
+
+
 def planner_method(scenario, name: str, planner) -> "PlanTracker":
     """The controller of a centralized method: ``planner`` flown by a :class:`PlanTracker`."""
     if scenario.vehicle != "fixed-wing":

@@ -71,7 +71,6 @@ speed; ``node_limit`` gives a deterministic limit instead.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -81,7 +80,7 @@ import numpy as np
 from fieldctl.vehicle import polar_from_velocity
 
 from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
-                        planner_method, ramp_bound)
+                        planner_method, ramp_bound, solve_opti)
 from . import register
 
 SOLVERS = ("highs", "cbc")
@@ -442,30 +441,18 @@ class MILPPlanner(CentralizedPlanner):
                 cbc["MaxNumNode"] = o.node_limit
             plugin = {"cbc": cbc}
         opti.solver(o.solver, plugin | {"error_on_fail": False})
-        tic = time.perf_counter()
-        try:
-            opti.solve()
-        except RuntimeError:
-            pass  # the status is read below; a failed solve is a result, not an exception
-        solver_time = time.perf_counter() - tic
-        stats = opti.debug.stats()
-        status = str(stats.get("return_status", "unknown"))
-        val = opti.debug.value
+        solver_time, status, val, violation = solve_opti(opti)
         name = "HiGHS" if o.solver == "highs" else "CBC"
         try:
-            g = np.atleast_1d(np.asarray(val(opti.g), float)).ravel()
-            lbg = np.atleast_1d(np.asarray(val(opti.lbg), float)).ravel()
-            ubg = np.atleast_1d(np.asarray(val(opti.ubg), float)).ravel()
             sol_x = np.atleast_1d(np.asarray(val(opti.x), float)).ravel()
         except RuntimeError as exc:
             return self._failed(t, active, status, f"{name} {status}: no incumbent ({exc})", solver_time)
-        violation = float(np.max(np.maximum(np.maximum(lbg - g, g - ubg), 0.0))) if len(g) else 0.0
         integral = all(np.all(np.abs(np.asarray(val(b)) - np.round(np.asarray(val(b)))) < 1e-6) for b in binaries)
-        if not (np.all(np.isfinite(sol_x)) and violation <= 1e-5 * (1.0 + d) and integral):
+        if not (np.all(np.isfinite(sol_x)) and np.isfinite(violation) and violation <= 1e-5 * (1.0 + d) and integral):
             return self._failed(t, active, status, f"{name} {status}: no incumbent (violation {violation:.3g}, "
                                 f"integral {integral})", solver_time)
         slack = max((float(np.max(np.asarray(val(sl), float))) for sl in slacks), default=0.0)
-        gap = float(stats.get("mip_gap", math.nan)) if o.solver == "highs" else math.nan
+        gap = float(opti.debug.stats().get("mip_gap", math.nan)) if o.solver == "highs" else math.nan
         if gap > 1e30:
             gap = math.nan
         if status not in ("Optimal",):

@@ -59,7 +59,6 @@ otherwise the plan carries the error and the tracker falls back (see
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -70,7 +69,7 @@ from fieldctl.obstacles import Sphere
 from fieldctl.vehicle import CHI, G0, GAMMA, H, V, X, Y, velocity_vectors
 
 from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
-                        planner_method, ramp_bound)
+                        planner_method, ramp_bound, solve_opti)
 from . import register
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -265,24 +264,9 @@ class NLPPlanner(CentralizedPlanner):
         opti.solver("ipopt", {"print_time": False, "error_on_fail": False, "expand": False},
                     {"print_level": 0, "sb": "yes", "max_cpu_time": o.max_cpu_time, "max_iter": o.max_iter,
                      "tol": o.tol, "acceptable_tol": 10 * o.tol, "acceptable_iter": 5})
-        tic = time.perf_counter()
-        try:
-            opti.solve()
-        except RuntimeError:
-            pass  # the status is read below; a failed solve is a result, not an exception
-        solver_time = time.perf_counter() - tic
-        stats = opti.debug.stats()
-        status = str(stats.get("return_status", "unknown"))
-        val = opti.debug.value
-        try:
-            g = np.atleast_1d(np.asarray(val(opti.g), float)).ravel()
-            lbg = np.atleast_1d(np.asarray(val(opti.lbg), float)).ravel()
-            ubg = np.atleast_1d(np.asarray(val(opti.ubg), float)).ravel()
-            violation = float(np.max(np.maximum(np.maximum(lbg - g, g - ubg), 0.0))) if len(g) else 0.0
-        except RuntimeError as exc:
-            return self._failed(t, active, status, f"IPOPT {status}: no iterate ({exc})", solver_time)
+        solver_time, status, val, violation = solve_opti(opti)
         if not np.isfinite(violation):
-            return self._failed(t, active, status, f"IPOPT {status}: non-finite iterate", solver_time)
+            return self._failed(t, active, status, f"IPOPT {status}: no usable iterate", solver_time)
         if status not in ACCEPTED:
             if status in EARLY_STOPS and violation <= o.feasibility_tol:
                 status = f"{status} (feasible iterate, violation {violation:.1e})"

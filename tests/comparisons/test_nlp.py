@@ -1,32 +1,21 @@
 """The ``nlp`` planner (CasADi direct collocation, IPOPT) on small encounters built here."""
 
-import math
-
 import numpy as np
 import pytest
 
 from comparisons.methods import build_method, get_method
 from comparisons.methods.nlp import NLPOptions, NLPPlanner, nlp_options
 from comparisons.planning import plan_envelope_report, straight_line_plan, verify_plan_separation
-from fieldctl.scenario import Jitter, Scenario, SimulationSettings, UAVSpec
+from fieldctl.scenario import Scenario
 from fieldctl.simulator import simulate
+
+from _cases import min_separation, planner_encounter
 
 SHORT = {"horizon": 8.0, "step": 0.5, "replan_period": 3.0, "max_cpu_time": 10.0}
 
 
 def encounter(kind: str, methods=None, t_max=None) -> Scenario:
-    """``head-on``: two UAVs 240 m apart flying at each other; ``crossing``: four on a circle of
-    radius 110 m flying to the antipodes (every pair meets near the centre)."""
-    if kind == "head-on":
-        uavs = (UAVSpec((-120.0, 0.0, 100.0), 15.0, 0.0, (120.0, 0.0, 100.0)),
-                UAVSpec((120.0, 0.0, 100.0), 15.0, 180.0, (-120.0, 0.0, 100.0)))
-    else:
-        ang = np.arange(4) * math.pi / 2 + 0.1
-        uavs = tuple(UAVSpec((110 * math.cos(a), 110 * math.sin(a), 100.0), 15.0, math.degrees(a + math.pi),
-                             (-110 * math.cos(a), -110 * math.sin(a), 100.0)) for a in ang)
-    return Scenario(name=kind, uavs=uavs, destination_radius=15.0, jitter=Jitter(0.3, 1.0),
-                    simulation=SimulationSettings(dt=0.05, t_max=t_max or 20.0),
-                    methods={"nlp": dict(SHORT, **(methods or {}))})
+    return planner_encounter(kind, "nlp", SHORT, methods, t_max)
 
 
 def first_plan(sc: Scenario):
@@ -36,14 +25,6 @@ def first_plan(sc: Scenario):
     state = planner.vehicle.initial_state(pos, speed, heading)
     n = len(state)
     return planner, planner.plan(0.0, state, np.ones(n, bool), np.zeros(n, bool))
-
-
-def closed_loop_min_separation(log):
-    s = log.states
-    i, j = np.triu_indices(s.shape[1], 1)
-    dh = np.abs(s[:, i, 2] - s[:, j, 2])
-    dxy = np.hypot(s[:, i, 0] - s[:, j, 0], s[:, i, 1] - s[:, j, 1])
-    return float(np.where(dh < log.scenario.protection_height, dxy, np.inf).min())
 
 
 def test_registered_as_centralized_and_options_validated():
@@ -95,7 +76,7 @@ def test_closed_loop_keeps_separation_and_arrives(kind):
     assert safety_filter is None
     log = simulate(sc, controller, seed=0)
     assert log.error is None
-    assert closed_loop_min_separation(log) >= sc.protection_radius
+    assert min_separation(log) >= sc.protection_radius
     assert np.all(np.isfinite(log.arrival_time))
     assert len(controller.solve_times) == len(controller.plan_times) >= 2
     assert controller.error is None and all(e is None for e in controller.errors)

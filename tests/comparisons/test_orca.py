@@ -9,38 +9,11 @@ import pytest
 from comparisons.methods import build_method, get_method
 from comparisons.methods.orca import (ORCAController, ORCAOptions, envelope_lines, linear_program2,
                                       linear_program3, orca_lines)
-from fieldctl.scenario import Jitter, ScenarioError, load_scenario, scenario_from_dict
+from fieldctl.scenario import ScenarioError, load_scenario, scenario_from_dict
 from fieldctl.simulator import simulate
 
-
-def encounter(kind: str, jitter: bool = True, methods=None):
-    """Two UAVs 300 m apart at 14 m/s: ``headon`` (opposite tracks) or ``crossing`` (90 degrees)."""
-    a = dict(position=[-150.0, 0.0, 100.0], speed=14.0, heading_deg=0.0, destination=[150.0, 0.0, 100.0])
-    if kind == "headon":
-        b = dict(position=[150.0, 0.0, 100.0], speed=14.0, heading_deg=180.0, destination=[-150.0, 0.0, 100.0])
-    else:
-        b = dict(position=[0.0, -150.0, 100.0], speed=14.0, heading_deg=90.0, destination=[0.0, 150.0, 100.0])
-    doc = dict(name=kind, uavs=[a, b], destination_radius=15.0, simulation=dict(dt=0.05, t_max=40.0),
-               field=dict(preset="gas", equilibrium_distance=20.0, sensing_range=80.0), methods=methods or {})
-    sc = scenario_from_dict(doc)
-    return sc if jitter else dataclasses.replace(sc, jitter=Jitter(0.0, 0.0))
-
-
-def fly(method, scenario, seed=0):
-    ctrl, filt = build_method(method, scenario, seed)
-    return simulate(scenario, ctrl, filt, seed=seed, method=method), ctrl
-
-
-def separation(log):
-    """(min horizontal distance while vertically within h_pr, LoS pairs, arrived fraction)."""
-    sc = log.scenario
-    pos = log.states[:, :, :3]
-    i, j = np.triu_indices(pos.shape[1], 1)
-    dxy = np.linalg.norm(pos[:, i, :2] - pos[:, j, :2], axis=2)
-    close = np.abs(pos[:, i, 2] - pos[:, j, 2]) < sc.protection_height
-    min_sep = float(np.min(np.where(close, dxy, np.inf)))
-    los_pairs = int(np.any(close & (dxy < sc.protection_radius), axis=0).sum())
-    return min_sep, los_pairs, float(np.mean(np.isfinite(log.arrival_time)))
+from _cases import fly, separation
+from _cases import two_uav_encounter as encounter
 
 
 def single(point, direction):
