@@ -2,16 +2,21 @@
 
 Target (issue 2): at least 300x faster than real time on one core. Prints the median and the
 spread over repeated runs (the machine is shared: quote the median), and the per-step cost.
+``--stages`` adds, in extra runs after the timed ones, the median cost per step of each stage
+(each stage's function wrapped in a timer, so these runs are slower than the timed ones; a stage
+includes the stages indented under it).
 
-    python benchmarks/bench_simulator.py [--repeats 9] [--scenario paper-exp1] [--method field]
+    python benchmarks/bench_simulator.py [--repeats 9] [--scenario paper-exp1] [--method field] [--stages]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import platform
 import time
+from contextlib import ExitStack
 
 import numpy as np
 
@@ -20,11 +25,97 @@ from fieldctl.scenario import load_scenario
 from fieldctl.simulator import simulate
 
 
+# (label, depth, module, class, methods): the stages of a step, wrapped in timers by --stages (the
+# first of the methods the class defines: the field's resultant calls _obstacle_forces where it has one).
+STAGES = (
+    ("neighbour graph (NeighbourGraph.build)", 0, "fieldctl.neighbours", "NeighbourGraph", ("build",)),
+    ("controller.command", 0, None, None, ("command",)),
+    ("neighbour forces", 1, "fieldctl.field", "FieldController", ("neighbour_forces",)),
+    ("obstacle forces", 1, "fieldctl.field", "FieldController", ("_obstacle_forces", "obstacle_forces")),
+    ("destination forces", 1, "fieldctl.field", "FieldController", ("destination_forces",)),
+    ("autopilot.rates", 0, "fieldctl.autopilot", "FixedWingAutopilot", ("rates",)),
+    ("safety filter", 0, None, None, ("filter",)),
+    ("vehicle.controls_for_rates", 0, "fieldctl.vehicle", "FixedWing", ("controls_for_rates",)),
+    ("vehicle.step (RK4, eq. 1)", 0, "fieldctl.vehicle", "FixedWing", ("step",)),
+)
+
+
+class _Timed:
+    """Wraps one method of a class (or one instance's method) and adds up its wall time."""
+
+    def __init__(self, owner, name: str, stack: ExitStack):
+        self.total = 0.0
+        if isinstance(owner, type):
+            raw = owner.__dict__[name]
+            if isinstance(raw, (classmethod, staticmethod)):
+                fn = raw.__func__
+                wrap = type(raw)(self._wrap(fn))
+            else:
+                wrap = self._wrap(raw)
+            setattr(owner, name, wrap)
+            stack.callback(setattr, owner, name, raw)
+        else:
+            setattr(owner, name, self._wrap(getattr(owner, name)))
+            stack.callback(delattr, owner, name)
+
+    def _wrap(self, fn):
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.total += time.perf_counter() - t0
+        return timed
+
+
+def stage_breakdown(sc, method: str, repeats: int) -> None:
+    """Median cost per step [us] of each stage of :data:`STAGES`, over ``repeats`` extra runs."""
+    rows = {label: [] for label, *_ in STAGES}
+    totals, steps = [], 1
+    for _ in range(repeats):
+        controller, filt = build_method(method, sc, 0)
+        with ExitStack() as stack:
+            timers = {}
+            for label, _depth, module, cls, names in STAGES:
+                if module is None:
+                    owner = controller if names[0] == "command" else filt
+                    name = names[0]
+                    if owner is None:
+                        continue
+                else:
+                    owner = getattr(importlib.import_module(module), cls)
+                    name = next((m for m in names if m in owner.__dict__), None)
+                    if name is None:
+                        continue
+                timers[label] = _Timed(owner, name, stack)
+            w0 = time.perf_counter()
+            log = simulate(sc, controller, filt, seed=0, method=method)
+            totals.append(time.perf_counter() - w0)
+        steps = log.steps
+        for label, tm in timers.items():
+            rows[label].append(tm.total)
+    def per(xs):
+        return np.median(xs) / steps * 1e6
+
+    print(f"\n# stages (median over {repeats} instrumented runs), us per step; a stage includes those under it")
+    print("| stage | us/step |")
+    print("|---|---|")
+    top = 0.0
+    for label, depth, *_ in STAGES:
+        if rows[label]:
+            print(f"| {'- ' * depth}{label} | {per(rows[label]):.1f} |")
+            if depth == 0:
+                top += np.median(rows[label])
+    print(f"| rest of the step (simulator loop, logging, timers) | {(np.median(totals) - top) / steps * 1e6:.1f} |")
+    print(f"| whole step (instrumented) | {per(totals):.1f} |")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--scenario", default="paper-exp1")
     ap.add_argument("--method", default="field")
+    ap.add_argument("--stages", action="store_true", help="add a per-stage breakdown (extra, instrumented runs)")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario)
     walls, cpus = [], []
@@ -46,6 +137,8 @@ def main(argv=None) -> None:
     print(f"| wall per step [us] | {np.median(walls) / log.steps * 1e6:.0f} | {walls.min() / log.steps * 1e6:.0f} | "
           f"{walls.max() / log.steps * 1e6:.0f} |")
     print(f"target: >= 300x real time; median {'meets' if sim_s / np.median(walls) >= 300 else 'misses'} it")
+    if args.stages:
+        stage_breakdown(sc, args.method, args.repeats)
 
 
 if __name__ == "__main__":

@@ -14,13 +14,16 @@ module is that layer.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
-import functools
-
 import numpy as np
+from numba import njit
 
-from .vehicle import CHI, G0, GAMMA, H, V, FixedWing, clip, Particle, polar_from_velocity, velocity_vectors, wrap_angle
+from .vehicle import (C_BANK_MAX, C_MASS, CHI, G0, GAMMA, H, V, FixedWing, Particle, clip_control_row,
+                      control_terms, drag_of, eq1, fclip, fmax, fmin, fwrap, polar_row, rate_bounds_row,
+                      velocity_vectors)
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,106 @@ def _lqr_schedule(airframe, envelope, gains: AutopilotGains, points: int) -> np.
     return np.stack([control.lqr(linearized_model(vehicle, s), q, r)[0] for s in speeds])
 
 
+_JIT = dict(cache=True, error_model="numpy", nogil=True)  # as fieldctl.vehicle's kernels
+
+# Layout of the set-point and guard constants (FixedWingAutopilot._pilot_coef).
+P_V_LO, P_V_HI, P_CLIMB, P_DESCENT, P_ALT_GAIN, P_FLOOR, P_CEILING = 0, 1, 2, 3, 4, 5, 6
+P_GUARD, P_V_MIN, P_V_MAX, P_CLIMB_MAX, P_DESCENT_MAX = 7, 8, 9, 10, 11
+N_PILOT = 12
+
+
+# The autopilot's laws, one UAV at a time: compiled (numba, as the vehicle model they call), so
+# that a step costs one call instead of some hundred numpy passes over 8 rows. The array methods
+# of FixedWingAutopilot loop these functions; their docstrings give the laws.
+@njit(**_JIT)
+def _setpoint_row(vx, vy, vz, h, chi, p):
+    """(V, gamma, chi) set-points of one desired velocity (eqs. 2, 3, 20), envelope protected."""
+    v_c, gam_c, chi_c = polar_row(vx, vy, vz, chi, True)  # no horizontal velocity: keep the heading
+    v_c = fclip(v_c, p[P_V_LO], p[P_V_HI])
+    hdot = fclip(v_c * math.sin(gam_c), -p[P_DESCENT], p[P_CLIMB])
+    hdot = fmax(hdot, p[P_ALT_GAIN] * (p[P_FLOOR] - h))
+    hdot = fmin(hdot, p[P_ALT_GAIN] * (p[P_CEILING] - h))
+    hdot = fclip(hdot, -p[P_DESCENT], p[P_CLIMB])
+    return v_c, math.asin(fclip(hdot / v_c, -1.0, 1.0)), chi_c
+
+
+@njit(**_JIT)
+def _gain_index(speed, table_v0, table_dv, last):
+    """Row of the gain table nearest ``speed`` (clipped to the table; nan -> 0)."""
+    j = np.rint((speed - table_v0) / table_dv)
+    if not j > 0.0:
+        return 0
+    return last if j > last else int(j)
+
+
+@njit(**_JIT)
+def _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c):
+    """(phi, n, T) of one UAV: trim plus the scheduled LQR correction, clipped to the envelope."""
+    e0, e1, e2 = v_c - v_s, gam_c - gam, fwrap(chi_c - chi)
+    k = _gain_index(v_s, table_v0, table_dv, table.shape[0] - 1)
+    d0 = table[k, 0, 0] * e0 + table[k, 0, 1] * e1 + table[k, 0, 2] * e2
+    d1 = table[k, 1, 0] * e0 + table[k, 1, 1] * e1 + table[k, 1, 2] * e2
+    d2 = table[k, 2, 0] * e0 + table[k, 2, 1] * e1 + table[k, 2, 2] * e2
+    phi = fclip(d2, -c[C_BANK_MAX], c[C_BANK_MAX])
+    n = math.cos(gam) / math.cos(phi) + d1
+    thrust = drag_of(v_s, n, c) + c[C_MASS] * G0 * math.sin(gam) + d0
+    return clip_control_row(phi, n, thrust, c)
+
+
+@njit(**_JIT)
+def _guarded_rates_row(v_s, gam, chi, phi, n, thrust, p, pushover, c):
+    """The rates (V', chi', gamma') that (phi, n, T) produce by eq. 1, through the envelope guard
+    and the admissible rate box."""
+    gc, gs, tpm, ind = control_terms(phi, n, thrust, c)
+    d = eq1(v_s, gam, chi, gc, gs, tpm, ind, c)
+    u0, u1, u2 = d[V], d[CHI], d[GAMMA]
+    kg = p[P_GUARD]
+    v = fmax(v_s, 1e-3)
+    u0 = fclip(u0, kg * (p[P_V_MIN] - v), kg * (p[P_V_MAX] - v))
+    # Vertical rate hdot = V sin(gamma); with b = limit -/+ hdot, require b' >= -k b, given V'.
+    # 0.98: margin for the sampled-data effect of holding u over one step.
+    cg, sg = math.cos(gam), math.sin(gam)
+    hdot = v * sg
+    vc = v * cg
+    vdot_sg = u0 * sg
+    gam_rate_hi = (kg * (0.98 * p[P_CLIMB_MAX] - hdot) - vdot_sg) / vc
+    gam_rate_lo = (-kg * (0.98 * p[P_DESCENT_MAX] + hdot) - vdot_sg) / vc
+    u2 = fclip(u2, gam_rate_lo, fmax(gam_rate_hi, gam_rate_lo))
+    vd_lo, vd_hi, chi_rate, g_lo, g_hi = rate_bounds_row(v_s, gam, pushover, c)
+    return fclip(u0, vd_lo, vd_hi), fclip(u1, -chi_rate, chi_rate), fclip(u2, g_lo, g_hi)
+
+
+@njit(**_JIT)
+def _setpoints_kernel(state, v_des, p, out):
+    for i in range(state.shape[0]):
+        out[0, i], out[1, i], out[2, i] = _setpoint_row(v_des[i, 0], v_des[i, 1], v_des[i, 2],
+                                                        state[i, H], state[i, CHI], p)
+
+
+@njit(**_JIT)
+def _controls_kernel(state, v_des, table, table_v0, table_dv, p, c, out):
+    for i in range(state.shape[0]):
+        v_s, gam, chi = state[i, V], state[i, GAMMA], state[i, CHI]
+        v_c, gam_c, chi_c = _setpoint_row(v_des[i, 0], v_des[i, 1], v_des[i, 2], state[i, H], chi, p)
+        out[i, 0], out[i, 1], out[i, 2] = _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0,
+                                                       table_dv, c)
+
+
+@njit(**_JIT)
+def _rates_kernel(state, v_des, table, table_v0, table_dv, p, pushover, c, out):
+    for i in range(state.shape[0]):
+        v_s, gam, chi = state[i, V], state[i, GAMMA], state[i, CHI]
+        v_c, gam_c, chi_c = _setpoint_row(v_des[i, 0], v_des[i, 1], v_des[i, 2], state[i, H], chi, p)
+        phi, n, thrust = _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c)
+        out[i, 0], out[i, 1], out[i, 2] = _guarded_rates_row(v_s, gam, chi, phi, n, thrust, p, pushover, c)
+
+
+@njit(**_JIT)
+def _gain_indices_kernel(speed, table_v0, table_dv, last, out):
+    for i in range(speed.shape[0]):
+        out[i] = _gain_index(speed[i], table_v0, table_dv, last)
+
+
 class FixedWingAutopilot:
     """Velocity-vector autopilot for :class:`~fieldctl.vehicle.FixedWing` (gain-scheduled LQR).
 
@@ -104,75 +207,87 @@ class FixedWingAutopilot:
         The interpolation is tabulated once at 0.01 m/s (:attr:`_gain_table`), so a step costs a
         lookup, not an interpolation.
         """
-        i = np.rint((speed - self._table_v0) / self._table_dv).astype(np.intp)
-        return self._gain_table[np.clip(i, 0, len(self._gain_table) - 1)]
+        speed = np.asarray(speed, dtype=np.float64)
+        idx = np.empty(speed.size, dtype=np.intp)
+        _gain_indices_kernel(np.ascontiguousarray(speed.reshape(-1)), self._table_v0, self._table_dv,
+                             len(self._gain_table) - 1, idx)
+        return self._gain_table[idx.reshape(speed.shape)]
 
     def _tabulate(self, resolution: float = 0.01) -> None:
         grid = self.schedule_speeds
-        self._table_v0, self._table_dv = grid[0], resolution
+        self._table_v0, self._table_dv = float(grid[0]), resolution
         fine = np.arange(grid[0], grid[-1] + 0.5 * resolution, resolution)
         i = np.clip(np.searchsorted(grid, fine) - 1, 0, len(grid) - 2)
         w = ((fine - grid[i]) / (grid[i + 1] - grid[i]))[:, None, None]
-        self._gain_table = (1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1]
+        self._gain_table = np.ascontiguousarray((1.0 - w) * self.schedule_gains[i] + w * self.schedule_gains[i + 1])
+
+    def _pilot_coef(self) -> np.ndarray:
+        """The set-point and guard constants (layout ``P_*``), gathered again only when the gains
+        or the envelope change."""
+        env, g = self.vehicle.envelope, self.gains
+        key = getattr(self, "_pilot_key", None)
+        if key is None or key[0] is not env or key[1] is not g:  # (both frozen: identity suffices)
+            key = (env, g)
+            p = np.empty(N_PILOT)
+            p[P_V_LO], p[P_V_HI] = env.v_min + g.speed_margin, env.v_max - g.speed_margin
+            p[P_CLIMB], p[P_DESCENT] = g.rate_margin * env.climb_rate_max, g.rate_margin * env.descent_rate_max
+            p[P_ALT_GAIN] = g.altitude_gain
+            p[P_FLOOR], p[P_CEILING] = env.h_min + g.altitude_margin, env.h_max - g.altitude_margin
+            p[P_GUARD], p[P_V_MIN], p[P_V_MAX] = g.guard_gain, env.v_min, env.v_max
+            p[P_CLIMB_MAX], p[P_DESCENT_MAX] = env.climb_rate_max, env.descent_rate_max
+            self._pilot_coef_arr, self._pilot_key = p, key
+        return self._pilot_coef_arr
 
     def setpoints(self, state: np.ndarray, v_des: np.ndarray):
-        """(V, gamma, chi) set-points from desired velocities, with the envelope protected."""
-        env, g = self.vehicle.envelope, self.gains
-        v_c, gam_c, chi_c = polar_from_velocity(v_des, state[:, CHI])
-        v_c = clip(v_c, env.v_min + g.speed_margin, env.v_max - g.speed_margin)
-        climb = g.rate_margin * env.climb_rate_max
-        descent = g.rate_margin * env.descent_rate_max
-        hdot = clip(v_c * np.sin(gam_c), -descent, climb)
-        h = state[:, H]
-        hdot = np.maximum(hdot, g.altitude_gain * (env.h_min + g.altitude_margin - h))
-        hdot = np.minimum(hdot, g.altitude_gain * (env.h_max - g.altitude_margin - h))
-        hdot = clip(hdot, -descent, climb)
-        gam_c = np.arcsin(clip(hdot / v_c, -1.0, 1.0))
-        return v_c, gam_c, chi_c
+        """(V, gamma, chi) set-points from desired velocities, with the envelope protected.
+
+        Speed, flight-path angle and heading of ``v_des`` (eqs. 2, 3, 20; the current heading
+        where the desired velocity is vertical or zero); the speed clipped to
+        ``[V_min + margin, V_max - margin]``; the vertical rate ``V_c sin(gamma_c)`` clipped to
+        ``rate_margin`` times the climb and descent limits and pulled away from the altitude floor
+        and ceiling (``altitude_gain * (h_min + altitude_margin - h)`` at least, and likewise below
+        the ceiling); gamma_c from that vertical rate. Evaluated by :func:`_setpoint_row`.
+        """
+        state, v_des = _f64(state), _f64(v_des)
+        out = np.empty((3, len(state)))
+        _setpoints_kernel(state, v_des, self._pilot_coef(), out)
+        return out[0], out[1], out[2]
 
     def controls(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
-        """(phi, n, T) from desired velocities: trim plus the scheduled LQR correction."""
-        return self._controls(state, v_des, np.cos(state[:, GAMMA]), np.sin(state[:, GAMMA]))
+        """(phi, n, T) from desired velocities: trim plus the scheduled LQR correction.
 
-    def _controls(self, state, v_des, cos_gamma, sin_gamma):
-        v_c, gam_c, chi_c = self.setpoints(state, v_des)
-        err = np.empty((len(state), 3))
-        err[:, 0] = v_c - state[:, V]
-        err[:, 1] = gam_c - state[:, GAMMA]
-        err[:, 2] = wrap_angle(chi_c - state[:, CHI])
-        delta = np.einsum("nij,nj->ni", self.gain_matrix(state[:, V]), err)
-        env = self.vehicle.envelope
+        With the errors ``e = (V_c - V, gamma_c - gamma, wrap(chi_c - chi))`` of :meth:`setpoints`
+        and ``delta = K(V) e`` (:meth:`gain_matrix`): ``phi = clip(delta_3, +-phi_max)``,
+        ``n = cos(gamma) / cos(phi) + delta_2``, ``T = D(V, n) + m g sin(gamma) + delta_1``,
+        clipped to the control limits. Evaluated by :func:`_control_row`.
+        """
+        state, v_des = _f64(state), _f64(v_des)
         out = np.empty((len(state), 3))
-        out[:, 0] = phi = clip(delta[:, 2], -env.bank_max, env.bank_max)
-        out[:, 1] = n = cos_gamma / np.cos(phi) + delta[:, 1]
-        out[:, 2] = self.vehicle.drag(state[:, V], n) + self.vehicle.airframe.mass * G0 * sin_gamma + delta[:, 0]
-        return self.vehicle.clip_controls(out)
+        _controls_kernel(state, v_des, self._gain_table, self._table_v0, self._table_dv, self._pilot_coef(),
+                         self.vehicle._coef, out)
+        return out
 
     def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
         """The autopilot's virtual control u_ref = (V', chi', gamma'), the safety filter's input.
 
-        The LQR's rates pass an envelope guard, a first-order barrier on each state limit:
+        The controls of :meth:`controls` give, through eq. 1, the LQR's rates. They pass an
+        envelope guard, a first-order barrier on each state limit:
         ``k (V_min - V) <= V' <= k (V_max - V)`` and, for the vertical rate ``hdot = V sin(gamma)``
         with ``b = climb_max - hdot`` (and ``descent_max + hdot``), ``b' >= -k b`` solved for
         gamma' given V' (``b' = -V' sin(gamma) - V cos(gamma) gamma'``); then the admissible box of
         :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the result is always flyable.
+        One compiled pass over the UAVs (:func:`_guarded_rates_row`).
         """
-        gam = state[:, GAMMA]
-        cg, sg = np.cos(gam), np.sin(gam)
-        u = self.vehicle.rates(state, self._controls(state, v_des, cg, sg))
-        env, k = self.vehicle.envelope, self.gains.guard_gain
-        v = np.maximum(state[:, V], 1e-3)
-        u[:, 0] = clip(u[:, 0], k * (env.v_min - v), k * (env.v_max - v))
-        # Vertical rate hdot = V sin(gamma); with b = limit -/+ hdot, require b' >= -k b, given V'.
-        # 0.98: margin for the sampled-data effect of holding u over one step.
-        hdot = v * sg
-        vc = v * cg
-        vdot_sg = u[:, 0] * sg
-        gam_rate_hi = (k * (0.98 * env.climb_rate_max - hdot) - vdot_sg) / vc
-        gam_rate_lo = (-k * (0.98 * env.descent_rate_max + hdot) - vdot_sg) / vc
-        u[:, 2] = clip(u[:, 2], gam_rate_lo, np.maximum(gam_rate_hi, gam_rate_lo))
-        lo, hi = self.vehicle.rate_bounds(state)
-        return clip(u, lo, hi)
+        state, v_des = _f64(state), _f64(v_des)
+        veh = self.vehicle
+        out = np.empty((len(state), 3))
+        _rates_kernel(state, v_des, self._gain_table, self._table_v0, self._table_dv, self._pilot_coef(),
+                      float(veh.pushover), veh._coef, out)
+        return out
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class ParticleAutopilot:

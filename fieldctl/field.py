@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .obstacles import obstacle_distances
+from .obstacles import all_static, obstacle_distances, obstacle_distances_within
 from .guidance import goal_velocity
 from .vehicle import clip, row_norm, velocity_vectors
 
@@ -204,18 +204,21 @@ class FieldController:
         if len(graph.src) == 0:
             return np.zeros((len(positions), 3))
         heard = positions if heard is None else heard
-        d = heard[graph.dst] - positions[graph.src]
-        d[:, 2] *= self.h_scale
+        p = self.params
+        d = heard.take(graph.dst, axis=0) - positions.take(graph.src, axis=0)
+        if self.h_scale != 1.0:  # a scale of 1 changes nothing: skip the pass
+            d[:, 2] *= self.h_scale
         r = np.maximum(row_norm(d), 1e-6)
-        attract = self._attract / r**self.params.alpha
+        attract = self._attract / r**p.alpha
         if self.swarm_ids is not None:
             attract = np.where(self.swarm_ids[graph.src] == self.swarm_ids[graph.dst], attract, 0.0)
-        f = attract - self._repel / r**self.params.beta
-        if self.params.pair_force_cap is not None:
-            cap = self.params.pair_force_cap * self.params.destination_pull
+        f = attract - self._repel / r**p.beta
+        if p.pair_force_cap is not None:
+            cap = p.pair_force_cap * p.destination_pull
             f = clip(f, -cap, cap)
         vec = d * (f / r)[:, None]
-        vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
+        if self.h_scale != 1.0:
+            vec[:, 2] *= self.h_scale  # back to physical axes: the gradient of the scaled distance
         return graph.sum_per_uav(vec)
 
     def obstacle_forces(self, positions: np.ndarray, obstacles, t: float,
@@ -229,12 +232,25 @@ class FieldController:
         surveillance picture such as ADS-B, not the UAV's own sensor). Static obstacles repel
         from where they are.
         """
+        vec = self._obstacle_forces(positions, obstacles, t, velocities)
+        return np.zeros((len(positions), 3)) if vec is None else vec
+
+    def _obstacle_forces(self, positions, obstacles, t, velocities):
+        """:meth:`obstacle_forces`, or ``None`` where they would be zero for every UAV (nothing near)."""
         if not obstacles:
-            return np.zeros((len(positions), 3))
+            return None
         p = self.params
-        dist, normal = obstacle_distances(obstacles, positions, t)
-        reach = np.full(len(obstacles), min(p.obstacle_range, p.sensing_range))
-        if velocities is not None:
+        static = velocities is None or all_static(obstacles)
+        near = min(p.obstacle_range, p.sensing_range)
+        if static:
+            found = obstacle_distances_within(obstacles, positions, near, t)
+            if found is None:  # nothing within reach: every term below would be an exact zero
+                return None
+            dist, normal = found
+            reach = near
+        else:
+            dist, normal = obstacle_distances(obstacles, positions, t)
+            reach = np.full(len(obstacles), near)
             for k, ob, v_ob in _moving(tuple(obstacles)):
                 rel_v = velocities - v_ob
                 rel_p = positions - np.append(ob.center_at(t)[:2], 0.0) if len(ob.center) == 2 else positions - ob.center_at(t)
@@ -268,9 +284,11 @@ class FieldController:
         pos = view.state[:, :3]
         if velocities is None:
             velocities = velocity_vectors(view.state)
-        return (self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
-                + self.obstacle_forces(pos, view.obstacles, view.t, velocities)
-                + self.destination_forces(pos, view.destinations, view.arrived))
+        force = self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
+        obstacle = self._obstacle_forces(pos, view.obstacles, view.t, velocities)
+        if obstacle is not None:  # (adding the zeros of a step far from every obstacle changes nothing)
+            force = force + obstacle
+        return force + self.destination_forces(pos, view.destinations, view.arrived)
 
     def command(self, view) -> np.ndarray:
         """Desired velocity per UAV: along the resultant force (eq. 19), at a speed set by its
@@ -284,5 +302,6 @@ class FieldController:
         force = self.resultant(view, vel)
         mag = row_norm(force)[:, None]
         along = np.einsum("ij,ij->i", force, vel) / np.maximum(view.state[:, 3], 1e-6)
-        speed = clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
+        pull = self.params.destination_pull
+        speed = clip(self.cruise * along if pull == 1.0 else self.cruise * along / pull, self.v_min, self.v_max)
         return force / np.maximum(mag, 1e-12) * speed[:, None]

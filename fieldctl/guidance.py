@@ -31,9 +31,10 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
     to_dest = destinations - positions
     dist = np.maximum(row_norm(to_dest), 1e-9)[:, None]
     v = to_dest / dist
+    arrived = np.asarray(arrived)
     if approach_radius is not None:
-        v = v * np.where(np.asarray(arrived)[:, None], 1.0, np.minimum(1.0, dist / approach_radius))
-    if np.any(arrived):
+        v = v * np.where(arrived[:, None], 1.0, np.minimum(1.0, dist / approach_radius))
+    if np.count_nonzero(arrived):
         rel = positions - destinations
         rel[:, 2] = 0.0
         rho = np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-9)
@@ -42,8 +43,10 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
         loiter = tangent + clip((loiter_radius - rho) / loiter_radius, -1.0, 1.0) * radial
         loiter[:, 2] = clip(to_dest[:, 2] / 10.0, -1.0, 1.0)
         loiter /= np.maximum(np.linalg.norm(loiter, axis=1, keepdims=True), 1e-9)
-        v = np.where(np.asarray(arrived)[:, None], loiter, v)
-    return v * np.reshape(speed, (-1, 1)) if np.ndim(speed) else v * speed
+        v = np.where(arrived[:, None], loiter, v)
+    if isinstance(speed, float) or np.ndim(speed) == 0:
+        return v if speed == 1.0 else v * speed  # (the field's pull is often 1: x 1 changes nothing)
+    return v * np.reshape(speed, (-1, 1))
 
 
 def cruise_speed(scenario) -> float:

@@ -29,23 +29,32 @@ def _extrude(q_r, e_r, h, base, top):
     ``base <= h <= top``. Outside, the distance is the Euclidean distance to the closest point
     of the solid; inside, minus the distance to the nearest face.
     """
-    mid = 0.5 * (base + top)
-    half = 0.5 * (top - base)
+    return _extrude_about(q_r, e_r, h, 0.5 * (base + top), 0.5 * (top - base))
+
+
+def _extrude_about(q_r, e_r, h, mid, half):
+    """:func:`_extrude` with the solids' mid-height and half-height given."""
     dv = h - mid
     q_v = np.abs(dv) - half
     e_v = np.where(dv >= 0.0, 1.0, -1.0)
     out_r = np.maximum(q_r, 0.0)
     out_v = np.maximum(q_v, 0.0)
     outside = np.hypot(out_r, out_v)
-    dist = outside + np.minimum(np.maximum(q_r, q_v), 0.0)
-    is_out = outside > 0.0
-    inv = np.where(is_out, 1.0 / np.where(is_out, outside, 1.0), 0.0)
-    side_face = ~is_out & (q_r >= q_v)
-    w_r = np.where(side_face, 1.0, out_r * inv)
-    w_v = np.where(~is_out & ~side_face, 1.0, out_v * inv)
+    if outside.size and outside.min() > 0.0:
+        # every point outside (the common case): the distance is ``outside`` and the normal the
+        # direction to the closest point of the solid; the same numbers as the general branch
+        dist = outside
+        inv = 1.0 / outside
+        w_r, w_v = out_r * inv, out_v * inv
+    else:
+        dist = outside + np.minimum(np.maximum(q_r, q_v), 0.0)
+        is_out = outside > 0.0
+        inv = np.where(is_out, 1.0 / np.where(is_out, outside, 1.0), 0.0)
+        side_face = ~is_out & (q_r >= q_v)
+        w_r = np.where(side_face, 1.0, out_r * inv)
+        w_v = np.where(~is_out & ~side_face, 1.0, out_v * inv)
     normal = np.empty(dist.shape + (3,))
-    normal[..., 0] = w_r * e_r[..., 0]
-    normal[..., 1] = w_r * e_r[..., 1]
+    normal[..., :2] = w_r[..., None] * e_r
     normal[..., 2] = w_v * e_v
     return dist, normal
 
@@ -54,9 +63,15 @@ def _radial(points_xy, centers):
     """Horizontal distance (N, K) and unit direction (N, K, 2) from K centres to N points."""
     rel = points_xy[:, None, :] - centers[None, :, :]
     rho = np.hypot(rel[..., 0], rel[..., 1])
+    return rho, _unit(rel, rho)
+
+
+def _unit(rel, rho):
+    """``rel / rho``, and (1, 0) where rho vanishes (a point on a centre's vertical)."""
+    if rho.size and rho.min() > 1e-12:  # the common case: no special point
+        return rel / rho[..., None]
     ok = rho > 1e-12
-    e_r = np.where(ok[..., None], rel / np.where(ok, rho, 1.0)[..., None], np.array([1.0, 0.0]))
-    return rho, e_r
+    return np.where(ok[..., None], rel / np.where(ok, rho, 1.0)[..., None], np.array([1.0, 0.0]))
 
 
 @dataclass(frozen=True)
@@ -176,7 +191,40 @@ def _cylinder_arrays(cylinders: tuple):
     r = np.array([o.radius for o in cylinders], float)
     base = np.array([o.base for o in cylinders], float)
     top = np.array([o.height for o in cylinders], float)
-    return c, v, r, base, top
+    return c, v, r, 0.5 * (base + top), 0.5 * (top - base)
+
+
+@dataclass(frozen=True)
+class _Pack:
+    """What the vectorized passes need of one tuple of obstacles, worked out once per tuple."""
+
+    cylinders: tuple | None    # _cylinder_arrays (c, v, r, mid, half) when every obstacle is a cylinder
+    static: bool               # no obstacle moves
+    footprint: tuple           # (centres (K, 2), velocities (K, 2), radii (K,)): bounding circles
+
+
+_PACKS: dict = {}
+
+
+def _pack(obstacles) -> _Pack:
+    """The :class:`_Pack` of ``obstacles``. A tuple (immutable, of frozen obstacles: the scenario's)
+    is looked up by identity, which costs nothing per step; anything else is packed afresh."""
+    key = id(obstacles)
+    hit = _PACKS.get(key) if type(obstacles) is tuple else None
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    obs = tuple(obstacles)
+    cyl = _cylinder_arrays(obs) if obs and all(o.kind == "cylinder" for o in obs) else None
+    centres = np.array([np.asarray(o.center, float)[:2] for o in obs]).reshape(len(obs), 2)
+    vel = np.array([np.asarray(o.velocity, float)[:2] for o in obs]).reshape(len(obs), 2)
+    radii = np.array([o.radius for o in obs], float)
+    static = not any(np.any(np.asarray(o.velocity, float)) for o in obs)
+    pack = _Pack(cyl, static, (centres, vel, radii))
+    if type(obstacles) is tuple:
+        if len(_PACKS) > 64:
+            _PACKS.clear()
+        _PACKS[key] = (obstacles, pack)  # the reference keeps the id from being reused
+    return pack
 
 
 def is_manned(obstacle) -> bool:
@@ -184,16 +232,53 @@ def is_manned(obstacle) -> bool:
     return obstacle.label.startswith("manned")
 
 
+def all_static(obstacles) -> bool:
+    """True if no obstacle moves."""
+    return _pack(obstacles).static
+
+
 def obstacle_distances(obstacles, points: np.ndarray, t: float = 0.0):
     """Signed distances (N, K) and outward normals (N, K, 3) of N points to K obstacles.
 
     Cylinders, the common case, are evaluated together in one vectorized pass.
     """
+    return _distances(obstacles, points, t, None)
+
+
+def obstacle_distances_within(obstacles, points: np.ndarray, within: float, t: float = 0.0):
+    """:func:`obstacle_distances`, or ``None`` when every point is farther than ``within`` from
+    every obstacle (then nothing near needs them: most steps of a flight).
+
+    For cylinders the test is on the horizontal distance to the boundary, which bounds the
+    signed distance from below (1 um of margin against round-off); for other shapes on a circle
+    round the footprint (a sphere's radius, a prism's circumscribed radius, 1 m of margin).
+    """
+    return _distances(obstacles, points, t, within)
+
+
+def _distances(obstacles, points, t, within):
     n, k = len(points), len(obstacles)
-    if k and all(o.kind == "cylinder" for o in obstacles):
-        c, v, r, base, top = _cylinder_arrays(tuple(obstacles))
-        rho, e_r = _radial(points[:, :2], c + v * t)
-        return _extrude(rho - r, e_r, points[:, 2:3], base, top)
+    pack = _pack(obstacles) if k else None
+    if pack is not None and pack.cylinders is not None:
+        c, v, r, mid, half = pack.cylinders
+        centres = c if pack.static else c + v * t
+        rel = points[:, None, :2] - centres[None, :, :]
+        rho = np.hypot(rel[..., 0], rel[..., 1])
+        q_r = rho - r
+        # the signed distance is at least q_r (outside the footprint nothing is nearer)
+        if within is not None and (not n or q_r.min() > within + 1e-6):
+            return None
+        return _extrude_about(q_r, _unit(rel, rho), points[:, 2:3], mid, half)
+    if within is not None:
+        if pack is None or not n:
+            return None
+        centres, vel, radii = pack.footprint
+        if t and not pack.static:
+            centres = centres + vel * t
+        rel = points[:, None, :2] - centres
+        reach = radii + (within + 1.0)
+        if (np.einsum("nkj,nkj->nk", rel, rel) > reach * reach).all():
+            return None
     dist = np.full((n, k), np.inf)
     normal = np.zeros((n, k, 3))
     for j, ob in enumerate(obstacles):

@@ -16,6 +16,7 @@ state stops the run with :class:`SimulationError` naming the UAV and the time.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -209,6 +210,17 @@ class Simulator:
         t = 0.0
         arrived = np.zeros(n, dtype=bool)
         record(0.0, state, zeros3 * np.nan, zeros3 * np.nan, zeros3 * np.nan)
+        # Per-run constants out of the loop: a small swarm's step is some hundred microseconds, so
+        # a property or a needless array pass per step is a measurable share of it.
+        faults_any = faults.any
+        drop = faults.drop_probability
+        vehicle, autopilot, controller, safety_filter = self.vehicle, self.autopilot, self.controller, self.safety_filter
+        obstacles = sc.obstacles
+        heard_age = lag_steps * dt
+        log_every = sim.log_every
+        perf = time.perf_counter
+        all_active = n > 0  # no UAV lost yet: skips the masks below
+        check_done = False
         while step < n_steps:
             t = step * dt
             while losses and losses[0].time <= t + 1e-9:
@@ -216,52 +228,63 @@ class Simulator:
                 if active[lost]:
                     active[lost] = False
                     removal_time[lost] = t
-            if not active.any():
+                all_active = bool(active.all())
+                check_done = True
+            if not all_active and not active.any():
                 break
-            own = self._estimate(state, faults, fault_rng) if faults.any else state
+            own = self._estimate(state, faults, fault_rng) if faults_any else state
             heard = history[0] if lag_steps else own
-            graph = NeighbourGraph.build(state[:, :3], link_range, active, cap)
-            if faults.drop_probability > 0.0:
-                graph = graph.subset(fault_rng.random(len(graph.src)) >= faults.drop_probability)
-            view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=sc.obstacles,
+            graph = NeighbourGraph.build(state[:, :3], link_range, None if all_active else active, cap)
+            if drop > 0.0:
+                graph = graph.subset(fault_rng.random(len(graph.src)) >= drop)
+            view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=obstacles,
                              destinations=destinations, destination_radius=dest_radius,
                              arrived=arrived, active=active, scenario=sc,
-                             broadcast=None if heard is own else heard, heard_age_s=lag_steps * dt)
-            t0 = time.perf_counter()
-            v_des = np.asarray(self.controller.command(view), float)
-            ctrl_time.append(time.perf_counter() - t0)
-            u_ref = self.autopilot.rates(state, v_des)
+                             broadcast=None if heard is own else heard, heard_age_s=heard_age)
+            t0 = perf()
+            v_des = np.asarray(controller.command(view), float)
+            ctrl_time.append(perf() - t0)
+            u_ref = autopilot.rates(state, v_des)
             u = u_ref
-            if self.safety_filter is not None:
-                t1 = time.perf_counter()
-                u, rep = self.safety_filter.filter(view, u_ref)
-                filt_time.append(time.perf_counter() - t1)
+            if safety_filter is not None:
+                t1 = perf()
+                u, rep = safety_filter.filter(view, u_ref)
+                filt_time.append(perf() - t1)
                 for k in reports:
                     reports[k].append(np.asarray(getattr(rep, k)))
                 if not np.all(np.isfinite(u[active])):
                     bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
                     error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
                     break
-            controls = self.vehicle.controls_for_rates(state, u)
-            new_state = self.vehicle.step(state, controls, dt)
-            new_state[~active] = state[~active]
+            controls = vehicle.controls_for_rates(state, u)
+            new_state = vehicle.step(state, controls, dt)
+            if not all_active:
+                new_state[~active] = state[~active]
             step += 1
             t = step * dt
-            if not np.isfinite(new_state.sum()) and not np.all(np.isfinite(new_state[active])):
+            if not math.isfinite(new_state.sum()) and not np.all(np.isfinite(new_state[active])):
                 bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
                 error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
                 break
             state = new_state
             if lag_steps:
-                history = history[1:] + [self._estimate(state, faults, fault_rng) if faults.any else state]
-            d = row_norm(state[:, :3] - destinations)
-            newly = (d <= dest_radius) & ~arrived & active
-            arrival_time[newly] = t
-            arrived = arrived | newly
-            if step % sim.log_every == 0:
+                history = history[1:] + [self._estimate(state, faults, fault_rng) if faults_any else state]
+            hit = row_norm(state[:, :3] - destinations) <= dest_radius
+            if np.count_nonzero(hit):  # (count_nonzero: a third of the cost of .any() on 8 rows)
+                newly = hit & ~arrived
+                if not all_active:
+                    newly &= active
+                if np.count_nonzero(newly):
+                    arrival_time[newly] = t
+                    arrived = arrived | newly
+                    check_done = True
+            if step % log_every == 0:
                 record(t, state, controls, u_ref, u)
-            if np.all(arrived[active]):
-                break
+            # the run is over once every active UAV has arrived: only an arrival or a loss changes that
+            if check_done:
+                if np.count_nonzero(arrived) == n if all_active else np.all(arrived[active]):
+                    break
+                check_done = False
         wall = time.perf_counter() - start
         if log_t[-1] != t and error is None:
             record(t, state, controls, u_ref, u)

@@ -1,7 +1,10 @@
 """The vehicle models: the 3-D point-mass fixed-wing of the paper's eq. 1, and the paper's particle.
 
 This module is the one place where the equations of motion, the flight envelope and the
-kinematics that the safety filter differentiates live. Every other package imports them.
+kinematics that the safety filter differentiates live. Every other package imports them. The
+fixed-wing model is written once, per UAV, as compiled (numba) functions: :func:`eq1` (eq. 1),
+:func:`drag_polar`, :func:`controls_for_rates_row`, :func:`rate_bounds_row`; the array methods of
+:class:`FixedWing` and the autopilot's kernel evaluate those.
 
 State layout (one row per UAV, SI units, radians), shared by both vehicles so that the simulator,
 the log and the metrics do not need to know which vehicle flies:
@@ -23,9 +26,12 @@ has V = 0 and its heading is kept from the last motion.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, vectorize
 
 G0 = 9.80665
 """Standard gravity [m/s^2]."""
@@ -98,12 +104,13 @@ def wrap_angle(angle):
 
 def velocity_vectors(state: np.ndarray) -> np.ndarray:
     """Inertial velocity (N, 3) from the polar state: the kinematic rows of eq. 1."""
-    v, gam, chi = state[:, V], state[:, GAMMA], state[:, CHI]
-    vcg = v * np.cos(gam)
+    v = state[:, V]
+    cos, sin = np.cos(state[:, GAMMA:CHI + 1]), np.sin(state[:, GAMMA:CHI + 1])  # (gamma, chi) in one pass
+    vcg = v * cos[:, 0]
     out = np.empty((len(state), 3))
-    out[:, 0] = vcg * np.cos(chi)
-    out[:, 1] = vcg * np.sin(chi)
-    out[:, 2] = v * np.sin(gam)
+    out[:, 0] = vcg * cos[:, 1]
+    out[:, 1] = vcg * sin[:, 1]
+    out[:, 2] = v * sin[:, 0]
     return out
 
 
@@ -116,14 +123,237 @@ def polar_from_velocity(vel: np.ndarray, chi_default: np.ndarray | None = None):
     """Speed, flight-path angle and heading of inertial velocity vectors (eqs. 2, 3, 20).
 
     Where the horizontal speed is zero the heading is undefined; ``chi_default`` is kept there.
+    Evaluated by :func:`polar_row`.
     """
-    vh = np.hypot(vel[:, 0], vel[:, 1])
-    speed = np.sqrt(vh**2 + vel[:, 2] ** 2)
-    gam = np.arctan2(vel[:, 2], vh)
-    chi = np.arctan2(vel[:, 1], vel[:, 0])
-    if chi_default is not None:
-        chi = np.where(vh > 1e-9, chi, chi_default)
-    return speed, gam, chi
+    vel = _rows(vel)
+    n = len(vel)
+    if chi_default is None:
+        chi0 = _NO_DEFAULT
+    else:
+        chi0 = np.ascontiguousarray(np.broadcast_to(np.asarray(chi_default, np.float64), (n,)))
+    out = np.empty((3, n))
+    _polar_kernel(vel, chi0, chi_default is not None, out)
+    return out[0], out[1], out[2]
+
+
+# -- the compiled fixed-wing model ----------------------------------------------------------
+# Eq. 1, the drag polar, the inverse of the dynamic rows and the admissible rate box are written
+# once, per UAV, as the scalar functions below; :class:`FixedWing`'s methods loop them over the
+# rows (one compiled call per method instead of some dozens of numpy passes), and the
+# autopilot's compiled kernel calls the same functions. Numpy's floating-point error model (a
+# division by zero gives inf or nan, as the array code did); compiled once per machine and cached
+# on disk (numba does not see edits to a *called* function in another module: after editing
+# these, delete ``fieldctl/__pycache__/*.nb[ci]``; ``tests/fieldctl/test_vehicle.py`` checks the
+# autopilot against these functions).
+_JIT = dict(cache=True, error_model="numpy", nogil=True)
+
+# Layout of FixedWing._coef, the per-vehicle constants the kernels read.
+C_MASS, C_WING, C_CD0, C_K, C_RHO = 0, 1, 2, 3, 4
+C_PARASITE = 5       # rho S CD0 / (2 m): parasite drag per unit mass over V^2
+C_INDUCED_DEN = 6    # rho S m / 2: induced drag per unit mass is K (n m g)^2 / (this V^2)
+C_HALF_RHO_S = 7     # rho S / 2
+C_BANK_MAX, C_TAN_BANK_MAX, C_N_MIN, C_N_MAX, C_THRUST_MAX = 8, 9, 10, 11, 12
+N_COEF = 13
+
+
+@njit(**_JIT)
+def fmax(a, b):
+    """``np.maximum`` of two floats (a nan in either gives nan)."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(**_JIT)
+def fmin(a, b):
+    """``np.minimum`` of two floats (a nan in either gives nan)."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(**_JIT)
+def fclip(x, lo, hi):
+    """:func:`clip` of one float."""
+    return fmin(fmax(x, lo), hi)
+
+
+@njit(**_JIT)
+def fwrap(angle):
+    """:func:`wrap_angle` of one float."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(**_JIT)
+def polar_row(vx, vy, vz, chi_default, has_default):
+    """Speed, flight-path angle and heading of one velocity vector (eqs. 2, 3, 20).
+
+    ``V = |v|``, ``gamma = atan2(v_z, v_h)``, ``chi = atan2(v_y, v_x)`` with ``v_h`` the horizontal
+    speed; with ``has_default``, ``chi_default`` where ``v_h <= 1e-9`` (no heading).
+    """
+    vh = math.hypot(vx, vy)
+    chi = math.atan2(vy, vx) if (vh > 1e-9 or not has_default) else chi_default
+    return math.sqrt(vh**2 + vz**2), math.atan2(vz, vh), chi
+
+
+@njit(**_JIT)
+def _polar_kernel(vel, chi_default, has_default, out):
+    for i in range(vel.shape[0]):
+        out[0, i], out[1, i], out[2, i] = polar_row(vel[i, 0], vel[i, 1], vel[i, 2],
+                                                    chi_default[i] if has_default else 0.0, has_default)
+
+
+_NO_DEFAULT = np.zeros(1)  # chi_default of polar_from_velocity without one (never read)
+
+
+def _drag_scalar(speed, load_factor, mass, wing_area, cd0, induced_drag_k, air_density):
+    # D = q S (CD0 + K CL^2), CL = n m g / (q S), with q S = rho V^2 S / 2 (V floored at 1 mm/s)
+    qs = 0.5 * air_density * fmax(speed, 1e-3) ** 2 * wing_area
+    cl = load_factor * mass * G0 / qs
+    return qs * (cd0 + induced_drag_k * cl**2)
+
+
+# One source, two compilations: a scalar function for the kernels, a ufunc for the array API
+# (built on first use: an eager ufunc would cost every import of this module its loading).
+drag_polar = njit(**_JIT)(_drag_scalar)
+
+
+@functools.cache
+def _drag_ufunc():
+    return vectorize(["float64(float64, float64, float64, float64, float64, float64, float64)"],
+                     cache=True)(_drag_scalar)
+
+
+@njit(**_JIT)
+def drag_of(speed, load_factor, c):
+    """Drag D(V, n) [N] of the quadratic polar of eq. 1, with the airframe constants ``c``."""
+    return drag_polar(speed, load_factor, c[C_MASS], c[C_WING], c[C_CD0], c[C_K], c[C_RHO])
+
+
+@njit(**_JIT)
+def control_terms(phi, n, thrust, c):
+    """Per-UAV constants of eq. 1 under held controls: (g n cos phi, g n sin phi, T/m, induced).
+
+    ``induced`` is the induced drag per unit mass times V^2: ``K CL^2 q S / m = K (n m g)^2 / (q S m)``.
+    """
+    gn = G0 * n
+    induced = c[C_K] * (n * c[C_MASS] * G0) ** 2 / c[C_INDUCED_DEN]
+    return gn * math.cos(phi), gn * math.sin(phi), thrust / c[C_MASS], induced
+
+
+@njit(**_JIT)
+def eq1(speed, gam, chi, gn_cos, gn_sin, thrust_per_mass, induced, c):
+    """Eq. 1 for one UAV: (x', y', h', V', gamma', chi') under the control terms of :func:`control_terms`.
+
+    ``x' = V cos(gamma) cos(chi)``, ``y' = V cos(gamma) sin(chi)``, ``h' = V sin(gamma)``,
+    ``V' = (T - D(V, n)) / m - g sin(gamma)``, ``gamma' = g (n cos(phi) - cos(gamma)) / V``,
+    ``chi' = g n sin(phi) / (V cos(gamma))`` (V floored at 1 mm/s).
+    """
+    v = fmax(speed, 1e-3)
+    cg, sg = math.cos(gam), math.sin(gam)
+    vcg = v * cg
+    v2 = v * v
+    v_dot = thrust_per_mass - c[C_PARASITE] * v2 - induced / v2 - G0 * sg
+    return vcg * math.cos(chi), vcg * math.sin(chi), v * sg, v_dot, (gn_cos - G0 * cg) / v, gn_sin / vcg
+
+
+@njit(**_JIT)
+def clip_control_row(phi, n, thrust, c):
+    """(phi, n, T) clipped to the envelope's control limits."""
+    return (fclip(phi, -c[C_BANK_MAX], c[C_BANK_MAX]), fclip(n, c[C_N_MIN], c[C_N_MAX]),
+            fclip(thrust, 0.0, c[C_THRUST_MAX]))
+
+
+@njit(**_JIT)
+def rate_bounds_row(speed, gam, pushover, c):
+    """The admissible box of virtual controls of one UAV (see :meth:`FixedWing.rate_bounds`).
+
+    Returns ``(V'_lo, V'_hi, chi'_max, gamma'_lo, gamma'_hi)``; chi' spans ``[-chi'_max, chi'_max]``.
+    """
+    m = c[C_MASS]
+    v = fmax(speed, 1e-3)
+    cg = math.cos(gam)
+    a_lo = fmin(fmax(c[C_N_MIN], cg - pushover), cg)
+    b_max = a_lo * c[C_TAN_BANK_MAX]
+    a_hi = math.sqrt(fmax(c[C_N_MAX] ** 2 - b_max**2, a_lo**2))
+    chi_rate = G0 * b_max / (v * cg)
+    gam_lo = G0 * (a_lo - cg) / v
+    gam_hi = G0 * (a_hi - cg) / v
+    # D(V, n) = q S CD0 + K (n m g)^2 / (q S): one q S for both bounds
+    qs = c[C_HALF_RHO_S] * v * v
+    induced = c[C_K] * (m * G0) ** 2 / qs
+    parasite = qs * c[C_CD0]
+    d_lo = parasite + induced * a_lo**2
+    d_hi = parasite + induced * (a_hi**2 + b_max**2)
+    g_sin = G0 * math.sin(gam)
+    return -d_lo / m - g_sin, (c[C_THRUST_MAX] - d_hi) / m - g_sin, chi_rate, gam_lo, gam_hi
+
+
+@njit(**_JIT)
+def controls_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c):
+    """Exact inverse of eq. 1's dynamic rows for one UAV, clipped (see :meth:`FixedWing.controls_for_rates`)."""
+    v = fmax(speed, 1e-3)
+    cg = math.cos(gam)
+    a = v * gam_dot / G0 + cg
+    b = v * cg * chi_dot / G0
+    n = math.hypot(a, b)
+    phi = math.atan2(b, fmax(a, 1e-6))
+    thrust = c[C_MASS] * (vdot + G0 * math.sin(gam)) + drag_of(v, n, c)
+    return clip_control_row(phi, n, thrust, c)
+
+
+@njit(**_JIT)
+def _derivatives_kernel(state, controls, c, out):
+    for i in range(state.shape[0]):
+        gc, gs, tpm, ind = control_terms(controls[i, PHI], controls[i, N_LOAD], controls[i, THRUST], c)
+        d = eq1(state[i, V], state[i, GAMMA], state[i, CHI], gc, gs, tpm, ind, c)
+        for k in range(STATE_DIM):
+            out[i, k] = d[k]
+
+
+@njit(**_JIT)
+def _rates_kernel(state, controls, c, out):
+    for i in range(state.shape[0]):
+        gc, gs, tpm, ind = control_terms(controls[i, PHI], controls[i, N_LOAD], controls[i, THRUST], c)
+        d = eq1(state[i, V], state[i, GAMMA], state[i, CHI], gc, gs, tpm, ind, c)
+        out[i, 0], out[i, 1], out[i, 2] = d[V], d[CHI], d[GAMMA]
+
+
+@njit(**_JIT)
+def _rk4_kernel(state, controls, c, dt, out):
+    half, sixth = 0.5 * dt, dt / 6.0
+    for i in range(state.shape[0]):
+        phi, n, thrust = clip_control_row(controls[i, PHI], controls[i, N_LOAD], controls[i, THRUST], c)
+        gc, gs, tpm, ind = control_terms(phi, n, thrust, c)
+        v0, g0, c0 = state[i, V], state[i, GAMMA], state[i, CHI]
+        # eq. 1 does not depend on position: the stages need only (V, gamma, chi)
+        k1 = eq1(v0, g0, c0, gc, gs, tpm, ind, c)
+        k2 = eq1(v0 + half * k1[V], g0 + half * k1[GAMMA], c0 + half * k1[CHI], gc, gs, tpm, ind, c)
+        k3 = eq1(v0 + half * k2[V], g0 + half * k2[GAMMA], c0 + half * k2[CHI], gc, gs, tpm, ind, c)
+        k4 = eq1(v0 + dt * k3[V], g0 + dt * k3[GAMMA], c0 + dt * k3[CHI], gc, gs, tpm, ind, c)
+        for k in range(STATE_DIM):
+            out[i, k] = state[i, k] + sixth * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+        out[i, CHI] = fwrap(out[i, CHI])
+
+
+@njit(**_JIT)
+def _controls_for_rates_kernel(state, rates, c, out):
+    for i in range(state.shape[0]):
+        out[i, PHI], out[i, N_LOAD], out[i, THRUST] = controls_for_rates_row(
+            state[i, V], state[i, GAMMA], rates[i, 0], rates[i, 1], rates[i, 2], c)
+
+
+@njit(**_JIT)
+def _rate_bounds_kernel(state, pushover, c, lower, upper):
+    for i in range(state.shape[0]):
+        vd_lo, vd_hi, chi_rate, gam_lo, gam_hi = rate_bounds_row(state[i, V], state[i, GAMMA], pushover, c)
+        lower[i, 0], lower[i, 1], lower[i, 2] = vd_lo, -chi_rate, gam_lo
+        upper[i, 0], upper[i, 1], upper[i, 2] = vd_hi, chi_rate, gam_hi
+
+
+def _rows(a, n: int | None = None) -> np.ndarray:
+    """``a`` as a C-contiguous float64 2-D array (what the kernels are compiled for), one row
+    per UAV; a single row is broadcast to ``n`` rows, as the array code broadcast it."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if n is not None and a.shape[0] != n and a.shape[0] == 1:
+        a = np.ascontiguousarray(np.broadcast_to(a, (n,) + a.shape[1:]))
+    return a
 
 
 class FixedWing:
@@ -138,6 +368,10 @@ class FixedWing:
     The safety filter works with the control-affine *virtual controls* u = (V', chi', gamma');
     :meth:`rates` and :meth:`controls_for_rates` map between them and (phi, n, T) exactly, and
     :meth:`rate_bounds` gives a box of virtual controls that is admissible everywhere inside it.
+
+    Every method evaluates the compiled per-UAV functions of this module (:func:`eq1`,
+    :func:`drag_polar`, ...), the one implementation of the model. The airframe and envelope
+    constants are gathered once (:attr:`_coef`), when either is set.
     """
 
     name = "fixed-wing"
@@ -145,19 +379,47 @@ class FixedWing:
     pushover = 0.15
 
     def __init__(self, airframe: Airframe | None = None, envelope: Envelope | None = None):
-        self.airframe = airframe or Airframe()
+        self._airframe = airframe or Airframe()
         self.envelope = envelope or Envelope()
-        e = self.envelope
+
+    @property
+    def airframe(self) -> Airframe:
+        return self._airframe
+
+    @airframe.setter
+    def airframe(self, value: Airframe) -> None:
+        self._airframe = value
+        self._gather()
+
+    @property
+    def envelope(self) -> Envelope:
+        return self._envelope
+
+    @envelope.setter
+    def envelope(self, value: Envelope) -> None:
+        self._envelope = value
+        self._gather()
+
+    def _gather(self) -> None:
+        """The constants the kernels read (layout ``C_*``), computed as the array code computed them."""
+        a, e = self._airframe, self._envelope
+        c = np.empty(N_COEF)
+        c[C_MASS], c[C_WING], c[C_CD0], c[C_K], c[C_RHO] = a.mass, a.wing_area, a.cd0, a.induced_drag_k, a.air_density
+        c[C_PARASITE] = 0.5 * a.air_density * a.wing_area * a.cd0 / a.mass
+        c[C_INDUCED_DEN] = 0.5 * a.air_density * a.wing_area * a.mass
+        c[C_HALF_RHO_S] = 0.5 * a.air_density * a.wing_area
+        c[C_BANK_MAX] = e.bank_max
+        c[C_TAN_BANK_MAX] = np.tan(e.bank_max)
+        c[C_N_MIN], c[C_N_MAX], c[C_THRUST_MAX] = e.n_min, e.n_max, e.thrust_max
+        self._coef = c
         self._control_lo = np.array([-e.bank_max, e.n_min, 0.0])
         self._control_hi = np.array([e.bank_max, e.n_max, e.thrust_max])
 
     # -- aerodynamics ---------------------------------------------------------------------
     def drag(self, speed, load_factor):
-        """Drag D(V, n) of the quadratic polar (eq. 1 with CL from the load factor)."""
-        a = self.airframe
-        qs = 0.5 * a.air_density * np.maximum(speed, 1e-3) ** 2 * a.wing_area
-        cl = load_factor * a.mass * G0 / qs
-        return qs * (a.cd0 + a.induced_drag_k * cl**2)
+        """Drag D(V, n) of the quadratic polar (eq. 1 with CL from the load factor); broadcasts like numpy."""
+        a = self._airframe
+        return _drag_ufunc()(speed, load_factor, a.mass, a.wing_area, a.cd0, a.induced_drag_k, a.air_density)
 
     def drag_speed_derivative(self, speed, load_factor):
         """dD/dV at fixed load factor (used by the linearization of the autopilot)."""
@@ -172,59 +434,25 @@ class FixedWing:
         return np.minimum(np.maximum(controls, self._control_lo), self._control_hi)
 
     def derivatives(self, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """Time derivative of the state under (phi, n, T): eq. 1, row for row."""
-        return self._derivatives(state, *self._control_terms(controls))
-
-    def _control_terms(self, controls):
-        """Per-UAV constants of eq. 1 under held controls: (g n cos phi, g n sin phi, T/m, n^2 k_i)."""
-        a = self.airframe
-        n = controls[:, N_LOAD]
-        gn = G0 * n
-        # induced drag per unit mass: K CL^2 q S / m = K (n m g)^2 / (q S m)
-        induced = a.induced_drag_k * (n * a.mass * G0) ** 2 / (0.5 * a.air_density * a.wing_area * a.mass)
-        return gn * np.cos(controls[:, PHI]), gn * np.sin(controls[:, PHI]), controls[:, THRUST] / a.mass, induced
-
-    def _derivatives(self, state, gn_cos, gn_sin, thrust_per_mass, induced):
-        a = self.airframe
-        v = np.maximum(state[:, V], 1e-3)
-        gam, chi = state[:, GAMMA], state[:, CHI]
-        cg, sg = np.cos(gam), np.sin(gam)
-        vcg = v * cg
-        v2 = v * v
-        d = np.empty_like(state)
-        d[:, X] = vcg * np.cos(chi)
-        d[:, Y] = vcg * np.sin(chi)
-        d[:, H] = v * sg
-        parasite = (0.5 * a.air_density * a.wing_area * a.cd0 / a.mass) * v2
-        d[:, V] = thrust_per_mass - parasite - induced / v2 - G0 * sg
-        d[:, GAMMA] = (gn_cos - G0 * cg) / v
-        d[:, CHI] = gn_sin / vcg
-        return d
+        """Time derivative of the state under (phi, n, T): eq. 1 (:func:`eq1`), row for row."""
+        state = _rows(state)
+        out = np.empty((len(state), STATE_DIM))
+        _derivatives_kernel(state, _rows(controls, len(state)), self._coef, out)
+        return out
 
     def step(self, state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-        """One RK4 step of eq. 1 with the (clipped) controls held over ``dt``."""
-        terms = self._control_terms(self.clip_controls(controls))
-        k1 = self._derivatives(state, *terms)
-        k2 = self._derivatives(state + 0.5 * dt * k1, *terms)
-        k3 = self._derivatives(state + 0.5 * dt * k2, *terms)
-        k4 = self._derivatives(state + dt * k3, *terms)
-        out = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        out[:, CHI] = wrap_angle(out[:, CHI])
+        """One RK4 step of eq. 1 (:func:`eq1`) with the (clipped) controls held over ``dt``."""
+        state = _rows(state)
+        out = np.empty((len(state), STATE_DIM))
+        _rk4_kernel(state, _rows(controls, len(state)), self._coef, float(dt), out)
         return out
 
     # -- virtual controls u = (V', chi', gamma') ------------------------------------------
     def rates(self, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Virtual controls (V', chi', gamma') produced by (phi, n, T): the last three rows of eq. 1."""
-        gn_cos, gn_sin, thrust_per_mass, induced = self._control_terms(controls)
-        a = self.airframe
-        v = np.maximum(state[:, V], 1e-3)
-        gam = state[:, GAMMA]
-        cg = np.cos(gam)
+        state = _rows(state)
         out = np.empty((len(state), 3))
-        out[:, 0] = (thrust_per_mass - (0.5 * a.air_density * a.wing_area * a.cd0 / a.mass) * v * v
-                     - induced / (v * v) - G0 * np.sin(gam))
-        out[:, 1] = gn_sin / (v * cg)
-        out[:, 2] = (gn_cos - G0 * cg) / v
+        _rates_kernel(state, _rows(controls, len(state)), self._coef, out)
         return out
 
     def controls_for_rates(self, state: np.ndarray, rates: np.ndarray) -> np.ndarray:
@@ -234,18 +462,10 @@ class FixedWing:
         ``T = m (V' + g sin(gamma)) + D(V, n)``. The result is clipped to the envelope; inside
         :meth:`rate_bounds` no clipping occurs.
         """
-        m = self.airframe.mass
-        v = np.maximum(state[:, V], 1e-3)
-        gam = state[:, GAMMA]
-        a = v * rates[:, 2] / G0 + np.cos(gam)
-        b = v * np.cos(gam) * rates[:, 1] / G0
-        n = np.hypot(a, b)
-        phi = np.arctan2(b, np.maximum(a, 1e-6))
+        state = _rows(state)
         out = np.empty((len(state), 3))
-        out[:, PHI] = phi
-        out[:, N_LOAD] = n
-        out[:, THRUST] = m * (rates[:, 0] + G0 * np.sin(gam)) + self.drag(v, n)
-        return self.clip_controls(out)
+        _controls_for_rates_kernel(state, _rows(rates, len(state)), self._coef, out)
+        return out
 
     def rate_bounds(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A box of virtual controls that maps into the control limits, per UAV.
@@ -259,33 +479,12 @@ class FixedWing:
         The turn-rate bound is therefore ``g a_lo tan(phi_max) / (V cos(gamma))``, which is the
         level-turn bound ``g n sin(phi_max)/(V cos(gamma))`` at ``n = a_lo / cos(phi_max)``.
         V' spans the thrust range minus the drag at the worst load factor in the box, and
-        minus ``g sin(gamma)``.
+        minus ``g sin(gamma)``. Evaluated by :func:`rate_bounds_row`.
         """
-        e = self.envelope
-        m = self.airframe.mass
-        v = np.maximum(state[:, V], 1e-3)
-        gam = state[:, GAMMA]
-        cg = np.cos(gam)
-        a_lo = np.minimum(np.maximum(e.n_min, cg - self.pushover), cg)
-        b_max = a_lo * np.tan(e.bank_max)
-        a_hi = np.sqrt(np.maximum(e.n_max**2 - b_max**2, a_lo**2))
-        chi_rate = G0 * b_max / (v * cg)
-        gam_lo = G0 * (a_lo - cg) / v
-        gam_hi = G0 * (a_hi - cg) / v
-        # D(V, n) = q S CD0 + K (n m g)^2 / (q S): one q S for both bounds
-        a = self.airframe
-        qs = 0.5 * a.air_density * a.wing_area * v * v
-        induced = a.induced_drag_k * (m * G0) ** 2 / qs
-        parasite = qs * a.cd0
-        d_lo = parasite + induced * a_lo**2
-        d_hi = parasite + induced * (a_hi**2 + b_max**2)
-        g_sin = G0 * np.sin(gam)
-        vdot_lo = -d_lo / m - g_sin
-        vdot_hi = (e.thrust_max - d_hi) / m - g_sin
+        state = _rows(state)
         lower = np.empty((len(state), 3))
         upper = np.empty((len(state), 3))
-        lower[:, 0], lower[:, 1], lower[:, 2] = vdot_lo, -chi_rate, gam_lo
-        upper[:, 0], upper[:, 1], upper[:, 2] = vdot_hi, chi_rate, gam_hi
+        _rate_bounds_kernel(state, float(self.pushover), self._coef, lower, upper)
         return lower, upper
 
     def initial_state(self, positions, speeds, headings, gammas=None) -> np.ndarray:

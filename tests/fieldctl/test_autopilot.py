@@ -71,3 +71,44 @@ def test_setpoints_protect_the_envelope(pilot):
     assert v_c[0] == pytest.approx(e.v_max - pilot.gains.speed_margin)
     assert v_c[0] * np.sin(gam_c[0]) <= e.climb_rate_max
     assert gam_c[1] > 0.0  # near the floor a descent command becomes a climb
+
+
+def test_rates_are_eq1_of_the_controls_through_guard_and_box(pilot):
+    """The compiled autopilot against its laws written with the vehicle's public methods.
+
+    It also catches a stale numba cache: the kernel compiles the vehicle's functions into itself,
+    and numba does not see edits to them (delete fieldctl/__pycache__/*.nb[ci] then).
+    """
+    fw, g, e = pilot.vehicle, pilot.gains, pilot.vehicle.envelope
+    rng = np.random.default_rng(4)
+    n = 400
+    s = fw.initial_state(np.column_stack([np.zeros((n, 2)), rng.uniform(0, 420, n)]), rng.uniform(8, 27, n),
+                         rng.uniform(-4, 4, n), rng.uniform(-0.3, 0.3, n))
+    v_des = rng.normal(size=(n, 3)) * [15, 15, 4]
+    v_des[:10] = 0.0
+    ctrl = pilot.controls(s, v_des)
+    # controls: trim plus K(V) e, clipped
+    v_c, gam_c, chi_c = pilot.setpoints(s, v_des)
+    err = np.column_stack([v_c - s[:, V], gam_c - s[:, GAMMA], wrap_angle(chi_c - s[:, CHI])])
+    delta = np.einsum("nij,nj->ni", pilot.gain_matrix(s[:, V]), err)
+    phi = np.clip(delta[:, 2], -e.bank_max, e.bank_max)
+    n_load = np.cos(s[:, GAMMA]) / np.cos(phi) + delta[:, 1]
+    thrust = fw.drag(s[:, V], n_load) + fw.airframe.mass * G0 * np.sin(s[:, GAMMA]) + delta[:, 0]
+    np.testing.assert_allclose(ctrl, fw.clip_controls(np.column_stack([phi, n_load, thrust])), rtol=1e-12, atol=1e-12)
+    # rates: eq. 1, the envelope guard, the rate box
+    u = fw.rates(s, ctrl)
+    k, v, gam = g.guard_gain, s[:, V], s[:, GAMMA]
+    u[:, 0] = np.clip(u[:, 0], k * (e.v_min - v), k * (e.v_max - v))
+    hi = (k * (0.98 * e.climb_rate_max - v * np.sin(gam)) - u[:, 0] * np.sin(gam)) / (v * np.cos(gam))
+    lo = (-k * (0.98 * e.descent_rate_max + v * np.sin(gam)) - u[:, 0] * np.sin(gam)) / (v * np.cos(gam))
+    u[:, 2] = np.clip(u[:, 2], lo, np.maximum(hi, lo))
+    box_lo, box_hi = fw.rate_bounds(s)
+    np.testing.assert_allclose(pilot.rates(s, v_des), np.clip(u, box_lo, box_hi), rtol=1e-12, atol=1e-12)
+
+
+def test_setpoints_keep_the_heading_without_horizontal_velocity(pilot):
+    fw = pilot.vehicle
+    s = fw.initial_state(np.array([[0, 0, 100.0], [0, 0, 100.0]]), [15, 15], [0.7, -2.0])
+    _, gam_c, chi_c = pilot.setpoints(s, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 5.0]]))
+    np.testing.assert_array_equal(chi_c, s[:, CHI])
+    assert gam_c[1] > 0.0

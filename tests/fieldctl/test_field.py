@@ -183,3 +183,31 @@ def test_moving_obstacle_repels_from_its_predicted_closest_approach():
     # a UAV flying away from the track is not repelled
     away = c.obstacle_forces(np.array([[0.0, 0.0, 50.0]]), manned, 0.0, np.array([[-12.0, 0.0, 0.0]]))
     assert np.linalg.norm(away) < np.linalg.norm(predicted)
+
+
+def test_obstacle_distances_within_is_none_only_when_nothing_is_near():
+    from fieldctl.obstacles import Prism, Sphere, obstacle_distances, obstacle_distances_within
+
+    rng = np.random.default_rng(8)
+    sets = [(Cylinder((0.0, 0.0), 10.0, height=80.0), Cylinder((90.0, 5.0), 6.0, velocity=(1.0, 0.0))),
+            (Sphere((0.0, 0.0, 50.0), 8.0), Prism(((-10.0, -10.0), (10.0, -10.0), (0.0, 15.0)), height=60.0))]
+    for obstacles in sets:
+        for _ in range(300):
+            pts = rng.normal(size=(6, 3)) * [90, 90, 40] + [0, 0, 40]
+            t, within = float(rng.uniform(0, 10)), float(rng.uniform(5, 60))
+            dist, normal = obstacle_distances(obstacles, pts, t)
+            found = obstacle_distances_within(obstacles, pts, within, t)
+            if found is None:
+                assert dist.min() > within
+            else:
+                np.testing.assert_array_equal(found[0], dist)
+                np.testing.assert_array_equal(found[1], normal)
+
+
+def test_obstacle_force_is_zero_out_of_range_and_continuous_at_its_edge():
+    c = controller(obstacle_gain=2.0, obstacle_range=60.0, side_rule="left")
+    ob = (Cylinder((0.0, 0.0), 10.0),)
+    far = c.obstacle_forces(np.array([[0.0, 70.5, 50.0], [0.0, -300.0, 50.0]]), ob, 0.0, np.zeros((2, 3)))
+    np.testing.assert_array_equal(far, 0.0)
+    edge = c.obstacle_forces(np.array([[0.0, 69.9, 50.0]]), ob, 0.0, np.zeros((1, 3)))
+    assert 0.0 < np.linalg.norm(edge) < 2.0 * (60.0 / 59.9 - 1.0) + 1e-9

@@ -121,3 +121,48 @@ def test_particle_starts_from_rest_and_respects_limits():
     for _ in range(100):
         s = p.step(s, np.array([[0.0, 2.0, 0.0]]), 0.1)
     assert s[0, V] <= 5.0 + 1e-12
+
+
+def random_states(n=300, seed=11):
+    rng = np.random.default_rng(seed)
+    fw = FixedWing()
+    s = fw.initial_state(rng.normal(size=(n, 3)) * 50 + [0, 0, 100], rng.uniform(8, 27, n), rng.uniform(-4, 4, n),
+                         rng.uniform(-0.4, 0.4, n))
+    c = np.column_stack([rng.uniform(-0.8, 0.8, n), rng.uniform(0.0, 2.5, n), rng.uniform(-1.0, 7.0, n)])
+    return fw, s, c
+
+
+def test_rates_are_the_dynamic_rows_of_derivatives():
+    # eq. 1 is implemented once (fieldctl.vehicle.eq1): the virtual controls are its last three rows
+    fw, s, c = random_states()
+    d = fw.derivatives(s, c)
+    np.testing.assert_array_equal(fw.rates(s, c), d[:, [V, CHI, GAMMA]])
+    v, g, ch = s[:, V], s[:, GAMMA], s[:, CHI]
+    np.testing.assert_allclose(d[:, X], v * np.cos(g) * np.cos(ch), rtol=1e-13)
+    np.testing.assert_allclose(d[:, H], v * np.sin(g), rtol=1e-13)
+    drag = fw.drag(v, c[:, 1])
+    np.testing.assert_allclose(d[:, V], (c[:, 2] - drag) / fw.airframe.mass - G0 * np.sin(g), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(d[:, GAMMA], G0 * (c[:, 1] * np.cos(c[:, 0]) - np.cos(g)) / v, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(d[:, CHI], G0 * c[:, 1] * np.sin(c[:, 0]) / (v * np.cos(g)), rtol=1e-12, atol=1e-13)
+
+
+def test_step_is_rk4_of_derivatives_with_clipped_controls():
+    fw, s, c = random_states()
+    dt = 0.1
+    cc = fw.clip_controls(c)
+    k1 = fw.derivatives(s, cc)
+    k2 = fw.derivatives(s + 0.5 * dt * k1, cc)
+    k3 = fw.derivatives(s + 0.5 * dt * k2, cc)
+    k4 = fw.derivatives(s + dt * k3, cc)
+    ref = s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    ref[:, CHI] = wrap_angle(ref[:, CHI])
+    np.testing.assert_allclose(fw.step(s, c, dt), ref, rtol=1e-13, atol=1e-12)
+
+
+def test_vehicle_methods_accept_any_layout_and_broadcast_one_control_row():
+    fw, s, c = random_states(5)
+    wide = np.hstack([s, np.zeros((5, 2))])[:, :6]  # a non-contiguous view
+    np.testing.assert_array_equal(fw.derivatives(wide, c), fw.derivatives(s, c))
+    np.testing.assert_array_equal(fw.step(s, c[:1], 0.1), fw.step(s, np.repeat(c[:1], 5, axis=0), 0.1))
+    assert np.shape(fw.drag(np.array([12.0, 15.0]), 1.0)) == (2,)
+    assert np.shape(fw.drag(np.full((2, 3), 12.0), np.ones((1, 3)))) == (2, 3)
