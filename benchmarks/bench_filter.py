@@ -10,7 +10,8 @@ rows. Reported per size:
   in-place update and warm-started solve of that UAV, as the filter runs it), over every
   UAV-step;
 * ``step``: the wall time of the whole ``filter()`` call per step (barrier rows for every UAV,
-  the QPs, the fallback, the report), and per UAV;
+  the QPs, the fallback, the report), and per UAV; the benchmark's own copying of the QPs for
+  the replay below is timed and taken out;
 * ``QP loop``: the wall time of the filter's loop over the per-UAV solvers (its share of the step);
 * ``bare``: the same QPs replayed on fresh per-UAV OSQP solvers in the same order (so the warm
   starts match), timing only the calls any user of OSQP makes per QP: update the data in place,
@@ -101,10 +102,14 @@ def bench(count: int, steps: int, solver: str):
     step_times, records, loop_times = [], [], []
     inner = filt.filter
 
+    copying = [0.0]
+
     def timed(view, u_ref):
+        copying[0] = 0.0
         t0 = time.perf_counter()
         out = inner(view, u_ref)
-        step_times.append(time.perf_counter() - t0)
+        # the recording below is the benchmark's, not the filter's: its copies are taken out
+        step_times.append(time.perf_counter() - t0 - copying[0])
         return out
 
     filt.filter = timed
@@ -117,7 +122,9 @@ def bench(count: int, steps: int, solver: str):
         solve = bank.solve
 
         def recording(idx, q, lower, upper, data):
+            t_copy = time.perf_counter()
             records.append((np.array(idx), q.copy(), lower.copy(), upper.copy(), np.array(data, copy=True)))
+            copying[0] += time.perf_counter() - t_copy
             t0 = time.perf_counter()
             out = solve(idx, q, lower, upper, data)
             loop_times.append(time.perf_counter() - t0)

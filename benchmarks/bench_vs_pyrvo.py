@@ -204,8 +204,13 @@ def analogue_scale() -> float:
     return (env.v_min + 0.4 * (env.v_max - env.v_min)) / RVO_PREF_SPEED
 
 
-def analogue_scenario(name: str, positions, speeds, headings, goals, k: float, steps: int = 1):
-    """The fixed-wing analogue of RVO2's circle (module docstring, (b)); one UAV per agent."""
+def analogue_scenario(name: str, positions, speeds, headings, goals, k: float, steps: int = 1,
+                      batched: bool = True):
+    """The fixed-wing analogue of RVO2's circle (module docstring, (b)); one UAV per agent.
+
+    ``batched`` selects the batched safety filter (``[methods.cbf] batched = true``, which also
+    applies to ``field+cbf``) rather than the per-UAV OSQP one.
+    """
     uavs = [dict(position=[float(p[0]), float(p[1]), ALTITUDE], speed=float(s),
                  heading_deg=float((math.degrees(h) + 180.0) % 360.0 - 180.0),
                  destination=[float(g[0]), float(g[1]), ALTITUDE])
@@ -215,7 +220,7 @@ def analogue_scenario(name: str, positions, speeds, headings, goals, k: float, s
                separation=dict(protection_radius=zone, protection_height=zone),
                field=dict(preset="gas", sensing_range=k * RVO_NEIGHBOUR_DIST, max_neighbours=RVO_MAX_NEIGHBOURS),
                simulation=dict(dt=SIM_DT, t_max=steps * SIM_DT),
-               jitter=dict(position_std=0.0, heading_std_deg=0.0))
+               jitter=dict(position_std=0.0, heading_std_deg=0.0), methods={"cbf": {"batched": batched}})
     return scenario_from_dict(doc, name)
 
 
@@ -238,11 +243,11 @@ class Replay:
     u_refs: list
 
 
-def build_replay(frames, goals_rvo, k: float, method: str) -> Replay:
+def build_replay(frames, goals_rvo, k: float, method: str, batched: bool = True) -> Replay:
     env = Envelope()
     goals = k * goals_rvo
     pos0, sp0, hd0 = frame_state(frames[0], goals_rvo, k, env)
-    sc = analogue_scenario(f"rvo-circle-{len(goals)}", pos0, sp0, hd0, goals, k)
+    sc = analogue_scenario(f"rvo-circle-{len(goals)}", pos0, sp0, hd0, goals, k, batched=batched)
     if abs(cruise_speed(sc) - k * RVO_PREF_SPEED) > 1e-9:
         raise RuntimeError(f"similarity k = {k} no longer matches the cruise speed {cruise_speed(sc)} m/s")
     vehicle = make_vehicle(sc)
@@ -281,7 +286,13 @@ def call_under_test(method: str, scenario):
 
 
 def time_replay(method: str, replay: Replay) -> tuple[float, str]:
-    """Total wall time [s] of the call under test over the replayed frames, and its label."""
+    """Total wall time [s] of the call under test over the replayed frames, and its label.
+
+    A throwaway instance is called once first, so that a compiled kernel's first-call cost
+    (numba's compilation or its cache load) stays outside the timed region.
+    """
+    _, warm = call_under_test(method, replay.scenario)
+    warm(replay.views[0], replay.u_refs[0])
     label, fn = call_under_test(method, replay.scenario)
     clock = time.perf_counter
     total = 0.0
@@ -297,10 +308,11 @@ def densest_frame(frames) -> int:
     return int(np.argmax(counts))
 
 
-def flown_scenario(frame: RVOFrame, goals_rvo, k: float, steps: int):
+def flown_scenario(frame: RVOFrame, goals_rvo, k: float, steps: int, batched: bool = True):
     env = Envelope()
     pos, speed, heading = frame_state(frame, goals_rvo, k, env)
-    return analogue_scenario(f"rvo-circle-{len(goals_rvo)}-flown", pos, speed, heading, k * goals_rvo, k, steps)
+    return analogue_scenario(f"rvo-circle-{len(goals_rvo)}-flown", pos, speed, heading, k * goals_rvo, k, steps,
+                             batched=batched)
 
 
 @dataclass
@@ -361,6 +373,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=None,
                     help="circle radius [m] for every size (default: 200 m, scaled by N/250 above 250)")
     ap.add_argument("--method", default="cbf", help="our method under test (default cbf; fallback orca)")
+    ap.add_argument("--filter", choices=("batched", "osqp"), default="batched",
+                    help="the safety filter of cbf / field+cbf: the batched one (default) or per-UAV OSQP")
     args = ap.parse_args(argv)
     sizes = parse_sizes(args.sizes)
     for key in ("repeats", "frames", "sim_steps", "max_steps"):
@@ -419,8 +433,9 @@ def main(argv=None) -> int:
                 frames = [run.frames[i] for i in pick]
                 first = run
                 _, goals = rvo_circle(n, radius)
-                replay = build_replay(frames, goals, k, method)
-                flown_sc = flown_scenario(frames[densest_frame(frames)], goals, k, args.sim_steps)
+                batched = args.filter == "batched"
+                replay = build_replay(frames, goals, k, method, batched)
+                flown_sc = flown_scenario(frames[densest_frame(frames)], goals, k, args.sim_steps, batched)
             else:
                 run = run_pyrvo(n, radius, max_steps, track_los=False)
             rvo_times.append(run.step_time_s / (n * max(run.steps, 1)))

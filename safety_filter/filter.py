@@ -60,6 +60,8 @@ returns a non-finite command.
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -68,6 +70,7 @@ from fieldctl.simulator import FilterStepReport
 from fieldctl.vehicle import CHI, GAMMA, H, V
 
 from . import barriers as bar
+from . import kernels as kern
 from .config import FilterConfig
 from .qp import OSQPBank, QPLayout, QpsolversBank, check_solver
 
@@ -80,6 +83,37 @@ SLACK_TOL = 1e-2
 """Slack [m/s^2] above which a step counts as infeasible (ten times OSQP's default tolerance here)."""
 ACTIVE_TOL = 1e-2
 """Relative tolerance [m/s^2] within which a row or a box bound counts as active."""
+
+
+class LazyTexts(Sequence):
+    """A read-only list of N texts made on first access (the report's names and statuses).
+
+    Most steps nobody reads them; building N strings per step would cost more than the QPs.
+    """
+
+    def __init__(self, count: int, make):
+        self._count, self._make, self._done = count, make, {}
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(self._count))]
+        i = operator.index(i)
+        if i < 0:
+            i += self._count
+        if not 0 <= i < self._count:
+            raise IndexError(f"index {i} out of range for {self._count} UAVs")
+        if i not in self._done:
+            self._done[i] = self._make(i)
+        return self._done[i]
+
+    def __eq__(self, other):
+        return list(self) == list(other) if isinstance(other, (list, tuple, Sequence)) else NotImplemented
+
+    def __repr__(self) -> str:
+        return repr(list(self))
 
 
 class FilterInputError(ValueError):
@@ -215,22 +249,32 @@ class CBFSafetyFilter:
         else:
             self.bank = QpsolversBank(self.layout, cfg.solver, cfg.slack_quadratic, cfg.eps_abs)
         self.weights_sqrt = np.sqrt([cfg.weight_speed, cfg.weight_turn, cfg.weight_climb])
+        # the envelope rows' bounds, in ENV_NAMES order, with their sampled-data margins
+        env_bounds = (env.v_min + self.margin_speed, env.v_max - self.margin_speed,
+                      env.climb_rate_max - self.margin_vrate, env.descent_rate_max - self.margin_vrate,
+                      env.h_min + self.margin_alt, env.h_max - self.margin_alt)
+        look_ahead = 0.0 if cfg.look_ahead is None else float(cfg.look_ahead)
+        self._row_params = np.array([*env_bounds, self.pull_up, self.push_over, cfg.envelope_gain,
+                                     cfg.separation_gain, self.vertical_scale, self.sep_radius, self.sep_offset,
+                                     look_ahead, SPEED_FLOOR])
+        self._tols = np.array([cfg.intervention_tol, SLACK_TOL, ACTIVE_TOL])
+        self._none, self._no_command = np.zeros(0, np.intp), np.zeros((0, 3))
+        nb = self.layout.n_barrier
+        # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
+        self._work = {"st": np.empty((n, 6)), "finite": np.empty(n, bool), "filtered": np.empty(n, bool),
+                      "ok": np.empty(n, bool), "frames": np.empty((n, 8)), "gain": np.empty((n, nb, 3)), "b": np.empty((n, nb)),
+                      "relax": np.empty((n, nb)), "fb_code": np.empty(n, np.intp), "fb_arg": np.empty(n, np.intp),
+                      "solve": np.empty(n, np.intp),
+                      "rows_z": np.empty((n, nb, 3)), "b_req": np.empty((n, nb)), "b_qp": np.empty((n, nb)),
+                      "keep_row": np.empty((n, nb), bool), "capped": np.empty((n, nb), bool),
+                      "uncontrollable": np.empty((n, nb), bool), "scale": np.empty((n, 3)),
+                      "z_lo": np.empty((n, 3)), "z_hi": np.empty((n, 3)), "q": np.empty((n, 5)),
+                      "lower": np.empty((n, 5 + nb)), "upper": np.empty((n, 5 + nb)),
+                      "csc": np.empty((n, self.layout.pattern().nnz)), "rows": np.empty((n, nb, 3)),
+                      "nonfinite": np.empty(n, bool)}
         self.last = {}
 
     # ------------------------------------------------------------------------------------
-    def _envelope_rows(self, state, fr):
-        env = self.envelope
-        rows = (bar.speed_min(fr, env.v_min + self.margin_speed),
-                bar.speed_max(fr, env.v_max - self.margin_speed),
-                bar.climb_rate(fr, env.climb_rate_max - self.margin_vrate),
-                bar.descent_rate(fr, env.descent_rate_max - self.margin_vrate),
-                bar.altitude_floor(state[:, H], fr, env.h_min + self.margin_alt, self.pull_up),
-                bar.altitude_ceiling(state[:, H], fr, env.h_max - self.margin_alt, self.push_over))
-        value = np.stack([r.value for r in rows], axis=1)
-        drift = np.stack([r.drift for r in rows], axis=1)
-        gain = np.stack([r.gain for r in rows], axis=1)
-        return value, drift, gain
-
     def _obstacle_piece_rows(self, ob, idx, state, fr_i, t):
         """Rows (value, drift, gain) of obstacle ``ob`` for UAVs ``idx``: the max-composition of its pieces.
 
@@ -295,7 +339,11 @@ class CBFSafetyFilter:
 
     # ------------------------------------------------------------------------------------
     def filter(self, view, u_ref: np.ndarray):
-        """Filter the virtual controls ``u_ref`` (N, 3) of one step; returns ``(u, FilterStepReport)``."""
+        """Filter the virtual controls ``u_ref`` (N, 3) of one step; returns ``(u, FilterStepReport)``.
+
+        The rows, the QP data and the report's figures come from the compiled kernels of
+        :mod:`safety_filter.kernels`; obstacles, the geofence and the fallback are added here.
+        """
         if self.vehicle is None:
             raise RuntimeError("CBFSafetyFilter.filter called before reset(scenario, vehicle)")
         cfg, lay = self.config, self.layout
@@ -305,107 +353,39 @@ class CBFSafetyFilter:
         if u_ref.shape != (n, 3):
             raise FilterInputError(f"u_ref must have shape ({n}, 3), got {u_ref.shape}")
         active = np.asarray(view.active, bool)
-        filtered = active & self.cooperative
-        finite = np.all(np.isfinite(state), axis=1)
-        bad = filtered & ~finite
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise FilterInputError(f"safety filter: UAV {i} has a non-finite state {state[i].tolist()} at "
-                                   f"t = {view.t:.2f} s; the filter cannot act on it")
-        bad = filtered & ~np.all(np.isfinite(u_ref), axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise FilterInputError(f"safety filter: the reference command of UAV {i} is non-finite "
-                                   f"{u_ref[i].tolist()} at t = {view.t:.2f} s")
-        st = np.where(finite[:, None], state, 0.0)
-        st[~finite, V] = 1.0
-        fr = bar.frame(st)
-        lo, hi = self.vehicle.rate_bounds(st)
-        speed = st[:, V]
-        v_eff = np.maximum(speed, SPEED_FLOOR)
-        scale = np.stack((np.full(n, self.weights_sqrt[0]),
-                          self.weights_sqrt[1] * v_eff * np.maximum(fr.cos_gamma, 0.05),
-                          self.weights_sqrt[2] * v_eff), axis=1)
-        reason = [""] * n
-        force_fb = np.zeros(n, bool)
-        slow = filtered & (speed < SPEED_FLOOR)
-        for i in np.flatnonzero(slow):
-            force_fb[i] = True
-            reason[i] = f"speed {speed[i]:.3g} m/s below {SPEED_FLOOR:g} m/s"
-
-        nb = lay.n_barrier
-        value = np.full((n, nb), np.inf)
-        gain = np.zeros((n, nb, 3))
-        b = np.full((n, nb), -np.inf)
-        used = np.zeros((n, nb), bool)
-        ids = np.full((n, nb), -1, dtype=np.intp)
-        relax = np.zeros((n, nb))
-
-        # envelope rows
-        ev, ed, eg = self._envelope_rows(st, fr)
-        ne = lay.n_env
-        value[:, :ne], gain[:, :ne] = ev, eg
-        b[:, :ne] = -(cfg.envelope_gain * ev + ed)
-        used[:, :ne] = True
-
-        # separation rows: the simulator's sensing edges only
         graph = view.neighbours
         src, dst = np.asarray(graph.src, np.intp), np.asarray(graph.dst, np.intp)
-        keep = filtered[src] & active[dst]
-        nonfinite_nb = keep & ~finite[dst]
-        for e in np.flatnonzero(nonfinite_nb):
-            i = int(src[e])
-            if not force_fb[i]:
-                force_fb[i] = True
-                reason[i] = f"neighbour {int(dst[e])} reports a non-finite state"
-        keep &= finite[dst]
-        src, dst = src[keep], dst[keep]
-        vel = fr.velocity
-        d = st[dst, :3] - st[src, :3]
-        scaled = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + (self.vertical_scale * d[:, 2]) ** 2)
-        same = scaled < 1e-6
-        for e in np.flatnonzero(same):
-            i = int(src[e])
-            if not force_fb[i]:
-                force_fb[i] = True
-                reason[i] = f"neighbour {int(dst[e])} at the same position"
-        self._edges = (src, dst, scaled)
-        if len(src):
-            # priority: time to reach the keep-out at the current closing speed (at least 1 m/s),
-            # so a fast head-on intruder outranks a nearer neighbour flying alongside
-            dvs = vel[dst] - vel[src]
-            closing = -np.einsum("ek,ek->e", d, dvs) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
-            urgency = (scaled - self.sep_radius) / np.maximum(closing, 1.0)
-            order = np.lexsort((urgency, src))
-            src_s, dst_s, urg_s = src[order], dst[order], urgency[order]
-            counts = np.bincount(src_s, minlength=n)
-            start = np.concatenate(([0], np.cumsum(counts)[:-1]))
-            rank = np.arange(len(src_s)) - start[src_s]
-            sel = rank < lay.n_sep
-            # the most urgent rows, placed in neighbour-index order so that a row keeps its slot (and its
-            # warm-started dual) from one step to the next while the neighbour set is unchanged
-            es, ed_, eu = src_s[sel], dst_s[sel], urg_s[sel]
-            o2 = np.lexsort((ed_, es))
-            es, ed_, eu = es[o2], ed_[o2], eu[o2]
-            cnt = np.bincount(es, minlength=n)
-            er = np.arange(len(es)) - np.concatenate(([0], np.cumsum(cnt)[:-1]))[es]
-            rows = bar.separation(st[ed_, :3] - st[es, :3], vel[ed_] - vel[es], fr.take(es), self.vertical_scale,
-                                  self.sep_radius, self.sep_offset)
-            share = np.where(self.cooperative[ed_], 0.5, 1.0)
-            col = ne + er
-            value[es, col] = rows.value
-            gain[es, col] = rows.gain
-            b[es, col] = -share * (cfg.separation_gain * rows.value + rows.drift)
-            used[es, col] = True
-            ids[es, col] = ed_
-            if cfg.look_ahead is not None:
-                relax[es, col] = np.clip((eu - cfg.look_ahead) / cfg.look_ahead, 0.0, 1.0)
-            dropped = int(np.count_nonzero(~sel))
-        else:
-            dropped = 0
+        ws = self._work
+        nb = lay.n_barrier
+        st, finite, filtered, frames = ws["st"], ws["finite"], ws["filtered"], ws["frames"]
+        gain, b, relax, fb_code, fb_arg, solve_all = (ws["gain"], ws["b"], ws["relax"], ws["fb_code"], ws["fb_arg"],
+                                                      ws["solve"])
+        # what the report and self.last hand out is fresh each step (a few blocks: an allocation
+        # costs about as much as the rows of a UAV); the rest is reused scratch
+        real_nb, bool_nb, real_n3, bool_n = (np.empty((3, n, nb)), np.empty((3, n, nb), bool), np.empty((3, n, 3)),
+                                             np.empty((3, n), bool))
+        value, b_hat, deficit = real_nb
+        used, tight, violated = bool_nb
+        z_ref, u, z = real_n3
+        force_fb, infeasible, intervened = bool_n
+        ids = np.empty((n, nb), np.intp)
+        kept, scaled = np.empty(len(src), bool), np.empty(len(src))
+        bad_state, bad_ref, dropped, m, n_fb = kern.envelope_and_separation_rows(
+            state, u_ref, active, self.cooperative, src, dst, self._row_params, lay.n_sep, st, finite, filtered,
+            frames, value, gain, b, used, ids, relax, fb_code, fb_arg, force_fb, solve_all, kept, scaled,
+            np.empty(len(src), np.intp))
+        if bad_state >= 0:
+            raise FilterInputError(f"safety filter: UAV {bad_state} has a non-finite state {state[bad_state].tolist()} "
+                                   f"at t = {view.t:.2f} s; the filter cannot act on it")
+        if bad_ref >= 0:
+            raise FilterInputError(f"safety filter: the reference command of UAV {bad_ref} is non-finite "
+                                   f"{u_ref[bad_ref].tolist()} at t = {view.t:.2f} s")
+        lo, hi = self.vehicle.rate_bounds(st)
+        self._edges = (src, dst, scaled, kept)
+        fr = bar.frame(st) if (self.obstacles or self.geofence is not None or n_fb) else None
 
         # obstacle rows: the nearest sensed obstacles
-        base_obs = ne + lay.n_sep
+        base_obs = lay.n_env + lay.n_sep
         if lay.n_obs and self.obstacles:
             dist_all, _ = obstacle_distances(self.obstacles, st[:, :3], view.t)
             sensed = (dist_all < self.sensing_range + self._obstacle_reach[None, :]) & filtered[:, None]
@@ -446,120 +426,78 @@ class CBFSafetyFilter:
             b[:, cols] = -(cfg.obstacle_gain * rows.value + rows.drift)
             used[:, cols] = filtered[:, None]
 
-        # to the QP's coordinates: z = scale * u, rows normalised to unit norm (slack in m/s^2)
-        rows_z = gain / scale[:, None, :]
-        norm = np.sqrt(np.einsum("nrk,nrk->nr", rows_z, rows_z))
-        controllable = used & (norm > 1e-9)
-        inv = np.where(controllable, 1.0 / np.where(controllable, norm, 1.0), 0.0)
-        rows_z *= inv[:, :, None]
-        b_hat = np.where(controllable, np.where(controllable, b, 0.0) * inv, -np.inf)
-        z_lo, z_hi = lo * scale, hi * scale
-        pos_part, neg_part = np.maximum(rows_z, 0.0), np.minimum(rows_z, 0.0)
-        reach = np.einsum("nrk,nk->nr", pos_part, z_hi) + np.einsum("nrk,nk->nr", neg_part, z_lo)  # max over box
-        floor = np.einsum("nrk,nk->nr", neg_part, z_hi) + np.einsum("nrk,nk->nr", pos_part, z_lo)  # min over box
-        # look-ahead: a pair further than look_ahead seconds from its keep-out is phased in, its
-        # bound moved towards the one the box implies; rows the box implies are left out of the QP
-        # (exact, and it keeps the bounds well scaled)
-        keep_row = controllable & (b_hat > floor) & (relax < 1.0)
-        bq, fl = np.where(keep_row, b_hat, 0.0), np.where(keep_row, floor, 0.0)
-        b_req = np.where(keep_row, bq - relax * (bq - fl), -np.inf)   # what is required of the command
-        capped = keep_row & (b_req > reach)                            # more than the box can give
-        b_qp = np.where(capped, reach, b_req)
-        uncontrollable = used & ~controllable & (b > 1e-9)
-        z_ref = np.clip(u_ref, lo, hi) * scale
-
-        solve_idx = np.flatnonzero(filtered & ~force_fb)
-        lower, upper = lay.bounds(z_lo[solve_idx], z_hi[solve_idx], b_qp[solve_idx])
-        q = lay.linear_cost(z_ref[solve_idx], cfg.slack_linear, cfg.envelope_priority)
-        if isinstance(self.bank, OSQPBank):
-            data = lay.values(rows_z[solve_idx])
-        else:
-            data = rows_z[solve_idx]
-        x, status, times = self.bank.solve(solve_idx, q, lower, upper, data)
-
-        u = u_ref.copy()
-        solve_time = np.zeros(n)
-        solve_time[solve_idx] = times
-        status_txt = ["not filtered (non-cooperative)" if a else "inactive" for a in active.tolist()]
-        ok = self.bank.ok(status) & np.all(np.isfinite(x), axis=1)
-        z = np.array(z_ref)
-        slack_var = np.zeros(n)
-        good = solve_idx[ok]
-        z[good] = np.clip(x[ok, :3], z_lo[good], z_hi[good])
-        # where the reference already meets every row it is the exact optimum: return it, not
-        # the solver's approximation of it
-        ref_ok = np.all(np.einsum("nrk,nk->nr", rows_z, z_ref) >= b_req - 1e-9, axis=1)
-        exact = good[ref_ok[good]]
-        z[exact] = z_ref[exact]
-        slack_var[good] = np.maximum(x[ok, 3:5].max(axis=1), 0.0)
-        u[good] = np.clip(z[good] / scale[good], lo[good], hi[good])
-        codes = status.tolist()
-        texts = {c: self.bank.status_text(c) for c in set(codes)}
-        for i, c in zip(solve_idx.tolist(), codes):
-            status_txt[i] = texts[c]
-        for r in np.flatnonzero(~ok):
-            i = int(solve_idx[r])
-            force_fb[i] = True
-            reason[i] = f"QP failed ({texts[codes[r]]})"
-
-        fb = np.flatnonzero(force_fb)
-        if len(fb):
-            u[fb] = self._fallback(fb, st, fr, lo, hi)
-            z[fb] = u[fb] * scale[fb]
-            for i in fb:
-                status_txt[i] = f"fallback: {reason[i]}"
-
-        # what the returned command does to each row
-        lhs = np.einsum("nrk,nk->nr", rows_z, z)
-        deficit = np.where(keep_row, np.where(keep_row, b_req, 0.0) - lhs, -np.inf)
-        worst = np.max(deficit, axis=1) if nb else np.zeros(n)
-        slack = np.where(filtered, np.maximum(np.maximum(worst, 0.0), slack_var), 0.0)
-        slack[~np.isfinite(slack)] = 0.0
-        infeasible = filtered & ((slack > SLACK_TOL) | capped.any(axis=1) | uncontrollable.any(axis=1) | force_fb)
-        intervened = filtered & ((np.linalg.norm(z - z_ref, axis=1) > cfg.intervention_tol) | force_fb)
-        for i in np.flatnonzero(infeasible & ~force_fb):
-            status_txt[i] += f", slack {slack[i]:.3g} m/s^2"
-        enforced = np.isfinite(b_qp)
-        deficit_qp = np.where(enforced, np.where(enforced, b_qp, 0.0) - lhs, -np.inf)
-        tight = enforced & (np.abs(deficit_qp) <= ACTIVE_TOL * np.maximum(1.0, np.abs(np.where(enforced, b_qp, 0.0))))
-        tight &= ~force_fb[:, None]
-        violated = (used & (value < 0.0) & (relax == 0.0)) | (deficit > SLACK_TOL) | uncontrollable
-        violated &= filtered[:, None]
-        box_tight = filtered[:, None] & ~force_fb[:, None] & (
-            (np.abs(z - z_lo) <= ACTIVE_TOL * np.maximum(1.0, np.abs(z_lo))) |
-            (np.abs(z - z_hi) <= ACTIVE_TOL * np.maximum(1.0, np.abs(z_hi))))
-        active_names = self._names(tight, ids, box_tight)
-        violated_names = self._names(violated, ids)
-
-        if not np.all(np.isfinite(u[filtered])):  # defensive: never hand back a non-finite command
-            bad = np.flatnonzero(filtered & ~np.all(np.isfinite(u), axis=1))
-            u[bad] = self._fallback(bad, st, fr, lo, hi)
-            for i in bad:
-                status_txt[i] = "fallback: non-finite solution"
-                force_fb[i] = True
+        # to the QP's coordinates, and the QPs of the UAVs to solve
+        solve_idx = solve_all[:m]
+        rows_z, b_req, b_qp, keep_row, capped, uncontrollable = (
+            ws["rows_z"], ws["b_req"], ws["b_qp"], ws["keep_row"], ws["capped"], ws["uncontrollable"])
+        scale, z_lo, z_hi, q, lower, upper, data = (
+            ws["scale"], ws["z_lo"], ws["z_hi"], ws["q"], ws["lower"], ws["upper"],
+            ws["csc" if self.bank.wants_csc else "rows"])
+        wants_csc = self.bank.wants_csc
+        kern.qp_rows(gain, b, used, relax, lo, hi, u_ref, frames, self.weights_sqrt, SPEED_FLOOR, solve_idx,
+                     cfg.slack_linear, cfg.envelope_priority, lay.n_env, wants_csc, scale, rows_z, b_hat, b_req,
+                     b_qp, keep_row, capped, uncontrollable, z_lo, z_hi, z_ref, q, lower, upper, data)
+        x, status, times = self.bank.solve(solve_idx, q[:m], lower[:m], upper[:m], data[:m])
+        ok, codes, nonfinite = ws["ok"][:m], np.empty(n, np.int64), ws["nonfinite"]
+        slack, solve_time = np.empty((2, n))
+        box_tight = np.empty((n, 3), bool)
+        reasons = {}
+        speed = st[:, V]
+        for attempt in range(2):
+            fb = np.flatnonzero(force_fb) if n_fb else self._none
+            for i in fb.tolist():
+                if i in reasons:
+                    continue
+                if speed[i] < SPEED_FLOOR:
+                    reasons[i] = f"speed {speed[i]:.3g} m/s below {SPEED_FLOOR:g} m/s"
+                elif fb_code[i] == 1:
+                    reasons[i] = f"neighbour {int(fb_arg[i])} reports a non-finite state"
+                elif fb_code[i] == 2:
+                    reasons[i] = f"neighbour {int(fb_arg[i])} at the same position"
+                else:
+                    reasons[i] = f"QP failed ({self.bank.status_text(codes[i])})"
+            u_fb = self._fallback(fb, st, fr, lo, hi) if len(fb) else self._no_command
+            failed, n_nonfinite = kern.settle(x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref,
+                                 z_lo, z_hi, lo, hi, scale, b_req, b_qp, keep_row, capped, uncontrollable, used,
+                                 value, relax, filtered, force_fb, self._tols, ok, solve_time, codes, u, z, slack,
+                                 infeasible, intervened, tight, violated, box_tight, deficit, nonfinite)
+            if not failed:
+                break
+            # a QP failed: its UAV flies the fallback, and the figures are settled again
+            force_fb[solve_idx[~ok]] = True
+            n_fb = 1
+        if n_nonfinite:  # defensive: never hand back a non-finite command
+            bad = np.flatnonzero(nonfinite)
+            u[bad] = self._fallback(bad, st, bar.frame(st), lo, hi)
+            for i in bad.tolist():
+                reasons[i] = "non-finite solution"
+            force_fb[bad] = True
         # the last step's rows, for diagnosis: barrier values, neighbour/obstacle ids, normalised
         # bounds and deficits (m/s^2), the weighted accelerations, and the neighbours left out
         self.last = {"value": value, "used": used, "ids": ids, "b": b_hat, "deficit": deficit, "z": z,
-                     "z_ref": z_ref, "dropped_neighbours": dropped}
+                     "z_ref": z_ref, "dropped_neighbours": int(dropped)}
+        texts = self.bank.status_text
+
+        def status_of(i: int) -> str:
+            if not filtered[i]:
+                return "not filtered (non-cooperative)" if active[i] else "inactive"
+            if force_fb[i]:
+                return f"fallback: {reasons[i]}"
+            text = texts(codes[i])
+            return text + f", slack {slack[i]:.3g} m/s^2" if infeasible[i] else text
+
         report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered,
-                                  slack=slack, solve_time_s=solve_time, status=status_txt,
-                                  active_barriers=active_names, violated_barriers=violated_names)
+                                  slack=slack, solve_time_s=solve_time, status=LazyTexts(n, status_of),
+                                  active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
+                                  violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)))
         return u, report
 
-    def _names(self, mask: np.ndarray, ids: np.ndarray, box: np.ndarray | None = None) -> list:
-        """Per UAV, the tuple of barrier names whose entries of ``mask`` (N, rows) are set."""
-        out = [()] * len(mask)
-        lists: dict[int, list] = {}
-        ii, rr = np.nonzero(mask)
-        for i, r, ident in zip(ii.tolist(), rr.tolist(), ids[ii, rr].tolist()):
-            lists.setdefault(i, []).append(self._row_name(r, ident))
+    def _names(self, i: int, mask: np.ndarray, ids: np.ndarray, box: np.ndarray | None = None) -> tuple:
+        """The barrier names of UAV ``i`` whose entries of ``mask`` (N, rows) are set, then its box bounds."""
+        names = [self._row_name(r, int(ids[i, r])) for r in np.flatnonzero(mask[i]).tolist()]
         if box is not None:
-            bi, bc = np.nonzero(box)
-            for i, c in zip(bi.tolist(), bc.tolist()):
-                lists.setdefault(i, []).append(BOX_NAMES[c])
-        for i, names in lists.items():
-            out[i] = tuple(names)
-        return out
+            names += [BOX_NAMES[c] for c in np.flatnonzero(box[i]).tolist()]
+        return tuple(names)
 
     def _row_name(self, r: int, ident: int) -> str:
         lay = self.layout
@@ -587,7 +525,8 @@ class CBFSafetyFilter:
         """
         env = self.envelope
         out = np.empty((len(idx), 3))
-        src, dst, scaled = getattr(self, "_edges", (np.zeros(0, int),) * 3)
+        src, dst, scaled, kept = getattr(self, "_edges", (np.zeros(0, int),) * 3 + (np.zeros(0, bool),))
+        src, dst, scaled = src[kept], dst[kept], scaled[kept]
         # below the speed floor eq. 1's box is degenerate (induced drag ~ 1/V^2): use the box at v_min
         slow = st[idx, V] < SPEED_FLOOR
         if slow.any():

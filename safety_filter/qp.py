@@ -144,6 +144,9 @@ OSQP_STATUS = {1: "solved", 2: "solved inaccurate", 3: "primal infeasible", 4: "
                5: "dual infeasible", 6: "dual infeasible inaccurate", 7: "maximum iterations reached",
                8: "run time limit reached", 9: "problem non convex", 10: "interrupted", 11: "unsolved"}
 OSQP_OK = (1, 2)
+DATA_REJECTED = 0
+"""Status of a QP whose data OSQP refused in its update (a lower bound above its upper bound)."""
+OSQP_STATUS[DATA_REJECTED] = "problem data rejected (a lower bound above its upper bound)"
 
 
 class OSQPBank:
@@ -164,6 +167,10 @@ class OSQPBank:
 
         self.layout = layout
         self.name = "osqp"
+        self.wants_csc = True
+        """The bank takes the CSC values of ``A`` (:meth:`QPLayout.values`), not the rows."""
+        self.ok_codes = np.array(OSQP_OK)
+        """The status codes of a usable solution."""
         a0 = layout.pattern()
         p = layout.cost_matrix(slack_quadratic)
         lower, upper = layout.bounds(np.full((1, 3), -1.0), np.full((1, 3), 1.0),
@@ -190,56 +197,58 @@ class OSQPBank:
         and solve [s].
         """
         m = len(idx)
-        x = np.full((m, N_VARS), np.nan)
-        status = np.zeros(m, dtype=int)
-        times = np.zeros(m)
-        iters = np.zeros(m, dtype=int)
         clock = time.perf_counter
         if self._fast:
             raw = self._raw
             ok_codes = OSQP_OK
-            for r, (i, qr, lr, ur, ar) in enumerate(zip(idx.tolist(), q, lower, upper, ax)):
+            x = np.empty((m, N_VARS))
+            # one lean pass in plain Python: its own cost is per UAV, beside a ~20 us update and solve
+            codes, spent = [0] * m, [0.0] * m
+            for r, i in enumerate(idx.tolist()):
                 s = raw[i]
                 t0 = clock()
-                s.update_data_vec(q=qr, l=lr, u=ur)
-                s.update_data_mat(P_x=None, P_i=None, A_x=ar, A_i=None)
+                if (s.update_data_vec(q=q[r], l=lower[r], u=upper[r])
+                        or s.update_data_mat(P_x=None, P_i=None, A_x=ax[r], A_i=None)):
+                    # OSQP kept its old data (and would "solve" it again): report the rejection
+                    spent[r] = clock() - t0
+                    codes[r] = DATA_REJECTED
+                    x[r] = np.nan
+                    continue
                 s.solve()
-                info = s.info
-                st = info.status_val
+                st = s.info.status_val
                 if st not in ok_codes:
                     # a warm start (and the step size adapted to it) can stall ADMM: one cold retry
                     s.update_rho(self.rho)
                     s.warm_start(self._x0, self._y0)
                     s.solve()
-                    info = s.info
-                    st = info.status_val
+                    st = s.info.status_val
                     self.retries += 1
                 x[r] = s.solution.x
-                times[r] = clock() - t0
-                status[r] = st
-                iters[r] = info.iter
-        else:
-            for r in range(m):
-                s = self.solvers[idx[r]]
-                t0 = clock()
-                s.update(q=q[r], l=lower[r], u=upper[r], Ax=ax[r])
+                spent[r] = clock() - t0
+                codes[r] = st
+            return x, np.array(codes, dtype=int), np.array(spent)
+        x = np.full((m, N_VARS), np.nan)
+        status = np.zeros(m, dtype=int)
+        times = np.zeros(m)
+        for r in range(m):   # an older wrapper without the compiled solver object
+            s = self.solvers[idx[r]]
+            t0 = clock()
+            s.update(q=q[r], l=lower[r], u=upper[r], Ax=ax[r])
+            res = s.solve(raise_error=False)
+            if int(res.info.status_val) not in OSQP_OK:
+                s.warm_start(x=self._x0, y=self._y0)
                 res = s.solve(raise_error=False)
-                if int(res.info.status_val) not in OSQP_OK:
-                    s.warm_start(x=self._x0, y=self._y0)
-                    res = s.solve(raise_error=False)
-                    self.retries += 1
-                times[r] = clock() - t0
-                status[r] = int(res.info.status_val)
-                iters[r] = int(res.info.iter)
-                x[r] = res.x
-        self.last_iterations = iters
+                self.retries += 1
+            times[r] = clock() - t0
+            status[r] = int(res.info.status_val)
+            x[r] = res.x
         return x, status, times
 
     def status_text(self, code: int) -> str:
         return OSQP_STATUS.get(int(code), f"osqp status {int(code)}")
 
     def ok(self, status: np.ndarray) -> np.ndarray:
-        return np.isin(status, OSQP_OK)
+        return np.isin(status, self.ok_codes)
 
 
 def available_solvers() -> list[str]:
@@ -276,6 +285,8 @@ class QpsolversBank:
 
         self.layout = layout
         self.name = name
+        self.wants_csc = False
+        self.ok_codes = np.array([1])
         self.backend = name.split(":", 1)[1] if name.startswith("qpsolvers:") else name
         self._solve_qp = qpsolvers.solve_qp
         self.p = np.diag([2.0, 2.0, 2.0, 2.0 * slack_quadratic, 2.0 * slack_quadratic])
@@ -326,7 +337,7 @@ class QpsolversBank:
         return f"{self.backend}: solved" if code == 1 else f"{self.backend}: no solution"
 
     def ok(self, status: np.ndarray) -> np.ndarray:
-        return status == 1
+        return np.isin(status, self.ok_codes)
 
 
 __all__ = ["INF", "N_VARS", "QPLayout", "osqp_settings", "OSQPBank", "QpsolversBank", "available_solvers",

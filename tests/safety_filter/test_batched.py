@@ -1,11 +1,12 @@
-"""BatchedCBFSafetyFilter against the per-UAV OSQP filter, the batched ADMM on hand-computed QPs, and closed loop.
+"""BatchedCBFSafetyFilter against the per-UAV OSQP filter, the active-set pass on hand-computed QPs, and closed loop.
 
-Tolerances. Both solvers stop at OSQP's criterion, whose dual tolerance is relative to
-``|q|_inf`` (3000 here: the envelope's exact slack penalty), so a "solved" acceleration is only
-accurate to about ``eps_rel * 3000 / 2``. The equivalence tests therefore run both filters at
+Tolerances. OSQP stops at a criterion whose dual tolerance is relative to ``|q|_inf`` (3000
+here: the envelope's exact slack penalty), so a "solved" acceleration is only accurate to about
+``eps_rel * 3000 / 2``. The equivalence tests therefore run the OSQP filter at
 ``eps_abs = eps_rel = 1e-7`` (accurate to about 2e-4 m/s^2) and require the commands to agree within
-``U_TOL = 1e-3`` (in m/s^2 for V', rad/s for chi' and gamma'), and both to agree with the exact
-active-set solution (DAQP through the filter's qpsolvers path) within the same bound.
+``U_TOL = 1e-3`` (in m/s^2 for V', rad/s for chi' and gamma'). The batched pass is exact, so it
+must agree with another exact active-set solver (DAQP through the filter's qpsolvers path) to
+``EXACT_TOL``.
 """
 
 import dataclasses
@@ -19,11 +20,12 @@ from fieldctl.scenario import load_scenario, scenario_from_dict
 from fieldctl.simulator import SwarmView, make_vehicle, simulate
 from fieldctl.vehicle import CHI, GAMMA, H, V
 from safety_filter import CBFSafetyFilter, FilterConfig
-from safety_filter.batched import BatchedADMMBank, BatchedCBFSafetyFilter
+from safety_filter.batched import BatchedActiveSetBank, BatchedCBFSafetyFilter
 from safety_filter.filter import ACTIVE_TOL
 from safety_filter.qp import INF, QPLayout
 
 U_TOL = 1e-3
+EXACT_TOL = 1e-6
 TIGHT = dict(eps_abs=1e-7, eps_rel=1e-7)
 
 
@@ -92,7 +94,7 @@ def well_conditioned(f, view, report):
 def test_batched_equals_per_uav_osqp_on_random_views():
     sc = random_scenario()
     veh = make_vehicle(sc)
-    ref, bat, exact = filters(sc, veh, max_iter=3000)
+    ref, bat, exact = filters(sc, veh)
     rng = np.random.default_rng(11)
     n_same = n_cond = n_active = n_resolved = 0
     for _ in range(4):
@@ -101,15 +103,13 @@ def test_batched_equals_per_uav_osqp_on_random_views():
         ua, ra = ref.filter(view, u_ref)
         ub, rb = bat.filter(view, u_ref)
         ue, re_ = exact.filter(view, u_ref)
-        # nearly every UAV solved by the batched pass itself; at this accuracy a QP whose solution is
-        # a vertex of the box can need more than 3000 ADMM iterations, and is handed to OSQP
+        # every UAV solved by the active-set pass itself, exactly
         resolved = bat.last["batched_resolved"]
         n_resolved += len(resolved)
-        mine = np.setdiff1d(np.flatnonzero(~rb.fallback), resolved)
-        assert all(rb.status[i].startswith("batched admm: solved") for i in mine)
-        assert all("osqp re-solve: solved" in rb.status[i] for i in resolved)
+        mine = np.flatnonzero(~rb.fallback)
+        assert all(rb.status[i].startswith("batched active set: solved") for i in mine)
         assert np.abs(ub - ua).max() <= U_TOL
-        assert np.abs(ub - ue).max() <= U_TOL and np.abs(ua - ue).max() <= U_TOL
+        assert np.abs(ub - ue).max() <= EXACT_TOL and np.abs(ua - ue).max() <= U_TOL
         # the same report wherever the answer is not borderline
         np.testing.assert_array_equal(ra.fallback, rb.fallback)
         np.testing.assert_array_equal(ra.infeasible, rb.infeasible)
@@ -120,76 +120,69 @@ def test_batched_equals_per_uav_osqp_on_random_views():
             n_active += bool(ra.active_barriers[i])
             n_same += set(ra.active_barriers[i]) == set(rb.active_barriers[i])
         assert rb.intervened.sum() > 0.3 * sc.count  # the views exercise the filter
-    assert n_resolved <= 0.02 * 4 * sc.count
+    assert n_resolved == 0
     assert n_cond > 0.7 * 4 * sc.count and n_active > 0.3 * n_cond
     assert n_same == n_cond
 
 
-def test_warm_started_steps_keep_matching():
-    """Consecutive steps of one slowly changing view: warm starts change nothing in the answer."""
-    sc = random_scenario(count=24, side=150.0, seed=5)
-    veh = make_vehicle(sc)
-    ref, bat, _ = filters(sc, veh, max_iter=3000)
-    rng = np.random.default_rng(2)
-    view, u_ref = random_view(sc, veh, rng)
-    iters = []
-    for k in range(4):
-        st = view.state.copy()
-        st[:, :3] += k * sc.simulation.dt * np.column_stack(
-            (st[:, V] * np.cos(st[:, CHI]), st[:, V] * np.sin(st[:, CHI]), np.zeros(len(st))))
-        v = dataclasses.replace(view, state=st, t=k * sc.simulation.dt)
-        ua, _ = ref.filter(v, u_ref)
-        ub, _ = bat.filter(v, u_ref)
-        assert np.abs(ua - ub).max() <= U_TOL
-        iters.append(np.median(bat.last["batched_iterations"]))
-    assert iters[-1] < iters[0]  # the warm start pays
-
-
-def test_admm_on_hand_computed_qps():
-    """One row ``z_V >= 2`` from ``z_ref = (1, 0, 0)``; and a row the box cannot meet (slack 2)."""
-    lay = QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0)
-    bank = BatchedADMMBank(lay, 2, slack_quadratic=100.0, eps_abs=1e-8, eps_rel=1e-8, max_iter=5000)
-    z_ref = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-    rows = np.zeros((2, 2, 3))
+def test_active_set_on_hand_computed_qps():
+    """One row ``z_V >= 2`` from ``z_ref = (1, 0, 0)``; a row the box cannot meet (slack 2); and three
+    rows that only a shared slack reconciles: ``z_V >= 2``, ``z_chi >= 1``, ``z_V + z_chi <= 2.5``."""
+    lay = QPLayout(n_env=1, n_sep=3, n_obs=0, n_geo=0)
+    bank = BatchedActiveSetBank(lay, 3, slack_quadratic=100.0)
+    z_ref = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    rows = np.zeros((3, 4, 3))
+    b = np.full((3, 4), -INF)
     rows[0, 1] = [1.0, 0.0, 0.0]          # separation row: z_V + s_sep >= 2
+    b[0, 1] = 2.0
     rows[1, 1] = [1.0, 0.0, 0.0]          # separation row: z_V + s_sep >= 5, but z_V <= 3
-    b = np.array([[-INF, 2.0], [-INF, 5.0]])
-    lower, upper = lay.bounds(np.full((2, 3), -3.0), np.full((2, 3), 3.0), b)
+    b[1, 1] = 5.0
+    rows[2, 1], rows[2, 2] = [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+    rows[2, 3] = [-1.0, -1.0, 0.0] / np.sqrt(2.0)
+    b[2, 1:] = [2.0, 1.0, -2.5 / np.sqrt(2.0)]
+    lower, upper = lay.bounds(np.full((3, 3), -3.0), np.full((3, 3), 3.0), b)
     q = lay.linear_cost(z_ref, 300.0, 10.0)
-    x, status, times = bank.solve(np.arange(2), q, lower, upper, rows)
+    x, status, times = bank.solve(np.arange(3), q, lower, upper, rows)
     assert bank.ok(status).all() and np.all(times > 0.0)
-    np.testing.assert_allclose(x[0], [2.0, 0.0, 0.0, 0.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(x[0], [2.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
     # z_V = 3 (the box), s_sep = 5 - 3 = 2: the penalty 300 s + 100 s^2 is paid; s_env = 0
-    np.testing.assert_allclose(x[1], [3.0, 0.0, 0.0, 2.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(x[1], [3.0, 0.0, 0.0, 2.0, 0.0], atol=1e-12)
+    # the three rows share the separation slack s: z_V >= 2 - s, z_chi >= 1 - s and
+    # z_V + z_chi <= 2.5 + sqrt(2) s are inconsistent at s = 0; with all three tight
+    # 3 - 2 s = 2.5 + sqrt(2) s, so s = 0.5 / (2 + sqrt(2)), and the KKT multipliers
+    # (l3 = (300 + 200 s - 2 (z_V + z_chi)) / (1 + sqrt(2)) ~ 134, l1 = 2 z_V + l3 / sqrt(2), ...) are positive
+    s = 0.5 / (2.0 + np.sqrt(2.0))
+    np.testing.assert_allclose(x[2], [2.0 - s, 1.0 - s, 0.0, s, 0.0], atol=1e-12)
 
 
-def test_admm_detects_primal_infeasibility():
-    """``x_0 <= 1`` and ``x_0 >= 2`` with no slack: OSQP's certificate, status 2."""
-    bank = BatchedADMMBank(QPLayout(1, 1, 0, 0), 1, slack_quadratic=1.0, max_iter=2000)
-    a = np.zeros((1, 2, 5))
-    a[0, :, 0] = 1.0
-    a[0, 0, 1:] = 0.0
-    lo = np.array([[-np.inf, 2.0]])
-    up = np.array([[1.0, np.inf]])
-    q = np.zeros((1, 5))
-    _, _, _, iters, code = bank.admm(q, a, lo, up, np.zeros((1, 5)), np.zeros((1, 2)), np.ones(1))
-    assert code[0] == 2 and iters[0] < 2000
+def test_active_set_reports_an_empty_box_and_osqp_confirms():
+    """A rate box with ``z_lo > z_hi``: the pass reports infeasible, and OSQP's re-solve rejects the data."""
+    lay = QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0)
+    bank = BatchedActiveSetBank(lay, 1, slack_quadratic=100.0)
+    lower, upper = lay.bounds(np.array([[2.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), np.full((1, 2), -INF))
+    q = lay.linear_cost(np.zeros((1, 3)), 300.0, 10.0)
+    _, status, _ = bank.solve(np.arange(1), q, lower, upper, np.zeros((1, 2, 3)))
+    assert bank.status_text(status[0]).startswith("batched active set: infeasible; osqp re-solve: problem data rejected")
+    assert not bank.ok(status).any() and bank.resolved == 1
 
 
 def test_unconverged_uavs_are_re_solved_by_osqp_and_counted():
     sc = random_scenario(count=16, side=120.0, seed=8)
     veh = make_vehicle(sc)
     ref = CBFSafetyFilter(FilterConfig())
-    bat = BatchedCBFSafetyFilter(FilterConfig(), max_iter=1, check_every=1)
+    bat = BatchedCBFSafetyFilter(FilterConfig(), max_iter=1)
     ref.reset(sc, veh)
     bat.reset(sc, veh)
     view, u_ref = random_view(sc, veh, np.random.default_rng(4))
     ua, ra = ref.filter(view, u_ref)
     ub, rb = bat.filter(view, u_ref)
-    # one iteration from a cold start converges nowhere: every UAV goes to its own OSQP solver,
-    # which starts cold like the reference's, so the answers are the reference's
-    assert len(bat.last["batched_resolved"]) == sc.count == bat.bank.resolved
-    assert all(s.startswith("batched admm: max-iterations; osqp re-solve: solved") for s in rb.status)
+    # one step adds one row: a UAV whose reference meets every row is solved by the first scan,
+    # every other one goes to its own OSQP solver, which starts cold like the reference's, so
+    # all the answers are the reference's
+    resolved = bat.last["batched_resolved"]
+    assert len(resolved) == bat.bank.resolved and set(np.flatnonzero(ra.intervened)) <= set(resolved.tolist())
+    assert all(rb.status[i].startswith("batched active set: iteration limit; osqp re-solve: solved") for i in resolved)
+    assert all(rb.status[i] == "batched active set: solved" for i in set(range(sc.count)) - set(resolved.tolist()))
     np.testing.assert_allclose(ub, ua, atol=1e-9)
     np.testing.assert_array_equal(ra.intervened, rb.intervened)
     assert np.all(rb.solve_time_s > 0.0)
@@ -200,8 +193,8 @@ def test_options_are_validated():
         BatchedCBFSafetyFilter(FilterConfig(solver="daqp"))
     with pytest.raises(ValueError, match="max_iter"):
         BatchedCBFSafetyFilter(max_iter=0)
-    with pytest.raises(ValueError, match="check_every"):
-        BatchedCBFSafetyFilter(check_every=1.5)
+    with pytest.raises(ValueError, match="max_iter"):
+        BatchedCBFSafetyFilter(max_iter=1.5)
 
 
 def test_cbf_with_batched_filter_keeps_circle_16_separated():
