@@ -32,7 +32,8 @@ per process, with ``RESET`` before each run; an untimed two-aircraft run goes fi
 runs with the same settings (see :class:`BlueSkyRunner`).
 
 Our side: the simulator with ``--method`` (default ``field+cbf``, the field through the safety
-filter; the ``mvp`` baseline when it is not registered), which acts every step.
+filter; the ``mvp`` baseline when it is not registered), which acts every step; ``--filter``
+chooses the batched safety filter (default) or the per-UAV OSQP one.
 
 Measured per size, the two alternating within each repeat (BlueSky, ours, BlueSky, ours, ...),
 medians over ``--repeats``:
@@ -54,7 +55,8 @@ medians over ``--repeats``:
 Usage::
 
     python benchmarks/bench_vs_bluesky.py [--sizes 8,64,512] [--repeats 3] [--spacing 6]
-                                          [--method field+cbf] [--asas-dt 1.0] [--steps K]
+                                          [--method field+cbf] [--filter batched|osqp] [--asas-dt 1.0]
+                                          [--steps K]
 """
 
 from __future__ import annotations
@@ -295,7 +297,8 @@ class BlueSkyRunner:
 
 
 # --------------------------------------------------------------------------------------------
-def our_scenario(enc: Encounter):
+def our_scenario(enc: Encounter, batched: bool = True):
+    """Our side of the encounter; ``batched`` selects the batched safety filter (``[methods.cbf]``)."""
     uavs = [dict(position=[float(p[0]), float(p[1]), ALTITUDE], speed=enc.speed,
                  heading_deg=float((math.degrees(h) + 180.0) % 360.0 - 180.0),
                  destination=[float(g[0]), float(g[1]), ALTITUDE])
@@ -306,12 +309,12 @@ def our_scenario(enc: Encounter):
                field=dict(preset="gas", equilibrium_distance=20.0, sensing_range=80.0),
                simulation=dict(dt=enc.dt, t_max=enc.steps * enc.dt),
                jitter=dict(position_std=0.0, heading_std_deg=0.0),
-               methods={"mvp": {"lookahead": enc.lookahead}})
+               methods={"mvp": {"lookahead": enc.lookahead}, "cbf": {"batched": batched}})
     return scenario_from_dict(doc, doc["name"])
 
 
-def run_ours(enc: Encounter, method: str) -> RunResult:
-    sc = our_scenario(enc)
+def run_ours(enc: Encounter, method: str, batched: bool = True) -> RunResult:
+    sc = our_scenario(enc, batched)
     if abs(cruise_speed(sc) - enc.speed) > 1e-9:
         raise RuntimeError(f"encounter speed {enc.speed} m/s is not our cruise speed {cruise_speed(sc)} m/s")
     controller, filt = build_method(method, sc, 0)
@@ -350,6 +353,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jitter-heading", type=float, default=2.0, help="initial heading std [deg] (default 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--method", default="field+cbf", help="our method (default field+cbf; fallback mvp)")
+    ap.add_argument("--filter", choices=("batched", "osqp"), default="batched",
+                    help="the safety filter of cbf / field+cbf: the batched one (default) or per-UAV OSQP")
     ap.add_argument("--bluesky-workdir", default=None,
                     help="BlueSky's working folder (default: a temporary one, removed afterwards)")
     args = ap.parse_args(argv)
@@ -390,7 +395,8 @@ def main(argv=None) -> int:
               + (f"{args.steps} steps" if args.steps is not None else f"{args.duration:g} R/V of flight"))
         print(f"# BlueSky: type {BLUESKY_TYPE}, CDMETHOD CSTATEBASED, RESO MVP, RFACH 1.05, BANK {enc0.bank_deg:g}, "
               f"ADDWPT at the antipode, detection every {args.asas_dt:g} s; init {init_s:.1f} s (not timed)")
-        print(f"# ours: method {method}, acting every step" + (f"  NOTE: {note}" if note else ""))
+        print(f"# ours: method {method} ({args.filter} safety filter where it has one), acting every step"
+              + (f"  NOTE: {note}" if note else ""))
         print(f"# repeats {args.repeats} per size, BlueSky and ours alternating")
         rows = []
         for n in sizes:
@@ -398,7 +404,7 @@ def main(argv=None) -> int:
             bsk, ours = [], []
             for _ in range(args.repeats):
                 bsk.append(runner.run(enc, args.asas_dt))
-                ours.append(run_ours(enc, method))
+                ours.append(run_ours(enc, method, args.filter == "batched"))
             rows.append((enc, bsk, ours))
     finally:
         if args.bluesky_workdir is None:

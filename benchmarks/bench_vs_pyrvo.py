@@ -17,7 +17,9 @@ printed. Per size N:
     x steps. Setting the preferred velocities and reading positions (Python calls, one per agent)
     are outside the timed region, as is the loss-of-separation bookkeeping.
 (b) **ours, on the same agent states**: the pluggable call under test (the safety filter's
-    ``filter(view, u_ref)`` of the method ``--method``, default ``cbf``; when that method has no
+    ``filter(view, u_ref)`` of the method ``--method``, default ``cbf``, with the batched filter
+    unless ``--filter osqp``; a throwaway instance is called once first, so that compiling or
+    loading the compiled kernels is not timed; when that method has no
     filter, its controller's ``command(view)``: the ``orca`` baseline is the fallback when ``cbf``
     is not registered) on ``--frames`` frames of pyrvo's own run, evenly spaced, recorded in the
     first repeat and replayed identically (fresh filter, same order) in every repeat. A frame is
@@ -42,7 +44,8 @@ spans, so only each on its own is meaningful.
 Usage::
 
     python benchmarks/bench_vs_pyrvo.py [--sizes 250,1000] [--repeats 3] [--frames 40]
-                                        [--sim-steps 60] [--method cbf] [--max-steps K]
+                                        [--sim-steps 60] [--method cbf] [--filter batched|osqp]
+                                        [--max-steps K]
 """
 
 from __future__ import annotations

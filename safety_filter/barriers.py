@@ -45,6 +45,8 @@ import numpy as np
 
 from fieldctl.vehicle import CHI, GAMMA, V
 
+from . import kernels as kern
+
 
 class BarrierRows(NamedTuple):
     """Barrier values and Lie-derivative rows: ``dh/dt = drift + gain . (V', chi', gamma')``.
@@ -100,35 +102,39 @@ def acceleration_gain(c: np.ndarray, fr: Frame) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------
 # envelope barriers (relative degree one in V' and gamma')
+def _column(a, m: int) -> np.ndarray:
+    """``a`` (a number or (m,)) as a contiguous float64 (m,) array, what the compiled kernels take."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), (m,)))
+
+
+def _envelope(kind: int, fr: Frame, bound, altitude=None, accel: float = 1.0) -> BarrierRows:
+    """Rows of envelope barrier ``kind`` (:func:`safety_filter.kernels.envelope_row`, which evaluates them)."""
+    m = len(fr.speed)
+    value, drift, gain = kern.envelope_rows(kind, _column(fr.speed, m), _column(fr.cos_gamma, m),
+                                            _column(fr.sin_gamma, m), _column(0.0 if altitude is None else altitude, m),
+                                            _column(bound, m), float(accel))
+    return BarrierRows(value, drift, gain)
+
+
 def speed_min(fr: Frame, v_min: float) -> BarrierRows:
     """Stall margin. Safe set ``V >= v_min``; ``h = V - v_min``, ``dh/dt = V'``."""
-    m = len(fr.speed)
-    gain = np.zeros((m, 3))
-    gain[:, 0] = 1.0
-    return BarrierRows(fr.speed - v_min, np.zeros(m), gain)
+    return _envelope(kern.ENV_SPEED_MIN, fr, v_min)
 
 
 def speed_max(fr: Frame, v_max: float) -> BarrierRows:
     """Overspeed. Safe set ``V <= v_max``; ``h = v_max - V``, ``dh/dt = -V'``."""
-    m = len(fr.speed)
-    gain = np.zeros((m, 3))
-    gain[:, 0] = -1.0
-    return BarrierRows(v_max - fr.speed, np.zeros(m), gain)
-
-
-def _vertical_rate_gain(fr: Frame) -> np.ndarray:
-    """Gradient of the climb rate ``V sin g`` in u: ``d(V sin g)/dt = V' sin g + V cos g gamma'``."""
-    return np.stack((fr.sin_gamma, np.zeros_like(fr.speed), fr.speed * fr.cos_gamma), axis=1)
+    return _envelope(kern.ENV_SPEED_MAX, fr, v_max)
 
 
 def climb_rate(fr: Frame, climb_max: float) -> BarrierRows:
-    """Climb-rate limit. Safe set ``V sin(g) <= climb_max``; ``h = climb_max - V sin g``."""
-    return BarrierRows(climb_max - fr.speed * fr.sin_gamma, np.zeros(len(fr.speed)), -_vertical_rate_gain(fr))
+    """Climb-rate limit. Safe set ``V sin(g) <= climb_max``; ``h = climb_max - V sin g``, whose rate
+    is ``-(V' sin g + V cos g gamma')``."""
+    return _envelope(kern.ENV_CLIMB, fr, climb_max)
 
 
 def descent_rate(fr: Frame, descent_max: float) -> BarrierRows:
     """Descent-rate limit. Safe set ``-V sin(g) <= descent_max``; ``h = descent_max + V sin g``."""
-    return BarrierRows(descent_max + fr.speed * fr.sin_gamma, np.zeros(len(fr.speed)), _vertical_rate_gain(fr))
+    return _envelope(kern.ENV_DESCENT, fr, descent_max)
 
 
 def altitude_floor(altitude: np.ndarray, fr: Frame, floor, pull_up: float) -> BarrierRows:
@@ -139,9 +145,7 @@ def altitude_floor(altitude: np.ndarray, fr: Frame, floor, pull_up: float) -> Ba
     acceleration ``a_up = pull_up`` (Wang, Ames and Egerstedt 2017, in one axis). Its rate is
     ``V sin g + (w+ / a_up) (V' sin g + V cos g gamma')``, so pulling up is always admissible.
     """
-    w = np.maximum(-fr.speed * fr.sin_gamma, 0.0)
-    value = altitude - floor - w * w / (2.0 * pull_up)
-    return BarrierRows(value, fr.speed * fr.sin_gamma, (w / pull_up)[:, None] * _vertical_rate_gain(fr))
+    return _envelope(kern.ENV_FLOOR, fr, floor, altitude, pull_up)
 
 
 def altitude_ceiling(altitude: np.ndarray, fr: Frame, ceiling, push_over: float) -> BarrierRows:
@@ -150,27 +154,11 @@ def altitude_ceiling(altitude: np.ndarray, fr: Frame, ceiling, push_over: float)
     Safe set ``ceiling - h >= c+^2 / (2 a_down)`` with the climb rate ``c = V sin g``; mirror
     image of :func:`altitude_floor` with ``a_down = push_over``.
     """
-    c = np.maximum(fr.speed * fr.sin_gamma, 0.0)
-    value = ceiling - altitude - c * c / (2.0 * push_over)
-    return BarrierRows(value, -fr.speed * fr.sin_gamma, -(c / push_over)[:, None] * _vertical_rate_gain(fr))
+    return _envelope(kern.ENV_CEILING, fr, ceiling, altitude, push_over)
 
 
 # ------------------------------------------------------------------------------------------
 # collision cone (C3BF)
-def _left_offset(d: np.ndarray, dd: np.ndarray, soft: float):
-    """Horizontal left-of-line-of-sight unit-ish vector and its rate.
-
-    ``l = (-d_y, d_x, 0) / sqrt(d_x^2 + d_y^2 + soft^2)`` (smooth where the line of sight is
-    vertical) and ``dl/dt`` for ``dd = d'``.
-    """
-    s2 = d[:, 0] ** 2 + d[:, 1] ** 2 + soft * soft
-    s = np.sqrt(s2)
-    perp = np.stack((-d[:, 1], d[:, 0], np.zeros(len(d))), axis=1)
-    perp_rate = np.stack((-dd[:, 1], dd[:, 0], np.zeros(len(d))), axis=1)
-    radial_rate = (d[:, 0] * dd[:, 0] + d[:, 1] * dd[:, 1]) / s2
-    return perp / s[:, None], (perp_rate - perp * radial_rate[:, None]) / s[:, None]
-
-
 def collision_cone(d: np.ndarray, dd: np.ndarray, radius, offset, accel_map: np.ndarray,
                    soft: float | np.ndarray = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The collision-cone barrier (C3BF, Thontepu et al.) with a consistent right-hand rule.
@@ -213,27 +201,9 @@ def collision_cone(d: np.ndarray, dd: np.ndarray, radius, offset, accel_map: np.
     that does nothing), which a plain distance barrier is not.
     """
     m = len(d)
-    radius = np.broadcast_to(np.asarray(radius, float), (m,))
-    offset = np.broadcast_to(np.asarray(offset, float), (m,))
-    r_tot = radius + offset
-    eps = soft * r_tot
-    ell, ell_rate = _left_offset(d, dd, r_tot)
-    p = d + offset[:, None] * ell
-    p_rate = dd + offset[:, None] * ell_rate
-    v = dd
-    p2 = np.einsum("mk,mk->m", p, p)
-    vn = np.sqrt(np.einsum("mk,mk->m", v, v))
-    under = np.maximum(p2 - r_tot * r_tot, 0.0)
-    root = np.sqrt(under + eps * eps)
-    length = root - eps
-    outside = under > 0.0
-    value = np.einsum("mk,mk->m", p, v) + vn * length
-    # dh/dp = v + |v| dL/dp, dL/dp = p / root outside the ball
-    dl_dp = np.where(outside[:, None], p / np.where(outside, root, 1.0)[:, None], 0.0)
-    dh_dp = v + vn[:, None] * dl_dp
-    vhat = v / np.maximum(vn, 1e-9)[:, None]
-    dh_dv = p + length[:, None] * vhat
-    drift = np.einsum("mk,mk->m", dh_dp, p_rate)
+    value, drift, dh_dv, length = kern.cone_rows(np.ascontiguousarray(d, np.float64),
+                                                 np.ascontiguousarray(dd, np.float64), _column(radius, m),
+                                                 _column(offset, m), _column(soft, m))
     if accel_map.ndim == 2:
         accel_gain = dh_dv @ accel_map
     else:

@@ -69,9 +69,9 @@ class FilterConfig:
     intervention_tol : float
         An acceleration change above this [m/s^2] counts as an intervention.
     batched : bool
-        Solve all UAVs' QPs together in one vectorized ADMM pass
-        (:class:`safety_filter.batched.BatchedCBFSafetyFilter`), OSQP re-solving any UAV that has
-        not converged; needs ``solver = "osqp"``. Faster from a few hundred UAVs on.
+        Solve all UAVs' QPs together, exactly, in one compiled dual active-set pass
+        (:class:`safety_filter.batched.BatchedCBFSafetyFilter`), OSQP re-solving any QP that pass
+        does not solve; needs ``solver = "osqp"``. Faster than per-UAV OSQP at every swarm size.
     eps_abs, eps_rel, max_iter : float, float, int
         OSQP tolerances and iteration cap.
     """

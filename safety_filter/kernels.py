@@ -6,7 +6,9 @@ microseconds each), several times the OSQP solves it feeds at 8 UAVs; here each 
 compiled loop over the UAVs (or the sensing edges), so the overhead scales with the work.
 
 * :func:`cone_row` is the collision-cone barrier (C3BF) of
-  :func:`safety_filter.barriers.collision_cone`, for one pair; that function is its array form.
+  :func:`safety_filter.barriers.collision_cone`, for one pair, and :func:`envelope_row` the
+  envelope barriers of :mod:`safety_filter.barriers` for one UAV; the functions there are
+  their array forms (one implementation of each barrier);
 * :func:`envelope_and_separation_rows` writes the envelope rows and the separation rows of every
   filtered UAV (the most urgent ``n_sep`` sensed neighbours, in neighbour order);
 * :func:`qp_rows` takes the rows to the QP's weighted coordinates, normalises them, phases in the
@@ -71,6 +73,51 @@ def cone_row(d0, d1, d2, v0, v1, v2, radius, offset, soft):
     drift = (v0 + k * p0) * q0 + (v1 + k * p1) * q1 + (v2 + k * p2) * q2
     w = length / max(vn, 1e-9)
     return value, drift, p0 + w * v0, p1 + w * v1, p2 + w * v2, length
+
+
+ENV_SPEED_MIN, ENV_SPEED_MAX, ENV_CLIMB, ENV_DESCENT, ENV_FLOOR, ENV_CEILING = range(6)
+"""The envelope barriers of :func:`envelope_row`, in the filter's row order (``ENV_NAMES``)."""
+
+
+@njit(**_JIT)
+def envelope_row(kind, v, cos_g, sin_g, altitude, bound, accel):
+    """One envelope barrier of one UAV: ``(value, drift, gain_V', gain_gamma')`` (no chi' term).
+
+    ``kind`` is one of the ``ENV_*`` codes; the safe sets are those of
+    :mod:`safety_filter.barriers` (which evaluates them here): ``V >= bound`` (``h = V - bound``,
+    ``dh/dt = V'``); ``V <= bound``; climb rate ``V sin g <= bound`` and descent rate
+    ``-V sin g <= bound``, whose rate is ``d(V sin g)/dt = V' sin g + V cos g gamma'``; the
+    altitude floor with the braking distance of a pull-up at ``accel``,
+    ``h - bound - w+^2 / (2 accel)`` with the descent rate ``w = -V sin g``, whose rate is
+    ``V sin g + (w+ / accel) d(V sin g)/dt``; and its mirror image, the ceiling with a push-over.
+    """
+    vs = v * sin_g
+    if kind == ENV_SPEED_MIN:
+        return v - bound, 0.0, 1.0, 0.0
+    if kind == ENV_SPEED_MAX:
+        return bound - v, 0.0, -1.0, 0.0
+    if kind == ENV_CLIMB:
+        return bound - vs, 0.0, -sin_g, -v * cos_g
+    if kind == ENV_DESCENT:
+        return bound + vs, 0.0, sin_g, v * cos_g
+    if kind == ENV_FLOOR:
+        w = max(-vs, 0.0)
+        k = w / accel
+        return altitude - bound - w * w / (2.0 * accel), vs, k * sin_g, k * v * cos_g
+    w = max(vs, 0.0)
+    k = -w / accel
+    return bound - altitude - w * w / (2.0 * accel), -vs, k * sin_g, k * v * cos_g
+
+
+@njit(**_JIT)
+def envelope_rows(kind, speed, cos_g, sin_g, altitude, bound, accel):
+    """:func:`envelope_row` over M rows: ``value, drift (M,), gain (M, 3)``; every input (M,) but ``kind``, ``accel``."""
+    m = speed.shape[0]
+    value, drift, gain = np.empty(m), np.empty(m), np.zeros((m, 3))
+    for e in range(m):
+        value[e], drift[e], gain[e, 0], gain[e, 2] = envelope_row(kind, speed[e], cos_g[e], sin_g[e], altitude[e],
+                                                                  bound[e], accel)
+    return value, drift, gain
 
 
 @njit(**_JIT)
@@ -197,27 +244,14 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     relax[:] = 0.0
     fb_code[:] = 0
     fb_arg[:] = -1
-    vals = np.empty(n_env)
     for i in range(n):
-        v, cg, sg = fr[i, 0], fr[i, 1], fr[i, 2]
-        h = st[i, 2]
-        w_down = max(-v * sg, 0.0)
-        w_up = max(v * sg, 0.0)
-        vals[0], vals[1] = v - params[0], params[1] - v
-        vals[2], vals[3] = params[2] - v * sg, params[3] + v * sg
-        vals[4] = h - params[4] - w_down * w_down / (2.0 * pull_up)
-        vals[5] = params[5] - h - w_up * w_up / (2.0 * push_over)
         for r in range(n_env):
-            value[i, r] = vals[r]
+            accel = pull_up if r == ENV_FLOOR else (push_over if r == ENV_CEILING else 1.0)
+            h, drift, g0, g2 = envelope_row(r, fr[i, 0], fr[i, 1], fr[i, 2], st[i, 2], params[r], accel)
+            value[i, r] = h
+            b[i, r] = -(k_env * h + drift)
+            gain[i, r, 0], gain[i, r, 2] = g0, g2
             used[i, r] = True
-        b[i, 0], b[i, 1], b[i, 2], b[i, 3] = -k_env * vals[0], -k_env * vals[1], -k_env * vals[2], -k_env * vals[3]
-        b[i, 4] = -(k_env * vals[4] + v * sg)
-        b[i, 5] = -(k_env * vals[5] - v * sg)
-        gain[i, 0, 0], gain[i, 1, 0] = 1.0, -1.0
-        # the vertical rate's rate d(V sin g)/dt = (sin g, 0, V cos g) . u, times each row's factor
-        for r, kv in ((2, -1.0), (3, 1.0), (4, w_down / pull_up), (5, -w_up / push_over)):
-            gain[i, r, 0] = kv * sg
-            gain[i, r, 2] = kv * v * cg
 
     # edges grouped by source (stable counting sort)
     n_edges = src.shape[0]
