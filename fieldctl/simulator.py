@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -69,6 +70,8 @@ class FilterStepReport:
 
     ``active_barriers`` / ``violated_barriers`` name, per UAV, the barriers whose constraints
     were active or violated (empty tuples when none); ``status`` is the solver's status text.
+    These three are read-only sequences of length N (a filter may make their entries only when
+    they are read).
     """
 
     intervened: np.ndarray
@@ -76,9 +79,9 @@ class FilterStepReport:
     fallback: np.ndarray
     slack: np.ndarray
     solve_time_s: np.ndarray
-    status: list = field(default_factory=list)
-    active_barriers: list = field(default_factory=list)
-    violated_barriers: list = field(default_factory=list)
+    status: Sequence = field(default_factory=list)
+    active_barriers: Sequence = field(default_factory=list)
+    violated_barriers: Sequence = field(default_factory=list)
 
 
 class Controller(Protocol):
