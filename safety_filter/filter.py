@@ -382,7 +382,7 @@ class CBFSafetyFilter:
                                    f"{u_ref[bad_ref].tolist()} at t = {view.t:.2f} s")
         lo, hi = self.vehicle.rate_bounds(st)
         self._edges = (src, dst, scaled, kept)
-        fr = bar.frame(st) if (self.obstacles or self.geofence is not None or n_fb) else None
+        fr = bar.frame(st) if (self.obstacles or self.geofence is not None) else None
 
         # obstacle rows: the nearest sensed obstacles
         base_obs = lay.n_env + lay.n_sep
@@ -456,7 +456,7 @@ class CBFSafetyFilter:
                     reasons[i] = f"neighbour {int(fb_arg[i])} at the same position"
                 else:
                     reasons[i] = f"QP failed ({self.bank.status_text(codes[i])})"
-            u_fb = self._fallback(fb, st, fr, lo, hi) if len(fb) else self._no_command
+            u_fb = self._fallback(fb, st, lo, hi) if len(fb) else self._no_command
             failed, n_nonfinite = kern.settle(x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref,
                                  z_lo, z_hi, lo, hi, scale, b_req, b_qp, keep_row, capped, uncontrollable, used,
                                  value, relax, filtered, force_fb, self._tols, ok, solve_time, codes, u, z, slack,
@@ -468,7 +468,7 @@ class CBFSafetyFilter:
             n_fb = 1
         if n_nonfinite:  # defensive: never hand back a non-finite command
             bad = np.flatnonzero(nonfinite)
-            u[bad] = self._fallback(bad, st, bar.frame(st), lo, hi)
+            u[bad] = self._fallback(bad, st, lo, hi)
             for i in bad.tolist():
                 reasons[i] = "non-finite solution"
             force_fb[bad] = True
@@ -510,7 +510,7 @@ class CBFSafetyFilter:
         return GEO_NAMES[r - lay.n_env - lay.n_sep - lay.n_obs]
 
     # ------------------------------------------------------------------------------------
-    def _fallback(self, idx: np.ndarray, st, fr, lo, hi) -> np.ndarray:
+    def _fallback(self, idx: np.ndarray, st, lo, hi) -> np.ndarray:
         """The fallback manoeuvre for UAVs ``idx``: maximum-bank turn away, climb or descend.
 
         The nearest threat is the nearest sensed neighbour (spheroidal distance) or obstacle

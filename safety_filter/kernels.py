@@ -214,7 +214,7 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     m, n_fb : int
         The number of QPs to solve, and of UAVs flying the fallback.
     """
-    n, n_barrier = value.shape[0], value.shape[1]
+    n = value.shape[0]
     bad_state, bad_ref = -1, -1
     for i in range(n):
         filtered[i] = active[i] and cooperative[i]

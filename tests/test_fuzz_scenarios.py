@@ -7,9 +7,7 @@ runs ``fieldctl run FILE --out DIR`` in-process for each.
 
 import math
 import tomllib
-from pathlib import Path
 
-import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
