@@ -261,17 +261,15 @@ class CBFSafetyFilter:
         self._none, self._no_command = np.zeros(0, np.intp), np.zeros((0, 3))
         nb = self.layout.n_barrier
         # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
-        self._work = {"st": np.empty((n, 6)), "finite": np.empty(n, bool), "filtered": np.empty(n, bool),
-                      "ok": np.empty(n, bool), "frames": np.empty((n, 8)), "gain": np.empty((n, nb, 3)), "b": np.empty((n, nb)),
-                      "relax": np.empty((n, nb)), "fb_code": np.empty(n, np.intp), "fb_arg": np.empty(n, np.intp),
-                      "solve": np.empty(n, np.intp),
-                      "rows_z": np.empty((n, nb, 3)), "b_req": np.empty((n, nb)), "b_qp": np.empty((n, nb)),
-                      "keep_row": np.empty((n, nb), bool), "capped": np.empty((n, nb), bool),
-                      "uncontrollable": np.empty((n, nb), bool), "scale": np.empty((n, 3)),
-                      "z_lo": np.empty((n, 3)), "z_hi": np.empty((n, 3)), "q": np.empty((n, 5)),
-                      "lower": np.empty((n, 5 + nb)), "upper": np.empty((n, 5 + nb)),
-                      "csc": np.empty((n, self.layout.pattern().nnz)), "rows": np.empty((n, nb, 3)),
-                      "nonfinite": np.empty(n, bool)}
+        shapes = {"st": (n, 6), "frames": (n, 8), "gain": (n, nb, 3), "b": (n, nb), "relax": (n, nb),
+                  "rows_z": (n, nb, 3), "b_req": (n, nb), "b_qp": (n, nb), "scale": (n, 3), "z_lo": (n, 3),
+                  "z_hi": (n, 3), "q": (n, 5), "lower": (n, 5 + nb), "upper": (n, 5 + nb),
+                  "csc": (n, self.layout.pattern().nnz), "rows": (n, nb, 3)}
+        flags = {"finite": (n,), "filtered": (n,), "ok": (n,), "nonfinite": (n,), "keep_row": (n, nb),
+                 "capped": (n, nb), "uncontrollable": (n, nb)}
+        self._work = {**{k: np.empty(v) for k, v in shapes.items()},
+                      **{k: np.empty(v, bool) for k, v in flags.items()},
+                      **{k: np.empty(n, np.intp) for k in ("fb_code", "fb_arg", "solve")}}
         self.last = {}
 
     # ------------------------------------------------------------------------------------

@@ -438,14 +438,27 @@ def qp_rows(gain, b, used, relax, lo, hi, u_ref, fr, weights_sqrt, speed_floor, 
             lower[k, 5 + r] = max(b_qp[i, r], -INF)
             upper[k, 5 + r] = INF
         if osqp_values:
-            # column c of z: its box row, then every barrier row; then the slack columns (all ones)
-            data[k, :] = 1.0
-            for c in range(3):
-                base = c * (1 + nr) + 1
-                for r in range(nr):
-                    data[k, base + r] = rows_z[i, r, c]
+            _csc_fill(rows_z[i], data[k])
         else:
             data[k] = rows_z[i]
+
+
+@njit(**_JIT)
+def _csc_fill(rows, out):
+    """The CSC values of ``A`` for one UAV's barrier rows (R, 3), in :meth:`QPLayout.pattern` order."""
+    nr = rows.shape[0]
+    out[:] = 1.0             # the box and slack entries; the slack columns are all ones
+    for c in range(3):       # column c of z: its box row, then every barrier row
+        base = c * (1 + nr) + 1
+        for r in range(nr):
+            out[base + r] = rows[r, c]
+
+
+@njit(**_JIT)
+def csc_values(rows_z, out):
+    """:func:`_csc_fill` for every UAV: ``rows_z`` (M, R, 3) into ``out`` (M, nnz)."""
+    for k in range(rows_z.shape[0]):
+        _csc_fill(rows_z[k], out[k])
 
 
 # ------------------------------------------------------------------------------------------

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .kernels import csc_values
+
 INF = 1.0e30
 """OSQP's infinity (``OSQP_INFTY``); bounds beyond it are clipped to it."""
 
@@ -90,16 +92,14 @@ class QPLayout:
         return a
 
     def values(self, rows_z: np.ndarray) -> np.ndarray:
-        """CSC values (N, nnz) of ``A`` for barrier rows ``rows_z`` (N, n_barrier, 3), in :meth:`pattern` order."""
-        n, nb = rows_z.shape[0], self.n_barrier
-        n_sep_side = nb - self.n_env
-        out = np.empty((n, 3 * (1 + nb) + (1 + n_sep_side) + (1 + self.n_env)))
-        k = 0
-        for c in range(3):
-            out[:, k] = 1.0
-            out[:, k + 1:k + 1 + nb] = rows_z[:, :, c]
-            k += 1 + nb
-        out[:, k:] = 1.0
+        """CSC values (N, nnz) of ``A`` for barrier rows ``rows_z`` (N, n_barrier, 3), in :meth:`pattern` order.
+
+        Filled by :func:`safety_filter.kernels.csc_values`, as the filter's own kernel fills them.
+        """
+        rows_z = np.ascontiguousarray(rows_z, dtype=np.float64)
+        nb = self.n_barrier
+        out = np.empty((len(rows_z), 3 * (1 + nb) + (1 + nb - self.n_env) + (1 + self.n_env)))
+        csc_values(rows_z, out)
         return out
 
     def bounds(self, z_lo: np.ndarray, z_hi: np.ndarray, b: np.ndarray):
