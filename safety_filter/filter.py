@@ -475,16 +475,18 @@ class CBFSafetyFilter:
         self.last = {"value": value, "used": used, "ids": ids, "b": b_hat, "deficit": deficit, "z": z,
                      "z_ref": z_ref, "dropped_neighbours": int(dropped)}
         texts = self.bank.status_text
+        # the texts are made when read, perhaps steps later: keep this step's masks, not the scratch
+        filtered_now, active_now = filtered.copy(), active.copy()
 
         def status_of(i: int) -> str:
-            if not filtered[i]:
-                return "not filtered (non-cooperative)" if active[i] else "inactive"
+            if not filtered_now[i]:
+                return "not filtered (non-cooperative)" if active_now[i] else "inactive"
             if force_fb[i]:
                 return f"fallback: {reasons[i]}"
             text = texts(codes[i])
             return text + f", slack {slack[i]:.3g} m/s^2" if infeasible[i] else text
 
-        report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered,
+        report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered_now,
                                   slack=slack, solve_time_s=solve_time, status=LazyTexts(n, status_of),
                                   active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
                                   violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)))

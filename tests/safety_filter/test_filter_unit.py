@@ -85,6 +85,16 @@ def test_report_fields_for_every_uav():
     assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
 
 
+def test_a_report_read_later_keeps_its_own_step():
+    """The report's texts are made when read: a report kept across steps still describes its step."""
+    sc = scenario([[0, 0, 100], [70, 2, 100], [300, 300, 100]], [0, 180, 90])
+    f, veh, st = setup_filter(sc)
+    _, first = f.filter(view_of(sc, st), np.zeros((3, 3)))
+    f.filter(view_of(sc, st, active=np.array([True, True, False])), np.zeros((3, 3)))  # UAV 2 lost
+    assert first.status[2] == "solved"  # not "inactive", which the later step would say
+    assert "separation:1" in first.active_barriers[0] and first.active_barriers[2] == ()
+
+
 def test_head_on_pair_both_turn_right():
     sc = scenario([[0, 0, 100], [70, 0, 100]], [0, 180])
     f, veh, st = setup_filter(sc)
