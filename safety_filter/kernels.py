@@ -36,9 +36,9 @@ from fieldctl.vehicle import CHI, GAMMA, V
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 
 INF = 1.0e30
-"""OSQP's infinity (as :data:`safety_filter.qp.INF`)."""
+"""OSQP's infinity (``OSQP_INFTY``); bounds beyond it are clipped to it (``safety_filter.qp.INF``)."""
 N_QP_VARS = 5
-"""Variables of every filter QP (:data:`safety_filter.qp.N_VARS`): a compile-time constant here."""
+"""Variables of every filter QP (``safety_filter.qp.N_VARS``): a compile-time constant in the kernels."""
 
 
 # ------------------------------------------------------------------------------------------

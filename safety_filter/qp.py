@@ -35,12 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import csc_values
+from .kernels import INF, N_QP_VARS, csc_values
 
-INF = 1.0e30
-"""OSQP's infinity (``OSQP_INFTY``); bounds beyond it are clipped to it."""
 
-N_VARS = 5
+N_VARS = N_QP_VARS
 Z = slice(0, 3)
 S_SEP, S_ENV = 3, 4
 
