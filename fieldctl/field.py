@@ -302,6 +302,5 @@ class FieldController:
         force = self.resultant(view, vel)
         mag = row_norm(force)[:, None]
         along = np.einsum("ij,ij->i", force, vel) / np.maximum(view.state[:, 3], 1e-6)
-        pull = self.params.destination_pull
-        speed = clip(self.cruise * along if pull == 1.0 else self.cruise * along / pull, self.v_min, self.v_max)
+        speed = clip(self.cruise * along / self.params.destination_pull, self.v_min, self.v_max)
         return force / np.maximum(mag, 1e-12) * speed[:, None]

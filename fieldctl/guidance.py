@@ -44,9 +44,7 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
         loiter[:, 2] = clip(to_dest[:, 2] / 10.0, -1.0, 1.0)
         loiter /= np.maximum(np.linalg.norm(loiter, axis=1, keepdims=True), 1e-9)
         v = np.where(arrived[:, None], loiter, v)
-    if isinstance(speed, float) or np.ndim(speed) == 0:
-        return v if speed == 1.0 else v * speed  # (the field's pull is often 1: x 1 changes nothing)
-    return v * np.reshape(speed, (-1, 1))
+    return v * np.reshape(speed, (-1, 1)) if np.ndim(speed) else v * speed
 
 
 def cruise_speed(scenario) -> float:

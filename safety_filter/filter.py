@@ -441,7 +441,7 @@ class CBFSafetyFilter:
         box_tight = np.empty((n, 3), bool)
         reasons = {}
         speed = st[:, V]
-        for attempt in range(2):
+        for _ in range(2):  # twice only when a QP failed: its UAV then flies the fallback
             fb = np.flatnonzero(force_fb) if n_fb else self._none
             for i in fb.tolist():
                 if i in reasons:
@@ -455,15 +455,15 @@ class CBFSafetyFilter:
                 else:
                     reasons[i] = f"QP failed ({self.bank.status_text(codes[i])})"
             u_fb = self._fallback(fb, st, lo, hi) if len(fb) else self._no_command
-            failed, n_nonfinite = kern.settle(x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref,
-                                 z_lo, z_hi, lo, hi, scale, b_req, b_qp, keep_row, capped, uncontrollable, used,
-                                 value, relax, filtered, force_fb, self._tols, ok, solve_time, codes, u, z, slack,
-                                 infeasible, intervened, tight, violated, box_tight, deficit, nonfinite)
+            failed, n_nonfinite = kern.settle(
+                x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref, z_lo, z_hi, lo, hi,
+                scale, b_req, b_qp, keep_row, capped, uncontrollable, used, value, relax, filtered, force_fb,
+                self._tols, ok, solve_time, codes, u, z, slack, infeasible, intervened, tight, violated, box_tight,
+                deficit, nonfinite)
             if not failed:
                 break
-            # a QP failed: its UAV flies the fallback, and the figures are settled again
             force_fb[solve_idx[~ok]] = True
-            n_fb = 1
+            n_fb = int(np.count_nonzero(force_fb))
         if n_nonfinite:  # defensive: never hand back a non-finite command
             bad = np.flatnonzero(nonfinite)
             u[bad] = self._fallback(bad, st, lo, hi)
