@@ -14,10 +14,16 @@ rows. Reported per size:
   the replay below is timed and taken out;
 * ``QP loop``: the wall time of the filter's loop over the per-UAV solvers (its share of the step);
 * ``bare``: the same QPs replayed on fresh per-UAV OSQP solvers in the same order (so the warm
-  starts match), timing only the calls any user of OSQP makes per QP: update the data in place,
-  solve, read the solution; ``bare solve`` times only ``solve()`` (no cold retry in either);
+  starts match), set up as the filter's and handed the same equilibrated data, timing only the
+  calls any user of OSQP makes per QP: update the data in place, solve, read the solution;
+  ``bare solve`` times only ``solve()`` (no cold retry in either);
 * ``ratio``: the whole step over the bare update-and-solve (target: within 1.5x), and over the
-  bare solve alone.
+  bare solve alone;
+* ``ratio/in-step``: the whole step over the same OSQP calls timed inside that step (the sum of
+  the step's ``solve_time_s``). The replay above runs its solvers back to back, with their
+  data in cache; inside a simulation every step's solves start after the rest of the step has
+  run, and at N = 8 they take about a fifth longer on the same QPs. This ratio compares the
+  step with its own solves, so it is the filter's overhead alone.
 
 Step, loop and bare times are medians over the steps (the machine may be shared: a median is
 less sensitive to the process being preempted than a mean).
@@ -39,7 +45,6 @@ import numpy as np
 from fieldctl.scenario import scenario_from_dict
 from fieldctl.simulator import Simulator
 from comparisons.methods import build_method
-from safety_filter.qp import osqp_settings
 
 
 def traffic_scenario(count: int, spacing: float = 35.0, steps: int = 60, seed: int = 1):
@@ -59,20 +64,13 @@ def traffic_scenario(count: int, spacing: float = 35.0, steps: int = 60, seed: i
     return scenario_from_dict(doc, f"traffic-{count}")
 
 
-def replay_bare(layout, count, records, slack_quadratic, settings):
-    """Replay recorded QPs on fresh per-UAV OSQP solvers; returns per-step (update+solve, solve) times."""
-    import osqp
+def replay_bare(bank, count, records):
+    """Replay recorded QPs on fresh per-UAV OSQP solvers; returns per-step (update+solve, solve) times.
 
-    from safety_filter.qp import INF
-
-    a0 = layout.pattern()
-    p = layout.cost_matrix(slack_quadratic)
-    lower, upper = layout.bounds(np.full((1, 3), -1.0), np.full((1, 3), 1.0), np.full((1, layout.n_barrier), -INF))
-    raw = []
-    for _ in range(count):
-        s = osqp.OSQP()
-        s.setup(P=p, q=np.zeros(5), A=a0, l=lower[0], u=upper[0], **settings)
-        raw.append(s._solver)
+    The solvers are set up as the filter's ``bank`` sets up its own; the records are the data the
+    filter handed the bank, which is what OSQP is handed (equilibrated; :meth:`OSQPBank.solver_data`).
+    """
+    raw = [bank.new_solver()._solver for _ in range(count)]
     clock = time.perf_counter
     full, solve_only = [], []
     for idx, q, lo, up, ax in records:
@@ -144,13 +142,12 @@ def bench(count: int, steps: int, solver: str):
                intervened=float(rep["intervened"].mean()), infeasible=float(rep["infeasible"].mean()),
                fallback=int(rep["fallback"].sum()))
     if solver == "osqp":
-        cfg = filt.config
-        settings = osqp_settings(cfg.eps_abs, cfg.eps_rel, cfg.max_iter)
-        full, solve_only = replay_bare(filt.layout, count, records, cfg.slack_quadratic, settings)
+        full, solve_only = replay_bare(filt.bank, count, records)
         out["bare_ms"] = np.median(full) * 1e3
         out["bare_solve_ms"] = np.median(solve_only) * 1e3
         out["ratio"] = np.median(step) / np.median(full)
         out["ratio_solve"] = np.median(step) / np.median(solve_only)
+    out["ratio_in_step"] = np.median(step) / np.median(st.sum(axis=1))
     return out
 
 
@@ -168,14 +165,15 @@ def main(argv=None):
           f"solver {args.solver}, {args.steps} steps, {time.strftime('%Y-%m-%d')}")
     head = (f"{'N':>5} {'solve p50 us':>13} {'solve p99 us':>13} {'step ms':>9} {'step/UAV us':>12} "
             f"{'QP loop ms':>11} {'bare ms':>8} {'bare solve ms':>14} {'ratio':>6} {'ratio/solve':>12} "
-            f"{'interv':>7} {'infeas':>7} {'fallb':>6}")
+            f"{'ratio/in-step':>14} {'interv':>7} {'infeas':>7} {'fallb':>6}")
     print(head)
     for n in (int(s) for s in args.sizes.split(",")):
         r = bench(n, args.steps, args.solver)
         bare = (f"{r['bare_ms']:8.2f} {r['bare_solve_ms']:14.2f} {r['ratio']:6.2f} {r['ratio_solve']:12.2f}"
                 if "ratio" in r else f"{'-':>8} {'-':>14} {'-':>6} {'-':>12}")
         print(f"{n:5d} {r['solve_p50']:13.1f} {r['solve_p99']:13.1f} {r['step_ms']:9.2f} "
-              f"{r['step_per_uav_us']:12.1f} {r['loop_ms']:11.2f} {bare} {100 * r['intervened']:6.1f}% {100 * r['infeasible']:6.1f}% {r['fallback']:6d}", flush=True)
+              f"{r['step_per_uav_us']:12.1f} {r['loop_ms']:11.2f} {bare} {r['ratio_in_step']:14.2f} "
+              f"{100 * r['intervened']:6.1f}% {100 * r['infeasible']:6.1f}% {r['fallback']:6d}", flush=True)
 
 
 if __name__ == "__main__":

@@ -67,6 +67,9 @@ class BatchedActiveSetBank:
         a QP with R rows needs at most a few times 5 of them); a QP over the cap is re-solved by OSQP.
     reference_max_iter : int
         OSQP's iteration cap for those re-solves (the filter's ``max_iter``).
+    slack_linear, envelope_priority : float
+        The slack entries of ``q`` (as :meth:`QPLayout.linear_cost`), which the re-solves'
+        equilibration uses (:meth:`QPLayout.equilibration`).
     """
 
     wants_csc = False
@@ -74,7 +77,8 @@ class BatchedActiveSetBank:
     """The status codes of a usable solution: solved here, or solved by the OSQP re-solve."""
 
     def __init__(self, layout: QPLayout, count: int, slack_quadratic: float, eps_abs: float = 1e-3,
-                 eps_rel: float = 1e-3, max_iter: int = 100, reference_max_iter: int = 4000):
+                 eps_rel: float = 1e-3, max_iter: int = 100, reference_max_iter: int = 4000,
+                 slack_linear: float = 0.0, envelope_priority: float = 1.0):
         for key, v, lo in (("max_iter", max_iter, 1), ("reference_max_iter", reference_max_iter, 10)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{key}: must be a whole number >= {lo}, got {v!r}")
@@ -87,6 +91,7 @@ class BatchedActiveSetBank:
         self.slack_quadratic = float(slack_quadratic)
         self.eps_abs, self.eps_rel = float(eps_abs), float(eps_rel)
         self.max_iter, self.reference_max_iter = max_iter, reference_max_iter
+        self.slack_linear, self.envelope_priority = float(slack_linear), float(envelope_priority)
         self._reference: dict[int, OSQPBank] = {}
         self.resolved = 0
         """UAV-QPs handed to the OSQP reference path so far."""
@@ -110,10 +115,10 @@ class BatchedActiveSetBank:
                 bank = self._reference.get(i)
                 if bank is None:
                     bank = OSQPBank(self.layout, 1, self.slack_quadratic, self.eps_abs, self.eps_rel,
-                                    self.reference_max_iter)
+                                    self.reference_max_iter, self.slack_linear, self.envelope_priority)
                     self._reference[i] = bank
-                xr, sr, tr = bank.solve(np.zeros(1, dtype=np.intp), q[r:r + 1], lower[r:r + 1], upper[r:r + 1],
-                                        vals[None, :])
+                xr, sr, tr = bank.solve(np.zeros(1, dtype=np.intp),
+                                        *bank.solver_data(q[r:r + 1], lower[r:r + 1], upper[r:r + 1], vals[None, :]))
                 x[r] = xr[0]
                 times[r] += tr[0]
                 offset = RESOLVED_INFEASIBLE if code[r] == 3 else RESOLVED_MAXITER
@@ -176,7 +181,8 @@ class BatchedCBFSafetyFilter(CBFSafetyFilter):
         finally:
             self.config = cfg
         self.bank = BatchedActiveSetBank(self.layout, self.count, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel,
-                                         max_iter=self.max_iter, reference_max_iter=cfg.max_iter)
+                                         max_iter=self.max_iter, reference_max_iter=cfg.max_iter,
+                                         slack_linear=cfg.slack_linear, envelope_priority=cfg.envelope_priority)
 
     def filter(self, view, u_ref: np.ndarray):
         """Filter ``u_ref`` (N, 3) of one step; returns ``(u, FilterStepReport)`` (see the class docstring)."""

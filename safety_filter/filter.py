@@ -245,9 +245,13 @@ class CBFSafetyFilter:
                                n_obs=cfg.max_obstacle_rows if self.obstacles else 0,
                                n_geo=4 if self.geofence else 0)
         if cfg.solver == "osqp":
-            self.bank = OSQPBank(self.layout, n, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel, cfg.max_iter)
+            self.bank = OSQPBank(self.layout, n, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel, cfg.max_iter,
+                                 cfg.slack_linear, cfg.envelope_priority)
         else:
             self.bank = QpsolversBank(self.layout, cfg.solver, cfg.slack_quadratic, cfg.eps_abs)
+        if self.bank.wants_csc:
+            eq = self.bank.equilibration
+            self._qp_scales = (eq.col, eq.entry_row, eq.entry_col)
         self.weights_sqrt = np.sqrt([cfg.weight_speed, cfg.weight_turn, cfg.weight_climb])
         # the envelope rows' bounds, in ENV_NAMES order, with their sampled-data margins
         env_bounds = (env.v_min + self.margin_speed, env.v_max - self.margin_speed,
@@ -435,7 +439,10 @@ class CBFSafetyFilter:
         kern.qp_rows(gain, b, used, relax, lo, hi, u_ref, frames, self.weights_sqrt, SPEED_FLOOR, solve_idx,
                      cfg.slack_linear, cfg.envelope_priority, lay.n_env, wants_csc, scale, rows_z, b_hat, b_req,
                      b_qp, keep_row, capped, uncontrollable, z_lo, z_hi, z_ref, q, lower, upper, data)
-        x, status, times = self.bank.solve(solve_idx, q[:m], lower[:m], upper[:m], data[:m])
+        q, lower, upper, data = q[:m], lower[:m], upper[:m], data[:m]
+        if wants_csc:   # OSQP is handed its QPs equilibrated, as OSQPBank.solver_data makes them
+            kern.equilibrate(q, lower, upper, data, *self._qp_scales)
+        x, status, times = self.bank.solve(solve_idx, q, lower, upper, data)
         ok, codes, nonfinite = ws["ok"][:m], np.empty(n, np.int64), ws["nonfinite"]
         slack, solve_time = np.empty((2, n))
         box_tight = np.empty((n, 3), bool)

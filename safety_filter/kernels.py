@@ -13,6 +13,7 @@ compiled loop over the UAVs (or the sensing edges), so the overhead scales with 
   filtered UAV (the most urgent ``n_sep`` sensed neighbours, in neighbour order);
 * :func:`qp_rows` takes the rows to the QP's weighted coordinates, normalises them, phases in the
   look-ahead, caps what the rate box cannot reach, and writes the OSQP data of the UAVs to solve;
+* :func:`equilibrate` applies the fixed scaling under which OSQP solves them;
 * :func:`solve_batch` solves those QPs exactly by the dual active-set method of Goldfarb and
   Idnani (1983) (the batched filter's solver);
 * :func:`settle` turns the solutions (and any fallback command) into the commands, the slack,
@@ -459,6 +460,40 @@ def csc_values(rows_z, out):
     """:func:`_csc_fill` for every UAV: ``rows_z`` (M, R, 3) into ``out`` (M, nnz)."""
     for k in range(rows_z.shape[0]):
         _csc_fill(rows_z[k], out[k])
+
+
+@njit(**_JIT)
+def _equilibrate_qp(q, lower, upper, values, col, entry_row, entry_col, row_scale):
+    """One QP of :class:`safety_filter.qp.QPLayout` equilibrated in place (see :class:`safety_filter.qp.Equilibration`).
+
+    The variables keep the fixed scale ``col``; each row ``i`` of ``A D`` is scaled to unit
+    infinity norm, ``E_i = 1 / max_j |A_ij D_j|`` (1 below 1e-4, as OSQP's ``limit_scaling``):
+    the fixed point of Ruiz's row pass. ``q * col``, the bounds times ``E`` (kept within
+    +-INF) and every CSC value ``A_ij`` times ``E_i D_j`` (``entry_row``, ``entry_col``: each
+    stored entry's row and ``D_j``); ``row_scale`` (5 + R) receives ``E``.
+    """
+    row_scale[:] = 0.0
+    for k in range(values.shape[0]):
+        r = entry_row[k]
+        row_scale[r] = max(row_scale[r], abs(values[k]) * entry_col[k])
+    for j in range(row_scale.shape[0]):
+        norm = row_scale[j]
+        row_scale[j] = 1.0 if norm < 1e-4 else 1.0 / min(norm, 1e4)
+    for j in range(q.shape[0]):
+        q[j] *= col[j]
+    for j in range(lower.shape[0]):
+        lower[j] = max(lower[j] * row_scale[j], -INF)
+        upper[j] = min(upper[j] * row_scale[j], INF)
+    for k in range(values.shape[0]):
+        values[k] *= row_scale[entry_row[k]] * entry_col[k]
+
+
+@njit(**_JIT)
+def equilibrate(q, lower, upper, values, col, entry_row, entry_col):
+    """:func:`_equilibrate_qp` for M QPs: ``q`` (M, 5), bounds (M, 5 + R), ``values`` (M, nnz), in place."""
+    row_scale = np.empty(lower.shape[1])
+    for k in range(q.shape[0]):
+        _equilibrate_qp(q[k], lower[k], upper[k], values[k], col, entry_row, entry_col, row_scale)
 
 
 # ------------------------------------------------------------------------------------------

@@ -22,7 +22,10 @@ exact, linear slack penalty; see REFERENCES.md).
 :class:`QPLayout` fixes the row order and the sparsity of ``A`` once, so each UAV's solver is
 set up once and then only updated in place: unused rows keep their place with zero coefficients
 and an infinite lower bound. :class:`OSQPBank` holds one warm-started OSQP solver per UAV
-(polishing off: OSQP prints "Polishing not needed" when polishing is on, even when quiet).
+(polishing off: OSQP prints "Polishing not needed" when polishing is on, even when quiet), and
+hands it each QP equilibrated as OSQP's own Ruiz scaling would (:meth:`QPLayout.equilibration`:
+column and cost scales fixed once, each QP's rows at unit norm) rather than letting OSQP re-run
+the scaling inside every update.
 :class:`QpsolversBank` hands the same QP, with the unused rows dropped, to any backend of
 :mod:`qpsolvers` by name.
 """
@@ -35,12 +38,63 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import INF, N_QP_VARS, csc_values
+from .kernels import INF, N_QP_VARS, csc_values, equilibrate
 
 
 N_VARS = N_QP_VARS
 Z = slice(0, 3)
 S_SEP, S_ENV = 3, 4
+
+
+def ruiz_equilibration(p: np.ndarray, q: np.ndarray, a: np.ndarray, passes: int = 10,
+                       bounds: tuple[float, float] = (1e-4, 1e4)):
+    """OSQP's modified Ruiz equilibration of ``min 1/2 x'Px + q'x s.t. l <= Ax <= u`` (dense inputs).
+
+    Each pass scales every column of the KKT matrix ``[[P, A'], [A, 0]]`` by the inverse square
+    root of its infinity norm (``D`` on the variables, ``E`` on the constraints), then scales the
+    cost by the inverse of the larger of the mean column norm of ``P`` and ``|q|_inf`` (``c``);
+    norms are capped at ``bounds[1]``, and a norm below ``bounds[0]`` leaves its factor at 1. This is Algorithm 2
+    of Stellato et al., "OSQP: an operator splitting solver for quadratic programs" (2020), as
+    OSQP's ``scale_data`` implements it with ``scaling`` passes.
+
+    Returns
+    -------
+    d (n,), e (m,), c : the equilibrated problem is ``c D P D``, ``c D q``, ``E A D``, ``E l``,
+        ``E u``; its solution ``x~`` gives ``x = D x~``.
+    """
+    p, q, a = np.array(p, float), np.array(q, float), np.array(a, float)
+    lo_b, hi_b = bounds
+    d, e, c = np.ones(p.shape[0]), np.ones(a.shape[0]), 1.0
+
+    def limit(norm):  # OSQP's limit_scaling: a norm below the lower bound scales by 1
+        return np.where(norm < lo_b, 1.0, np.minimum(norm, hi_b))
+
+    for _ in range(passes):
+        d_pass = 1.0 / np.sqrt(limit(np.maximum(np.abs(p).max(axis=0), np.abs(a).max(axis=0, initial=0.0))))
+        e_pass = 1.0 / np.sqrt(limit(np.abs(a).max(axis=1, initial=0.0)))
+        p = d_pass[:, None] * p * d_pass[None, :]
+        a = e_pass[:, None] * a * d_pass[None, :]
+        q = d_pass * q
+        d, e = d * d_pass, e * e_pass
+        c_pass = 1.0 / float(limit(np.array(max(np.abs(p).max(axis=0).mean(), np.abs(q).max()))))
+        p, q, c = p * c_pass, q * c_pass, c * c_pass
+    return d, e, c
+
+
+@dataclass(frozen=True)
+class Equilibration:
+    """How OSQP is handed the filter's QPs: ``x = col * x~``, each row at unit norm, cost scale ``cost``.
+
+    ``col`` (5,) and ``cost`` are fixed; the row scales are computed for every QP from its own
+    values (:func:`safety_filter.kernels.equilibrate`): ``E_i = 1 / max_j |A_ij col_j|``.
+    ``entry_row`` and ``entry_col`` give, for every stored entry of :meth:`QPLayout.pattern`,
+    its row and the scale of its column.
+    """
+
+    col: np.ndarray
+    cost: float
+    entry_row: np.ndarray
+    entry_col: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -123,19 +177,43 @@ class QPLayout:
         q[:, S_ENV] = envelope_priority * slack_linear
         return q
 
+    def equilibration(self, slack_quadratic: float, slack_linear: float = 0.0,
+                      envelope_priority: float = 1.0) -> Equilibration:
+        """The Ruiz equilibration (:func:`ruiz_equilibration`) of this layout's QPs: fixed column
+        and cost scales, and each QP's rows scaled to unit norm.
 
-def osqp_settings(eps_abs: float = 1e-3, eps_rel: float = 1e-3, max_iter: int = 4000) -> dict:
-    """The OSQP settings of the filter: quiet, polishing off, warm-started, scaled.
+        The column and cost scales come from :meth:`pattern` (each ``z`` entry 1, the largest a
+        unit row can hold), :meth:`cost_matrix` and the slack entries of :meth:`linear_cost`
+        (``|q|`` is the slacks' penalty, whatever the reference): on the recorded QPs of
+        ``benchmarks/bench_filter.py``, Ruiz's scaling of every QP gives these same column and
+        cost scales. Only the row scales differ from QP to QP, with the largest entry of each
+        row; they are computed when each QP is handed over, at a few nanoseconds per entry.
+        OSQP would otherwise recompute all of it inside every update of ``A`` (about 7 of a 50
+        microsecond solve); ``benchmarks/bench_osqp_equilibration.py`` compares the two on the
+        same QPs (time, iterations, distance to the exact optimum).
+        """
+        a = self.pattern()
+        d, _, c = ruiz_equilibration(self.cost_matrix(slack_quadratic).toarray(),
+                                     self.linear_cost(np.zeros((1, 3)), slack_linear, envelope_priority)[0],
+                                     a.toarray())
+        cols = np.repeat(np.arange(N_VARS), np.diff(a.indptr))
+        return Equilibration(col=d, cost=float(c), entry_row=a.indices.astype(np.intp), entry_col=d[cols])
 
-    ``rho`` starts at 1 (the rows are unit vectors in m/s^2), Ruiz scaling is on and termination
-    is checked every 5 iterations; osqp >= 1.0 calls the polishing switch ``polishing``.
+
+def osqp_settings(eps_abs: float = 1e-3, eps_rel: float = 1e-3, max_iter: int = 4000, scaling: int = 10) -> dict:
+    """The OSQP settings of the filter: quiet, polishing off, warm-started.
+
+    ``rho`` starts at 1 (the rows are unit vectors in m/s^2), ``sigma`` is OSQP's default,
+    termination is checked every 5 iterations and ``scaling`` Ruiz passes run inside OSQP
+    (:class:`OSQPBank` passes 0 and hands OSQP an equilibrated QP, with the cost scale in
+    ``rho`` and ``sigma``); osqp >= 1.0 calls the polishing switch ``polishing``.
     """
     import osqp
 
     major = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
     return {"verbose": False, ("polishing" if major >= 1 else "polish"): False, "warm_starting": True,
             "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": max_iter, "check_termination": 5,
-            "scaling": 10, "adaptive_rho": True, "rho": 1.0}
+            "scaling": scaling, "adaptive_rho": True, "rho": 1.0, "sigma": 1e-6}
 
 
 OSQP_STATUS = {1: "solved", 2: "solved inaccurate", 3: "primal infeasible", 4: "primal infeasible inaccurate",
@@ -160,50 +238,76 @@ class OSQPBank:
     """
 
     def __init__(self, layout: QPLayout, count: int, slack_quadratic: float, eps_abs: float = 1e-5,
-                 eps_rel: float = 1e-5, max_iter: int = 4000):
-        import osqp
-
+                 eps_rel: float = 1e-5, max_iter: int = 4000, slack_linear: float = 0.0,
+                 envelope_priority: float = 1.0):
         self.layout = layout
         self.name = "osqp"
         self.wants_csc = True
         """The bank takes the CSC values of ``A`` (:meth:`QPLayout.values`), not the rows."""
         self.ok_codes = np.array(OSQP_OK)
         """The status codes of a usable solution."""
-        a0 = layout.pattern()
-        p = layout.cost_matrix(slack_quadratic)
+        eq = layout.equilibration(slack_quadratic, slack_linear, envelope_priority)
+        self.equilibration = eq
+        # ADMM on the cost scaled by c with step sizes (rho, sigma) has the same iterates as ADMM
+        # on the unscaled cost with (rho / c, sigma / c), its duals divided by c (Stellato et al.
+        # 2020, sec. 5.1). Folding c into the steps keeps OSQP's residuals, and so its
+        # tolerances, in the QP's own units (up to the row and column scales, 0.3-4), as OSQP's
+        # own unscaled termination checks them.
+        self.settings = osqp_settings(eps_abs, eps_rel, max_iter, scaling=0)
+        self.settings["rho"] /= eq.cost
+        self.settings["sigma"] /= eq.cost
+        self._p = sp.diags(eq.col**2 * layout.cost_matrix(slack_quadratic).diagonal()).tocsc()
         lower, upper = layout.bounds(np.full((1, 3), -1.0), np.full((1, 3), 1.0),
                                      np.full((1, layout.n_barrier), -INF))
-        settings = osqp_settings(eps_abs, eps_rel, max_iter)
-        self.solvers = []
-        self._raw = []
-        for _ in range(count):
-            s = osqp.OSQP()
-            s.setup(P=p, q=np.zeros(N_VARS), A=a0, l=lower[0], u=upper[0], **settings)
-            self.solvers.append(s)
-            self._raw.append(getattr(s, "_solver", None))
+        self._a = layout.pattern()
+        _, lower, upper, values = self.solver_data(np.zeros((1, N_VARS)), lower, upper, self._a.data[None, :])
+        self._a.data = values[0]
+        self._l0, self._u0 = lower[0], upper[0]
+        self.solvers = [self.new_solver() for _ in range(count)]
+        self._raw = [getattr(s, "_solver", None) for s in self.solvers]
         self._fast = all(r is not None and hasattr(r, "update_data_vec") for r in self._raw)
-        self.rho = settings["rho"]
+        self._info = [r.info for r in self._raw] if self._fast else []
+        self.rho = self.settings["rho"]
         self._x0 = np.zeros(N_VARS)
         self._y0 = np.zeros(layout.n_rows)
         self.retries = 0
         """Cold retries after a failed warm-started solve (each counted in that UAV's solve time)."""
 
-    def solve(self, idx: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, ax: np.ndarray):
-        """Solve the QPs of UAVs ``idx`` (data rows aligned with ``idx``).
+    def new_solver(self):
+        """A fresh OSQP solver set up, as each of the bank's, on the equilibrated layout."""
+        import osqp
 
-        Returns ``x`` (len(idx), 5), the status codes, and the wall time of each UAV's update
-        and solve [s].
+        s = osqp.OSQP()
+        s.setup(P=self._p, q=np.zeros(N_VARS), A=self._a, l=self._l0, u=self._u0, **self.settings)
+        return s
+
+    def solver_data(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, ax: np.ndarray):
+        """The QPs as :meth:`solve` takes them: ``q`` (M, 5), the bounds (M, 5 + R) and the values of
+        ``A`` (M, nnz, :meth:`QPLayout.values`), equilibrated (new arrays).
+
+        The filter's kernel writes its QPs so directly (:func:`safety_filter.kernels.qp_rows`).
+        """
+        q, lower, upper, ax = (np.array(v, dtype=np.float64, order="C") for v in (q, lower, upper, ax))
+        eq = self.equilibration
+        equilibrate(q, lower, upper, ax, eq.col, eq.entry_row, eq.entry_col)
+        return q, lower, upper, ax
+
+    def solve(self, idx: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, ax: np.ndarray):
+        """Solve the QPs of UAVs ``idx`` (data rows aligned with ``idx``), given as :meth:`solver_data` makes them.
+
+        Returns ``x`` (len(idx), 5) in the QP's own coordinates (not equilibrated), the status
+        codes, and the wall time of each UAV's update and solve [s].
         """
         m = len(idx)
         clock = time.perf_counter
         if self._fast:
-            raw = self._raw
+            raw, infos = self._raw, self._info
             ok_codes = OSQP_OK
             x = np.empty((m, N_VARS))
             # one lean pass in plain Python: its own cost is per UAV, beside a ~20 us update and solve
             codes, spent = [0] * m, [0.0] * m
             for r, i in enumerate(idx.tolist()):
-                s = raw[i]
+                s, info = raw[i], infos[i]
                 t0 = clock()
                 if (s.update_data_vec(q=q[r], l=lower[r], u=upper[r])
                         or s.update_data_mat(P_x=None, P_i=None, A_x=ax[r], A_i=None)):
@@ -213,17 +317,18 @@ class OSQPBank:
                     x[r] = np.nan
                     continue
                 s.solve()
-                st = s.info.status_val
+                st = info.status_val
                 if st not in ok_codes:
                     # a warm start (and the step size adapted to it) can stall ADMM: one cold retry
                     s.update_rho(self.rho)
                     s.warm_start(self._x0, self._y0)
                     s.solve()
-                    st = s.info.status_val
+                    st = info.status_val
                     self.retries += 1
                 x[r] = s.solution.x
                 spent[r] = clock() - t0
                 codes[r] = st
+            x *= self.equilibration.col
             return x, np.array(codes, dtype=int), np.array(spent)
         x = np.full((m, N_VARS), np.nan)
         status = np.zeros(m, dtype=int)
@@ -240,7 +345,7 @@ class OSQPBank:
             times[r] = clock() - t0
             status[r] = int(res.info.status_val)
             x[r] = res.x
-        return x, status, times
+        return x * self.equilibration.col, status, times
 
     def status_text(self, code: int) -> str:
         return OSQP_STATUS.get(int(code), f"osqp status {int(code)}")

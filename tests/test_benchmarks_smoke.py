@@ -1,8 +1,9 @@
-"""Smoke tests of the side-by-side benchmarks (benchmarks/bench_vs_pyrvo.py, bench_vs_bluesky.py).
+"""Smoke tests of the benchmarks: the side-by-side ones (bench_vs_pyrvo.py, bench_vs_bluesky.py) and
+the filter's (bench_filter.py, bench_osqp_equilibration.py).
 
 Each benchmark runs as a subprocess in a tiny configuration and must exit 0 and print its table
-with one row whose figures are well formed. The comparison libraries live in the ``bench`` extra
-(``pip install -e '.[bench]'``), which CI does not install: without them the tests skip.
+with rows whose figures are well formed. The comparison libraries live in the ``bench`` extra
+(``pip install -e '.[bench]'``), which CI does not install: without them those tests skip.
 """
 
 from __future__ import annotations
@@ -86,3 +87,30 @@ def test_bench_vs_bluesky_tiny(tmp_path):
     assert row["BlueSky LoS pairs"] == "0" and row["ours LoS pairs"] == "0"
     # all 8 converge on the centre 9.4 s away, inside the 10 s look-ahead: every pair is a conflict
     assert "BlueSky's own counts: 28 conflicts, 0 LoS" in out
+
+
+def _rows_after(stdout: str, first_cell: str) -> list[list[str]]:
+    """The whitespace-separated rows under the header line that starts with ``first_cell``."""
+    lines = stdout.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.split() and ln.split()[0] == first_cell)
+    return [ln.split() for ln in lines[start + 1:] if ln.strip()]
+
+
+def test_bench_filter_tiny():
+    out = _run("bench_filter.py", "--sizes", "4", "--steps", "5")
+    assert out.startswith("# bench_filter: ")
+    (row,) = _rows_after(out, "N")
+    assert row[0] == "4"
+    p50, p99, ratio, ratio_in_step = float(row[1]), float(row[2]), float(row[8]), float(row[10])
+    assert 0.0 < p50 <= p99 and ratio > 0.0 and ratio_in_step >= 1.0   # the step contains its own solves
+
+
+def test_bench_osqp_equilibration_tiny():
+    out = _run("bench_osqp_equilibration.py", "--count", "4", "--steps", "5", "--repeats", "1")
+    assert "20 QPs" in out.splitlines()[0]
+    rows = _rows_after(out, "way")
+    assert [" ".join(r[:-10]) for r in rows] == ["osqp scaling", "fixed"]
+    for r in rows:
+        figures = [float(v) for v in r[-10:]]
+        assert all(f >= 0.0 for f in figures) and figures[9] == 0   # no unfinished solve on 20 QPs
+        assert figures[8] < 0.5                                      # the command near the exact optimum

@@ -8,9 +8,9 @@ import qpsolvers
 
 from comparisons.methods import build_method
 from fieldctl.scenario import load_scenario
-from fieldctl.simulator import make_vehicle
+from fieldctl.simulator import Simulator, make_vehicle
 from safety_filter import CBFSafetyFilter, FilterConfig, available_solvers
-from safety_filter.qp import INF, OSQPBank, QPLayout, QpsolversBank, check_solver
+from safety_filter.qp import INF, OSQPBank, QPLayout, QpsolversBank, check_solver, ruiz_equilibration
 
 
 def random_qps(layout, count, rng, infeasible_share=0.3):
@@ -58,8 +58,9 @@ def test_osqp_bank_agrees_with_daqp_and_uses_slack_only_when_needed():
     lower, upper = lay.bounds(z_lo, z_hi, b)
     q = lay.linear_cost(z_ref, 300.0, 10.0)
     idx = np.arange(m)
-    osqp_bank = OSQPBank(lay, m, slack_quadratic=100.0, eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)
-    x1, st1, t1 = osqp_bank.solve(idx, q, lower, upper, lay.values(rows))
+    osqp_bank = OSQPBank(lay, m, slack_quadratic=100.0, eps_abs=1e-6, eps_rel=1e-6, max_iter=20000,
+                         slack_linear=300.0, envelope_priority=10.0)
+    x1, st1, t1 = osqp_bank.solve(idx, *osqp_bank.solver_data(q, lower, upper, lay.values(rows)))
     daqp_bank = QpsolversBank(lay, "daqp", slack_quadratic=100.0)
     x2, st2, t2 = daqp_bank.solve(idx, q, lower, upper, rows)
     assert osqp_bank.ok(st1).all() and daqp_bank.ok(st2).all()
@@ -86,8 +87,8 @@ def test_slack_of_two_contradictory_rows_is_the_minimal_violation():
     b = np.array([[1.0, 1.0]])
     lower, upper = lay.bounds(np.array([[-5.0, -5.0, -5.0]]), np.array([[5.0, 5.0, 5.0]]), b)
     q = lay.linear_cost(np.zeros((1, 3)), 300.0)
-    bank = OSQPBank(lay, 1, slack_quadratic=100.0, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000)
-    x, st, _ = bank.solve(np.array([0]), q, lower, upper, lay.values(rows))
+    bank = OSQPBank(lay, 1, slack_quadratic=100.0, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, slack_linear=300.0)
+    x, st, _ = bank.solve(np.array([0]), *bank.solver_data(q, lower, upper, lay.values(rows)))
     assert bank.ok(st)[0]
     assert x[0, 0] == pytest.approx(0.0, abs=1e-4)
     assert x[0, 3] == pytest.approx(1.0, abs=1e-4)
@@ -156,3 +157,84 @@ def test_unused_rows_are_relaxed_in_place():
     assert lower[0, 5] == 0.5 and lower[0, 8] == 2.0
     assert lower[0, 6] == -INF and lower[0, 7] == -INF
     assert np.all(upper[0, 3:] == INF)
+
+
+def test_ruiz_equilibration_by_hand():
+    """P = 2I, A = I, q = 0: the first pass scales the variables by 1/sqrt(2) (P dominates their
+    KKT columns); then each pass takes A's entries e -> sqrt(e), so E = 2^(1/4 + ... + 1/2^10)."""
+    d, e, c = ruiz_equilibration(2.0 * np.eye(3), np.zeros(3), np.eye(3), passes=10)
+    np.testing.assert_allclose(d, 2.0 ** -0.5)
+    np.testing.assert_allclose(e, 2.0 ** (0.5 - 2.0 ** -10))
+    assert c == pytest.approx(1.0, rel=1e-12)
+    # the cost scale: |q|_inf above the mean column norm of P sets c = 1 / |D q|_inf in one pass
+    d, e, c = ruiz_equilibration(2.0 * np.eye(3), np.array([4.0, 0.0, 0.0]), np.eye(3), passes=1)
+    assert c == pytest.approx(1.0 / (4.0 * 2.0 ** -0.5))
+
+
+def test_equilibrated_qp_has_unit_rows_and_the_same_solution():
+    lay = QPLayout(n_env=2, n_sep=5, n_obs=1, n_geo=0)
+    eq = lay.equilibration(100.0, 300.0, 10.0)
+    # fixed scales: one for the three weighted accelerations, one for the two slacks, and a cost
+    # scale set by the slacks' penalty (3000 for s_env): Ruiz on the layout
+    d, _, c = ruiz_equilibration(lay.cost_matrix(100.0).toarray(), np.array([0.0, 0.0, 0.0, 300.0, 3000.0]),
+                                 lay.pattern().toarray())
+    np.testing.assert_allclose(eq.col, d)
+    assert eq.cost == pytest.approx(c) and 0.0 < c < 1e-2
+    assert np.ptp(eq.col[:3]) == 0.0 and np.ptp(eq.col[3:]) == 0.0
+    rng = np.random.default_rng(2)
+    rows, b, z_lo, z_hi, z_ref = random_qps(lay, 20, rng)
+    lower, upper = lay.bounds(z_lo, z_hi, b)
+    q = lay.linear_cost(z_ref, 300.0, 10.0)
+    bank = OSQPBank(lay, 20, 100.0, slack_linear=300.0, envelope_priority=10.0)
+    q_e, lower_e, upper_e, values_e = bank.solver_data(q, lower, upper, lay.values(rows))
+    a = lay.pattern()
+    for k in range(20):
+        m = a.copy()
+        m.data = values_e[k]
+        row_norm = np.abs(m.toarray()).max(axis=1)
+        np.testing.assert_allclose(row_norm, 1.0)   # every row at unit infinity norm
+        # a box row holds one 1 in a z column: E = 1 / col_z; its bounds scale alike
+        np.testing.assert_allclose(lower_e[k, :3], z_lo[k] / eq.col[0])
+        np.testing.assert_allclose(q_e[k], q[k] * eq.col)
+    # unused rows stay infinite, and OSQP's answer on the equilibrated QP is the QP's own
+    unused = lower == -INF
+    assert unused.any() and np.all(lower_e[unused] == -INF) and np.all(upper_e[:, 3:] == INF)
+    x, status, _ = bank.solve(np.arange(20), q_e, lower_e, upper_e, values_e)
+    exact, st2, _ = QpsolversBank(lay, "daqp", slack_quadratic=100.0).solve(np.arange(20), q, lower, upper, rows)
+    assert bank.ok(status).all()
+    np.testing.assert_allclose(x[:, :3], exact[:, :3], atol=0.05)   # OSQP at its default 1e-5
+
+
+def test_osqp_bank_is_handed_the_equilibrated_qp_the_filter_builds():
+    """The kernel's QP data equal the layout's own QP of the same rows, equilibrated by the bank."""
+    sc = load_scenario("circle-16")
+    sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=3.0))
+    controller, f = build_method("cbf", sc)
+    handed, rows_used = [], []
+    reset, step = f.reset, f.filter
+
+    def reset_and_record(scenario, vehicle):
+        reset(scenario, vehicle)
+        solve, ws = f.bank.solve, f._work
+
+        def recording(idx, q, lower, upper, ax):
+            handed.append([a.copy() for a in (idx, q, lower, upper, ax)]
+                          + [ws[k][idx].copy() for k in ("z_lo", "z_hi", "b_qp", "rows_z")])
+            return solve(idx, q, lower, upper, ax)
+
+        f.bank.solve = recording
+
+    def step_and_check(view, u_ref):
+        out = step(view, u_ref)
+        idx, q, lower, upper, ax, z_lo, z_hi, b_qp, rows_z = handed.pop()
+        lay, cfg = f.layout, f.config
+        raw = (lay.linear_cost(f.last["z_ref"][idx], cfg.slack_linear, cfg.envelope_priority),
+               *lay.bounds(z_lo, z_hi, b_qp), lay.values(rows_z))
+        for got, want in zip((q, lower, upper, ax), f.bank.solver_data(*raw)):
+            np.testing.assert_allclose(got, want, rtol=1e-15)
+        rows_used.append(int(np.isfinite(b_qp).sum()))
+        return out
+
+    f.reset, f.filter = reset_and_record, step_and_check
+    Simulator(sc, controller, f, seed=0, method="cbf").run()
+    assert len(rows_used) > 50 and sum(rows_used) > 0   # steps with barrier rows in their QPs
