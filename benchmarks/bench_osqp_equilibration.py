@@ -35,31 +35,18 @@ from safety_filter.qp import INF, OSQP_OK, osqp_settings
 
 
 def record_qps(count: int, steps: int):
-    """Fly the traffic with ``cbf``; return the filter and every step's QPs, as the layout writes them."""
+    """Fly the traffic with ``cbf``; return the filter and every step's QPs (:meth:`CBFSafetyFilter.last_qps`)."""
     sc = traffic_scenario(count, steps=steps)
     controller, filt = build_method("cbf", sc)
-    records, handed = [], []
-    reset, step = filt.reset, filt.filter
-
-    def reset_and_record(scenario, vehicle):
-        reset(scenario, vehicle)
-        solve, ws = filt.bank.solve, filt._work
-
-        def recording(idx, *data):
-            handed.append([idx.copy()] + [ws[k][idx].copy() for k in ("z_lo", "z_hi", "b_qp", "rows_z")])
-            return solve(idx, *data)
-
-        filt.bank.solve = recording
+    records = []
+    step = filt.filter
 
     def step_and_record(view, u_ref):
         out = step(view, u_ref)
-        idx, z_lo, z_hi, b_qp, rows_z = handed.pop()
-        lay, cfg = filt.layout, filt.config
-        q = lay.linear_cost(filt.last["z_ref"][idx], cfg.slack_linear, cfg.envelope_priority)
-        records.append((idx, q, *lay.bounds(z_lo, z_hi, b_qp), rows_z))
+        records.append(filt.last_qps())
         return out
 
-    filt.reset, filt.filter = reset_and_record, step_and_record
+    filt.filter = step_and_record
     Simulator(sc, controller, filt, seed=0, method="cbf").run()
     return filt, records
 

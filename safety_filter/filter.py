@@ -480,7 +480,7 @@ class CBFSafetyFilter:
         # the last step's rows, for diagnosis: barrier values, neighbour/obstacle ids, normalised
         # bounds and deficits (m/s^2), the weighted accelerations, and the neighbours left out
         self.last = {"value": value, "used": used, "ids": ids, "b": b_hat, "deficit": deficit, "z": z,
-                     "z_ref": z_ref, "dropped_neighbours": int(dropped)}
+                     "z_ref": z_ref, "dropped_neighbours": int(dropped), "solved": m}
         texts = self.bank.status_text
         # the texts are made when read, perhaps steps later: keep this step's masks, not the scratch
         filtered_now, active_now = filtered.copy(), active.copy()
@@ -498,6 +498,21 @@ class CBFSafetyFilter:
                                   active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
                                   violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)))
         return u, report
+
+    def last_qps(self):
+        """The QPs the last :meth:`filter` call solved, as :class:`QPLayout` writes them (not equilibrated).
+
+        Returns ``(idx, q, lower, upper, rows)``: the UAVs, ``q`` (M, 5), the bounds (M, 5 + R)
+        and the barrier rows (M, R, 3) in the weighted coordinates. Built from the filter's
+        scratch, so it describes the last step only until the next call.
+        """
+        if not self.last:
+            raise RuntimeError("CBFSafetyFilter.last_qps called before filter()")
+        ws, lay, cfg = self._work, self.layout, self.config
+        idx = ws["solve"][:self.last["solved"]].copy()
+        q = lay.linear_cost(self.last["z_ref"][idx], cfg.slack_linear, cfg.envelope_priority)
+        lower, upper = lay.bounds(ws["z_lo"][idx], ws["z_hi"][idx], ws["b_qp"][idx])
+        return idx, q, lower, upper, ws["rows_z"][idx]
 
     def _names(self, i: int, mask: np.ndarray, ids: np.ndarray, box: np.ndarray | None = None) -> tuple:
         """The barrier names of UAV ``i`` whose entries of ``mask`` (N, rows) are set, then its box bounds."""

@@ -215,24 +215,22 @@ def test_osqp_bank_is_handed_the_equilibrated_qp_the_filter_builds():
 
     def reset_and_record(scenario, vehicle):
         reset(scenario, vehicle)
-        solve, ws = f.bank.solve, f._work
+        solve = f.bank.solve
 
-        def recording(idx, q, lower, upper, ax):
-            handed.append([a.copy() for a in (idx, q, lower, upper, ax)]
-                          + [ws[k][idx].copy() for k in ("z_lo", "z_hi", "b_qp", "rows_z")])
-            return solve(idx, q, lower, upper, ax)
+        def recording(idx, *data):
+            handed.append([a.copy() for a in (idx, *data)])
+            return solve(idx, *data)
 
         f.bank.solve = recording
 
     def step_and_check(view, u_ref):
         out = step(view, u_ref)
-        idx, q, lower, upper, ax, z_lo, z_hi, b_qp, rows_z = handed.pop()
-        lay, cfg = f.layout, f.config
-        raw = (lay.linear_cost(f.last["z_ref"][idx], cfg.slack_linear, cfg.envelope_priority),
-               *lay.bounds(z_lo, z_hi, b_qp), lay.values(rows_z))
-        for got, want in zip((q, lower, upper, ax), f.bank.solver_data(*raw)):
-            np.testing.assert_allclose(got, want, rtol=1e-15)
-        rows_used.append(int(np.isfinite(b_qp).sum()))
+        idx, *got = handed.pop()
+        idx_layout, q, lower, upper, rows = f.last_qps()
+        np.testing.assert_array_equal(idx, idx_layout)
+        for g, want in zip(got, f.bank.solver_data(q, lower, upper, f.layout.values(rows))):
+            np.testing.assert_allclose(g, want, rtol=1e-15)
+        rows_used.append(int((lower[:, 5:] > -INF).sum()))
         return out
 
     f.reset, f.filter = reset_and_record, step_and_check
