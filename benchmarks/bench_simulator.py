@@ -7,11 +7,16 @@ spread over repeated runs (the machine is shared: quote the median), and the per
 includes the stages indented under it).
 
     python benchmarks/bench_simulator.py [--repeats 9] [--scenario paper-exp1] [--method field] [--stages]
+                                         [--t-max SECONDS] [--batched]
+
+``--t-max`` shortens the run (large swarms: ``--scenario circle-1000 --method field+cbf --t-max 5
+--stages`` gives the share of the continuous-time separation check in a step at N = 1,000).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import os
 import platform
@@ -37,6 +42,8 @@ STAGES = (
     ("safety filter", 0, None, None, ("filter",)),
     ("vehicle.controls_for_rates", 0, "fieldctl.vehicle", "FixedWing", ("controls_for_rates",)),
     ("vehicle.step (RK4, eq. 1)", 0, "fieldctl.vehicle", "FixedWing", ("step",)),
+    ("continuous-time separation (SeparationMonitor.update)", 0, "fieldctl.separation", "SeparationMonitor",
+     ("update",)),
 )
 
 
@@ -116,8 +123,15 @@ def main(argv=None) -> None:
     ap.add_argument("--scenario", default="paper-exp1")
     ap.add_argument("--method", default="field")
     ap.add_argument("--stages", action="store_true", help="add a per-stage breakdown (extra, instrumented runs)")
+    ap.add_argument("--t-max", type=float, default=None, help="simulated seconds per run (default: the scenario's)")
+    ap.add_argument("--batched", action="store_true",
+                    help="the filter's batched exact path ([methods.cbf] batched = true) instead of per-UAV OSQP")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario)
+    if args.batched:
+        sc = sc.with_overrides(methods={**sc.methods, "cbf": {**sc.methods.get("cbf", {}), "batched": True}})
+    if args.t_max is not None:
+        sc = sc.with_overrides(simulation=dataclasses.replace(sc.simulation, t_max=args.t_max))
     walls, cpus = [], []
     for r in range(args.repeats):
         controller, filt = build_method(args.method, sc, 0)

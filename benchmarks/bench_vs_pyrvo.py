@@ -265,7 +265,7 @@ def build_replay(frames, goals_rvo, k: float, method: str, batched: bool = True)
         pos, speed, heading = frame_state(fr, goals_rvo, k, env)
         state = vehicle.initial_state(np.column_stack((pos, np.full(n, ALTITUDE))), speed, heading)
         arrived = np.linalg.norm(state[:, :3] - destinations, axis=1) <= dest_radius
-        graph = NeighbourGraph.build(state[:, :3], sc.field_params.sensing_range, active, RVO_MAX_NEIGHBOURS)
+        graph = NeighbourGraph.from_states(state, sc.field_params.sensing_range, active, RVO_MAX_NEIGHBOURS)
         view = SwarmView(t=fr.t, dt=SIM_DT, state=state, neighbours=graph, obstacles=(), destinations=destinations,
                          destination_radius=dest_radius, arrived=arrived, active=active, scenario=sc)
         v_des = np.asarray(controller.command(view), float)

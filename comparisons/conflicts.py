@@ -24,8 +24,8 @@ otherwise); with zero vertical relative speed the vertical window is the whole t
 ``t_in = +inf``, ``t_out = -inf``.
 
 Pairs are directed: give the simulator's :class:`~fieldctl.neighbours.NeighbourGraph` edges
-(``src`` senses ``dst``) for decentralized detection, or :func:`all_pairs` for an offline check of
-a logged run. Every array in a :class:`ConflictSet` has one entry per given pair; nothing here
+(``src`` senses ``dst``) with their heard states for decentralized detection, or :func:`all_pairs`
+for an offline check of a logged run. Every array in a :class:`ConflictSet` has one entry per given pair; nothing here
 builds an N x N array.
 """
 
@@ -144,10 +144,12 @@ def detect_conflicts(positions, velocities, src, dst, radius: float, height: flo
         Horizontal radius R and vertical half-height H of the protected zone [m].
     lookahead : float
         Look-ahead time [s]; a conflict must begin before it.
-    heard_positions, heard_velocities : array_like, (N, 3), optional
-        The intruders' states as the ownship heard them (a decentralized controller passes the
-        simulator's ``view.others``, which may be delayed or noisy), indexed by ``dst``.
-        Default: ``positions`` and ``velocities``.
+    heard_positions, heard_velocities : array_like, (E, 3), optional
+        Per pair, the intruder's position and velocity as the ownship heard it, aligned with
+        ``src``/``dst`` (a decentralized controller passes its sensing edges' messages,
+        ``view.neighbours.heard``, which may be delayed, carried over drops or noisy). Given
+        together. Default: ``positions[dst]`` and ``velocities[dst]`` (an offline check on true
+        states).
 
     Returns
     -------
@@ -167,18 +169,23 @@ def detect_conflicts(positions, velocities, src, dst, radius: float, height: flo
     dst = np.asarray(dst, dtype=np.intp).reshape(-1)
     if pos.ndim != 2 or pos.shape[1] != 3 or vel.shape != pos.shape:
         raise ValueError(f"positions and velocities: must both be (N, 3) arrays, got {pos.shape} and {vel.shape}")
-    pos_j = pos if heard_positions is None else np.asarray(heard_positions, float)
-    vel_j = vel if heard_velocities is None else np.asarray(heard_velocities, float)
-    if pos_j.shape != pos.shape or vel_j.shape != pos.shape:
-        raise ValueError(f"heard_positions and heard_velocities: must match positions {pos.shape}, "
-                         f"got {pos_j.shape} and {vel_j.shape}")
     if src.shape != dst.shape:
         raise ValueError(f"src and dst: must have the same length, got {src.shape} and {dst.shape}")
+    if (heard_positions is None) != (heard_velocities is None):
+        raise ValueError("heard_positions and heard_velocities: give both or neither")
+    if heard_positions is None:
+        pos_j, vel_j = pos[dst], vel[dst]
+    else:
+        pos_j = np.asarray(heard_positions, float)
+        vel_j = np.asarray(heard_velocities, float)
+        if pos_j.shape != (len(src), 3) or vel_j.shape != pos_j.shape:
+            raise ValueError(f"heard_positions and heard_velocities: must be ({len(src)}, 3) arrays, one row "
+                             f"per pair, got {pos_j.shape} and {vel_j.shape}")
 
-    d = pos_j[dst, :2] - pos[src, :2]
-    dv = vel_j[dst, :2] - vel[src, :2]
-    dh = pos_j[dst, 2] - pos[src, 2]
-    dvs = vel_j[dst, 2] - vel[src, 2]
+    d = pos_j[:, :2] - pos[src, :2]
+    dv = vel_j[:, :2] - vel[src, :2]
+    dh = pos_j[:, 2] - pos[src, 2]
+    dvs = vel_j[:, 2] - vel[src, 2]
 
     dv2 = np.einsum("ij,ij->i", dv, dv)
     dist2 = np.einsum("ij,ij->i", d, d)

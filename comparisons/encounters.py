@@ -6,7 +6,10 @@ flies every method and the unresolved reference ``none`` on the *same* encounter
 
 * ``DIR/encounters.sqlite``: the store of record (:class:`comparisons.store.ResultStore`), one
   row per encounter per method plus one ``geometry`` row per encounter (its calibration and its
-  resolvability); a killed study resumes and skips every stored row;
+  resolvability), each under the fingerprint of the code that computed it
+  (:func:`study_fingerprint`); a killed study resumes and reuses every row stored by the same
+  code, recomputes those of other code and says so on stderr (``--force`` recomputes every row,
+  ``--rerun-errors`` those that ended in error);
 * ``DIR/encounters.csv``: one row per encounter: id, kind, sampled geometry, resolvability, and
   per method (columns ``<method>.<key>``) LoS, LoS pairs and time, closest approach, intrusion
   severity, arrival, envelope violations, filter figures and the error text;
@@ -26,21 +29,37 @@ ratio is the ACAS II safety figure of the ICAO/Eurocontrol studies). Per pair
 distance at the horizontal CPA ``U[0, 2 r_pr]`` (so that about half would lose separation
 unresolved), vertical miss ``U[-h_pr, h_pr]`` in 80 % of the encounters and
 ``h_pr < |vmd| <= 3 h_pr`` in the rest, time to CPA ``U[15, 40] s`` rounded to the simulation
-step (so the CPA is a logged sample and the ``none`` run samples the sampled miss exactly), each
-UAV level in half of the cases and otherwise with a vertical rate uniform within what the
+step (so that :func:`calibrate` reads the flown CPA position at a logged step; the separation
+itself is judged in continuous time, so where the CPA falls relative to the steps favours neither
+``none`` nor a method), each UAV level in half of the cases and otherwise with a vertical rate uniform within what the
 vehicle can hold (:func:`holdable_vertical_rates`). A share of 20 % are multi-UAV encounters:
 3-5 UAVs on random tracks (headings uniform in [0, 360) deg) whose positions at the common
 reference time lie uniformly in a disc of radius ``2 r_pr`` round one point, with altitude offsets
 uniform in ``+-h_pr / 2`` (80 % of the encounters) or ``h_pr / 2 < |dz| <= 1.5 h_pr``, so that
 the pairwise vertical misses span the ranges of the pairs.
 
+Rejected draws (:func:`start_rejection`). A draw is redrawn when, on its straight tracks, some
+pair of its UAVs (any pair of a multi-UAV group too) starts inside the protection zone or within
+a margin of it (horizontal distance below ``2 r_pr`` while vertical below ``2 h_pr`` with the
+default ``start_margin_factor = 1``: 6 m and 6 m), or when its time to CPA is shorter than the
+time from first sensing to CPA (first sensing: the 3-D distance at most the sensing range, as in
+the simulator's neighbour graph; on straight tracks that is a pair within the sensing range
+already at t = 0). Without the check, near-parallel crossings and groups with two UAVs on nearly
+one heading start in LoS, or with less warning than the design gives. The redraw keeps the kind
+(pair or multi, so the multi share holds) and comes from a generator of its own
+(``default_rng([seed, i, 7, a])`` for the a-th redraw), so the same seed gives the same
+encounters; a first draw that passes is the encounter the unchecked sampler drew. The summary
+reports the rejected draws per reason (``rejected_draws``). The accepted set is the model
+conditioned on these checks: it has fewer near-parallel pairs and fewer short times to CPA.
+
 Speeds. Every registered go-to-goal method commands one cruise speed
 (:func:`fieldctl.guidance.cruise_speed`, 16 m/s in the default band [10, 25] m/s; the field's
-``cruise_speed`` defaults to the same value), and the scenario has no per-UAV cruise speed, so a
-UAV started at another speed converges to it within ~5 s and every encounter would be flown at
-that speed by the CPA anyway. The encounters are therefore sampled at the cruise speed: the
-closure rate varies with the crossing angle (0 to 2 V) but not with a speed draw. Sampling the
-speed band needs a per-UAV cruise speed in the core (see the report of issue 5).
+``cruise_speed`` defaults to the same value), and the sampled scenarios give no per-UAV cruise
+speed, so a UAV started at another speed converges to it within ~5 s and every encounter would be
+flown at that speed by the CPA anyway. The encounters are therefore sampled at the cruise speed:
+the closure rate varies with the crossing angle (0 to 2 V) but not with a speed draw. Sampling
+the speed band is now possible (``UAVSpec.cruise_speed``, :meth:`Scenario.cruise_speeds`, which
+every method flies) but not done here.
 
 Back-projection and calibration. Each UAV's start is its CPA position minus its velocity times
 the time to CPA, its destination lies ``20 s`` of cruise beyond the CPA along the same line (so
@@ -57,20 +76,25 @@ stays in the vertical plane of the track, so the heading is untouched.
 
 Resolvability (method-independent)
 ----------------------------------
-An encounter is *resolvable* when an admissible escape exists: a manoeuvre per UAV, flown on the
-vehicle model of eq. 1 (:class:`fieldctl.vehicle.FixedWing`, virtual controls kept inside
-:meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the bank, load-factor and thrust limits hold;
-speed band, climb and descent rates and the altitude band checked at every step), that keeps
-every pair out of LoS at every step up to ``t_max``. Each UAV flies its sampled track until it
+An encounter is *resolvable* when some manoeuvre of a tested family is an admissible escape: a
+manoeuvre per UAV, flown on the vehicle model of eq. 1 (:class:`fieldctl.vehicle.FixedWing`,
+virtual controls kept inside :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the bank,
+load-factor and thrust limits hold; speed band, climb and descent rates and the altitude band
+checked at every step), that keeps every pair out of LoS over the whole of ``[0, t_max]``,
+judged in continuous time inside every step by :func:`fieldctl.separation.segment_approach`
+(the function that judges the methods), so a manoeuvre that grazes the zone between two steps is
+no escape. Each UAV flies its sampled track until it
 first senses another UAV of the encounter (3-D distance below the scenario's sensing range, the
 only information any decentralized method of this project has), then turns at the full rate to a
 heading change of 0, +-45 or +-90 deg and/or climbs or descends at the full rate to a multiple of
 ``2 h_pr`` off its track (:func:`escape_search`). The families tried: a vertical fan (UAVs spread by the
 order of their CPA altitudes), coordinated turns, one UAV turning, combinations, then the full
 product of the 15 per-UAV options for pairs and 280 seeded random assignments for groups. Any
-member that succeeds is a certificate, so ``resolvable`` is never claimed wrongly; an encounter
-for which no member succeeds is counted as ``unresolvable`` (an upper bound on the truly
-unresolvable ones: a cleverer manoeuvre might exist). The same test with every UAV free to
+member that succeeds is a certificate (to the interpolation bound of the judge, a few
+centimetres), so ``resolvable`` is not claimed wrongly; an encounter for which no member succeeds
+is counted as ``unresolvable``, which means *not resolvable by any manoeuvre of the tested family,
+checked in continuous time*: an upper bound on the truly unresolvable ones, not a proof that no
+escape exists (a cleverer manoeuvre might). The same test with every UAV free to
 manoeuvre from t = 0 (full information) gives ``unresolvable_from_start``; an encounter
 resolvable with sensing is resolvable from the start (fly the sensing strategy), so that test
 runs only on the sensing-unresolvable ones.
@@ -92,14 +116,18 @@ planner would couple the cells) and chunks whose flight fails are flown one enco
 so an error is that encounter's own. Compute-time shares are the chunk's times apportioned by UAV
 count.
 
-Per-encounter figures (:func:`encounter_metrics`) follow DESIGN.md's definitions: LoS while the
-horizontal distance is below r_pr and the vertical below h_pr, closest approach
-(``min_separation_m``: the smallest horizontal distance while vertically within h_pr;
-``min_scaled_separation``: the smallest spheroidal distance over r_pr), intrusion severity; the
-envelope, arrival and filter figures come from :mod:`comparisons.metrics` itself. The separation
-figures are computed over the encounter's few pairs directly (all pairs, vectorized over time)
-rather than with :func:`comparisons.metrics.scan_pairs`, whose per-step k-d tree would cost as
-much as the flight; a test checks both agree.
+Per-encounter figures (:func:`encounter_metrics`) follow DESIGN.md's definitions, in continuous
+time: LoS while the horizontal distance is below r_pr and the vertical below h_pr, closest
+approach (``min_separation_m``: the smallest horizontal distance while vertically within h_pr;
+``min_scaled_separation``: the smallest spheroidal distance over r_pr), LoS time, intrusion
+severity, each judged inside every simulation step by :func:`fieldctl.separation.segment_approach`
+on the encounter's pairs (:func:`pair_track_approach`, all pairs and steps in one vectorized
+call; the study logs every step). The reference ``none`` and every method go through the same
+function, so a closest approach between two steps counts the same for all of them. The envelope,
+arrival and filter figures come from :mod:`comparisons.metrics` itself. A chunk's log holds many
+encounters, so its own ``log.separation`` (the simulator's monitor over the whole chunk) is not
+the encounter's; a test checks that the figures agree with :func:`comparisons.metrics.compute_metrics`
+of a stand-alone run, whose separation is the simulator's monitor.
 
 Statistics (:func:`summarize`)
 ------------------------------
@@ -131,16 +159,18 @@ from fieldctl.autopilot import AutopilotGains
 from fieldctl.field import FieldParams
 from fieldctl.guidance import cruise_speed
 from fieldctl.scenario import Jitter, Scenario, SimulationSettings, UAVSpec
+from fieldctl.separation import segment_approach
 from fieldctl.simulator import RunLog
 from fieldctl.vehicle import CHI, GAMMA, G0, H, V, FixedWing, wrap_angle
 
 from .methods import get_method
-from .metrics import arrived_fraction, envelope_violations, filter_count, flying, time_weights
+from .metrics import arrived_fraction, envelope_violations, filter_count, flying
+from . import runner as _runner
 from .runner import DEFAULT_RUN_TIME_LIMIT_S, REFERENCE_METHOD, fly
 from fieldctl.output import json_safe
 
-from .store import (ResultStore, RunRecord, atomic_write_text, machine_info, provenance, software_versions,
-                    write_csv_atomic)
+from .store import (NO_FINGERPRINT, ResultStore, RunRecord, atomic_write_text, machine_info, provenance,
+                    software_versions, write_csv_atomic)
 
 STORE_NAME = "encounters.sqlite"
 CSV_NAME = "encounters.csv"
@@ -162,7 +192,7 @@ METHOD_KEYS = ("los", "los_pairs", "los_time_s", "min_separation_m", "min_scaled
 GEOMETRY_COLUMNS = ("encounter", "kind", "uav_count", "t_cpa_s", "t_max_s", "crossing_angle_deg",
                     "horizontal_miss_m", "vertical_miss_m", "vertical_rate_max_abs", "calibration_shift_m",
                     "resolvable", "escape", "resolvable_from_start", "escape_from_start", "geometry_error",
-                    "digest")
+                    "rejected_draws", "digest")
 """Leading columns of ``encounters.csv``."""
 
 PER_UAV_OPTIONS = tuple((dchi, dh) for dchi in (0.0, 45.0, -45.0, 90.0, -90.0) for dh in (0, 1, -1))
@@ -216,6 +246,13 @@ class EncounterModel:
     escape_random_combos : tuple of int
         Seeded random escape assignments tried for multi-UAV encounters, in the first and the
         second stage of :func:`escape_search`.
+    start_margin_factor : float
+        Rejection of a draw (:func:`start_rejection`): a draw is redrawn when some pair of its
+        UAVs starts inside the protection zone inflated by ``factor r_pr`` horizontally and
+        ``factor h_pr`` vertically (>= 0; 1: within 2 r_pr and 2 h_pr).
+    max_draws : int
+        Draws tried per encounter before the sampler gives up (an :class:`EncounterError`: the
+        model admits almost no acceptable encounter).
     """
 
     multi_share: float = 0.2
@@ -233,6 +270,8 @@ class EncounterModel:
     chunk_size: int = 200
     escape_height_factor: float = 2.0
     escape_random_combos: tuple[int, int] = (24, 256)
+    start_margin_factor: float = 1.0
+    max_draws: int = 1000
 
     def __post_init__(self):
         def unit(name):
@@ -276,6 +315,12 @@ class EncounterModel:
         if not (isinstance(a, int) and isinstance(b, int) and a >= 0 and b >= 0):
             raise EncounterError(f"EncounterModel.escape_random_combos: must be two whole numbers >= 0, got "
                                  f"{self.escape_random_combos!r}")
+        if not (isinstance(self.start_margin_factor, (int, float)) and math.isfinite(self.start_margin_factor)
+                and self.start_margin_factor >= 0.0):
+            raise EncounterError(f"EncounterModel.start_margin_factor: must be a finite number >= 0, got "
+                                 f"{self.start_margin_factor!r}")
+        if not (isinstance(self.max_draws, int) and not isinstance(self.max_draws, bool) and self.max_draws >= 1):
+            raise EncounterError(f"EncounterModel.max_draws: must be a whole number >= 1, got {self.max_draws!r}")
 
 
 def encounter_template(dt: float = 0.1) -> Scenario:
@@ -337,6 +382,9 @@ class Encounter:
         of the pair with the smallest horizontal miss on the straight tracks within [0, t_max].
     digest : str
         Content hash of the sampled geometry, the model and the scenario template (the store key).
+    rejected : dict
+        Draws rejected before this one, per reason of :func:`start_rejection`
+        (:data:`REJECTION_REASONS`; empty for a hand-made encounter).
     """
 
     index: int
@@ -349,6 +397,7 @@ class Encounter:
     horizontal_miss: float
     vertical_miss: float
     digest: str = ""
+    rejected: dict = dataclasses.field(default_factory=dict)
 
     @property
     def count(self) -> int:
@@ -394,16 +443,55 @@ def nominal_pair_geometry(position_cpa: np.ndarray, velocity: np.ndarray, t_cpa:
     return i, j, hmd, at[:, 2], crossing
 
 
-def sample_encounter(model: EncounterModel, template: Scenario, seed: int, index: int,
-                     context: str | None = None) -> Encounter:
-    """Encounter ``index`` of the study with ``seed`` (its own generator: ids are prefix-stable).
+REJECTION_REASONS = ("start_in_zone_margin", "start_within_sensing_range")
+"""Why :func:`start_rejection` rejects a draw, in the order tested (a draw counts under the first)."""
 
-    See the module docstring for the distributions. The CPA region is centred at (0, 0, h_c)
-    with h_c the middle of the envelope's altitude band. ``context`` is
-    :func:`context_digest` of ``model`` and ``template``, computed here if not given (pass it when
-    sampling many encounters: it costs more than the sampling).
+_REDRAW_TAG = 7
+"""Redraw ``a >= 1`` of encounter i uses ``default_rng([seed, i, _REDRAW_TAG, a])`` (a stream of its own)."""
+
+
+def start_rejection(position_cpa: np.ndarray, velocity: np.ndarray, t_cpa: float, template: Scenario,
+                    model: EncounterModel) -> str | None:
+    """Why a draw is not a valid encounter (a name of :data:`REJECTION_REASONS`), or None.
+
+    On the straight tracks (start ``p_cpa - v t_cpa``, as :func:`back_project` before the
+    calibration), for every pair of the draw:
+
+    * ``start_in_zone_margin``: the pair starts inside the protection zone or within the margin
+      of it, horizontal distance below ``r_pr (1 + start_margin_factor)`` while the vertical
+      distance is below ``h_pr (1 + start_margin_factor)``; such a draw is a LoS (or almost one)
+      from t = 0 that no method could be blamed for (near-parallel tracks, two UAVs of a group
+      on nearly one heading);
+    * ``start_within_sensing_range``: the time to CPA is shorter than the time from first sensing
+      to CPA. First sensing is the study's and the simulator's: the 3-D distance at most the
+      sensing range R (:class:`fieldctl.neighbours.NeighbourGraph`; :func:`_witness` starts its
+      escapes there). On straight tracks the pair first senses the other at the earlier root
+      ``t_s`` of ``|d(t)| = R`` (about ``sqrt(R^2 - miss^2)`` over the closing speed before its
+      CPA), so "shorter" means ``t_s < 0``: the pair is within R already at t = 0 and the
+      encounter would not give the methods the warning every other encounter gives them.
+
+    The calibration (:func:`calibrate`) later moves a start by at most a couple of metres in the
+    vertical plane of its track, far inside these margins' scale (R = 80 m by default).
     """
-    rng = np.random.default_rng([int(seed), int(index)])
+    r_pr, h_pr = template.protection_radius, template.protection_height
+    reach = template.field_params.sensing_range
+    start = np.asarray(position_cpa, float) - np.asarray(velocity, float) * t_cpa
+    i, j = np.triu_indices(len(start), 1)
+    d = start[j] - start[i]
+    f = 1.0 + model.start_margin_factor
+    if np.any((np.hypot(d[:, 0], d[:, 1]) < f * r_pr) & (np.abs(d[:, 2]) < f * h_pr)):
+        return REJECTION_REASONS[0]
+    if np.any(np.einsum("ij,ij->i", d, d) <= reach * reach):
+        return REJECTION_REASONS[1]
+    return None
+
+
+def _draw(rng, model: EncounterModel, template: Scenario, multi: bool | None):
+    """One draw of the encounter model: ``(kind, t_cpa, t_max, pos, vel, crossing, hmd, vmd)``.
+
+    ``multi`` forces the kind (a redraw keeps the kind of the first draw); the kind's random
+    number is drawn either way, so the stream of a draw does not depend on it.
+    """
     r_pr, h_pr = template.protection_radius, template.protection_height
     speed = cruise_speed(template)
     climb, descent = holdable_vertical_rates(template, model)
@@ -413,7 +501,8 @@ def sample_encounter(model: EncounterModel, template: Scenario, seed: int, index
     k_cpa = round(rng.uniform(*model.t_cpa_range) / dt)
     t_cpa = round(k_cpa * dt, 9)
     t_max = round(round(t_cpa / dt + model.after_cpa_s / dt) * dt, 9)
-    multi = rng.random() < model.multi_share
+    drawn_multi = rng.random() < model.multi_share
+    multi = drawn_multi if multi is None else multi
     if not multi:
         chi0 = rng.uniform(-np.pi, np.pi)
         theta = rng.uniform(0.0, np.pi)
@@ -446,8 +535,44 @@ def sample_encounter(model: EncounterModel, template: Scenario, seed: int, index
     if kind == "multi":
         w = int(np.argmin(hmds))
         hmd, vmd, crossing = float(hmds[w]), float(vmds[w]), float(crossings[w])
+    return kind, t_cpa, t_max, pos, vel, crossing, float(hmd), float(vmd)
+
+
+def sample_encounter(model: EncounterModel, template: Scenario, seed: int, index: int,
+                     context: str | None = None) -> Encounter:
+    """Encounter ``index`` of the study with ``seed`` (its own generators: ids are prefix-stable).
+
+    See the module docstring for the distributions. The CPA region is centred at (0, 0, h_c)
+    with h_c the middle of the envelope's altitude band. The first draw uses
+    ``default_rng([seed, index])``; a draw that :func:`start_rejection` rejects is redrawn, with
+    the kind (pair or multi) of the first draw kept so the model's multi share holds, from
+    ``default_rng([seed, index, 7, a])`` for a = 1, 2, ... (same seed and index: the same
+    encounter and the same rejections). :attr:`Encounter.rejected` counts the rejected draws per
+    reason. ``context`` is :func:`context_digest` of ``model`` and ``template``, computed here if
+    not given (pass it when sampling many encounters: it costs more than the sampling).
+
+    Raises
+    ------
+    EncounterError
+        No acceptable draw in ``model.max_draws``.
+    """
+    rejected = {}
+    multi = None
+    for attempt in range(model.max_draws):
+        rng = np.random.default_rng([int(seed), int(index)] if attempt == 0
+                                    else [int(seed), int(index), _REDRAW_TAG, attempt])
+        kind, t_cpa, t_max, pos, vel, crossing, hmd, vmd = _draw(rng, model, template, multi)
+        multi = kind == "multi"
+        why = start_rejection(pos, vel, t_cpa, template, model)
+        if why is None:
+            break
+        rejected[why] = rejected.get(why, 0) + 1
+    else:
+        raise EncounterError(f"encounter {index} (seed {seed}): no draw of {model.max_draws} passes the start "
+                             f"checks ({rejected}); the model admits almost no valid encounter")
     enc = Encounter(index=int(index), kind=kind, t_cpa=float(t_cpa), t_max=float(t_max), position_cpa=pos,
-                    velocity=vel, crossing_angle_deg=crossing, horizontal_miss=float(hmd), vertical_miss=float(vmd))
+                    velocity=vel, crossing_angle_deg=crossing, horizontal_miss=hmd, vertical_miss=vmd,
+                    rejected=rejected)
     enc.digest = _digest(enc, context or context_digest(model, template), seed)
     return enc
 
@@ -455,9 +580,10 @@ def sample_encounter(model: EncounterModel, template: Scenario, seed: int, index
 def context_digest(model: EncounterModel, template: Scenario) -> str:
     """Hash of the model and the scenario template, part of every encounter's digest.
 
-    ``chunk_size`` is left out: it only groups the flights (results agree to rounding).
+    ``chunk_size`` is left out: it only groups the flights (results agree to rounding); so is
+    ``max_draws``, which only decides when the sampler gives up.
     """
-    settings = {k: v for k, v in dataclasses.asdict(model).items() if k != "chunk_size"}
+    settings = {k: v for k, v in dataclasses.asdict(model).items() if k not in ("chunk_size", "max_draws")}
     blob = json.dumps({"model": settings, "template": template.digest()}, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()
 
@@ -697,8 +823,10 @@ def _witness(encs, shifts, combos, template, model, from_start: bool) -> list:
     ``gamma' = 3 (asin(hdot_c / V) - gamma)``, speed ``V' = V_cruise - V``; the targets are the
     sampled track (heading, climb line) plus the combo's offsets once the UAV has started
     (sensed another UAV of its encounter, or from t = 0 with ``from_start``). A combo fails on a
-    LoS at any step up to the encounter's ``t_max``, or on leaving the speed band, the altitude
-    band or the vertical-rate limits.
+    LoS anywhere in [0, t_max], judged in continuous time inside every step
+    (:func:`fieldctl.separation.segment_approach` on each pair's relative motion from one step's
+    state to the next, as the simulator's referee judges the methods), or on leaving the speed
+    band, the altitude band or the vertical-rate limits (checked at every step).
     """
     env = template.envelope
     veh = FixedWing(template.airframe, env)
@@ -745,13 +873,10 @@ def _witness(encs, shifts, combos, template, model, from_start: bool) -> list:
     climb_lim, descent_lim = env.climb_rate_max, env.descent_rate_max
     tol = 1e-6
     for k in range(int(group_steps.max()) + 1):
-        live = pair_steps >= k
-        d = state[pi_, :3] - state[pj_, :3]
-        dxy2 = d[:, 0] ** 2 + d[:, 1] ** 2
-        los = live & (dxy2 < r_pr**2) & (np.abs(d[:, 2]) < h_pr)
-        bad[pair_group[los]] = True
         if not from_start:
-            near = live & (dxy2 + d[:, 2] ** 2 <= sensing2)  # within range, as NeighbourGraph.build
+            live = pair_steps >= k
+            d = state[pi_, :3] - state[pj_, :3]
+            near = live & (np.einsum("ij,ij->i", d, d) <= sensing2)  # within range, as NeighbourGraph.build
             started[pi_[near]] = True
             started[pj_[near]] = True
         speed, gam, h = state[:, V], state[:, GAMMA], state[:, H]
@@ -771,7 +896,14 @@ def _witness(encs, shifts, combos, template, model, from_start: bool) -> list:
         u[:, 1] = 2.0 * wrap_angle(chi_t - state[:, CHI])
         u[:, 2] = 3.0 * (np.arcsin(np.clip(hdot_c / np.maximum(speed, 1e-3), -1.0, 1.0)) - gam)
         u = np.minimum(np.maximum(u, lo), hi)
-        state = veh.step(state, veh.controls_for_rates(state, u), dt)
+        new_state = veh.step(state, veh.controls_for_rates(state, u), dt)
+        # LoS in continuous time over the step k -> k + 1 (inside t_max), for the combos not yet failed
+        judge = np.flatnonzero((pair_steps > k) & ~bad[pair_group])
+        if len(judge):
+            a, b = pi_[judge], pj_[judge]
+            res = segment_approach(state[b, :3] - state[a, :3], new_state[b, :3] - new_state[a, :3], r_pr, h_pr)
+            bad[pair_group[judge[res.los_fraction > 0.0]]] = True
+        state = new_state
     found = [""] * len(encs)
     for g in range(len(group_enc)):
         e = group_enc[g]
@@ -782,7 +914,7 @@ def _witness(encs, shifts, combos, template, model, from_start: bool) -> list:
 
 def escape_search(encs: list, shifts: list, template: Scenario, model: EncounterModel, seed: int,
                   from_start: bool = False) -> list:
-    """The label of an escape found for each encounter, or ``""`` (unresolvable by this test).
+    """The label of an escape found for each encounter, or ``""`` (none of the tested family escapes).
 
     The stages of :func:`escape_combos` in turn, each on the encounters still without an escape
     (see :func:`_witness`, and the module docstring for the definition).
@@ -803,39 +935,87 @@ def escape_search(encs: list, shifts: list, template: Scenario, model: Encounter
 
 # --------------------------------------------------------------------------------------------
 # per-encounter figures
-def encounter_metrics(log: RunLog) -> dict:
-    """The figures of :data:`METRIC_KEYS` for one encounter's log (DESIGN.md definitions).
+def pair_track_approach(t: np.ndarray, positions: np.ndarray, r_pr: float, h_pr: float,
+                        mask: np.ndarray | None = None) -> dict:
+    """Continuous-time separation of every pair of a few UAVs over a sampled track.
 
-    Separation over every pair of the encounter at every logged sample of the UAVs taking part
-    (:func:`comparisons.metrics.flying`): LoS while horizontal < r_pr and vertical < h_pr;
-    ``min_separation_m`` the smallest horizontal distance while vertically within h_pr (NaN if
-    never); ``min_scaled_separation`` the smallest ``sqrt(dxy^2 + (dh r_pr / h_pr)^2) / r_pr``;
-    ``los_time_s`` pair-seconds in LoS (backward weights, :func:`comparisons.metrics.time_weights`);
+    The relative position of each pair is taken as linear between consecutive samples and each
+    piece is judged by :func:`fieldctl.separation.segment_approach` (the one closest-approach
+    function of the project: the run metrics, the escape search and the planners' plan check
+    use it too), vectorized over pairs and pieces. With ``log_every = 1`` (the study's setting)
+    the pieces are the simulation steps, as the simulator's own monitor judges them.
+
+    Parameters
+    ----------
+    t : ndarray (K,)
+        Sample times [s].
+    positions : ndarray (K, N, 3)
+        Positions (x, y, h) [m].
+    r_pr, h_pr : float
+        Protection radius and height [m].
+    mask : ndarray of bool (K, N), optional
+        UAVs taking part; the piece from sample k to k + 1 uses the mask of sample k (as
+        :func:`fieldctl.separation.track_separation`).
+
+    Returns
+    -------
+    dict
+        ``los`` (bool), ``los_pairs``, ``los_time_s`` (pair-seconds), ``min_separation_m`` (NaN
+        if no pair is ever within h_pr vertically), ``min_scaled_separation`` (NaN with fewer
+        than two UAVs taking part), ``intrusion_severity_max`` (0 without LoS).
+    """
+    pos = np.asarray(positions, float)[..., :3]
+    k_samples, n = pos.shape[:2]
+    if mask is None:
+        mask = np.ones((k_samples, n), bool)
+    i, j = np.triu_indices(n, 1)
+    rel = pos[:, j] - pos[:, i]                                        # (K, P, 3)
+    if k_samples >= 2:
+        d0, d1 = rel[:-1], rel[1:]
+        both = mask[:-1, i] & mask[:-1, j]
+        dt = np.diff(np.asarray(t, float))
+    else:  # a single sample: judged as a step of length 0, as track_separation does
+        d0 = d1 = rel
+        both = mask[:, i] & mask[:, j]
+        dt = np.zeros(k_samples)
+    steps, pairs = both.shape
+    res = segment_approach(d0.reshape(-1, 3), d1.reshape(-1, 3), r_pr, h_pr)
+    min_h = np.where(both, res.min_horizontal.reshape(steps, pairs), np.inf)
+    min_s = np.where(both, res.min_scaled.reshape(steps, pairs), np.inf)
+    frac = np.where(both, res.los_fraction.reshape(steps, pairs), 0.0)
+    los = frac > 0.0
+    los_pair = los.any(axis=0)
+    d_los = np.where(los, min_h, np.inf).min(axis=0, initial=np.inf)
+    best_h = float(min_h.min(initial=np.inf))
+    best_s = float(min_s.min(initial=np.inf))
+    return {
+        "los": bool(los_pair.any()),
+        "los_pairs": int(los_pair.sum()),
+        "los_time_s": float(np.sum(frac * dt[:, None])),
+        "min_separation_m": best_h if math.isfinite(best_h) else math.nan,
+        "min_scaled_separation": best_s if math.isfinite(best_s) else math.nan,
+        "intrusion_severity_max": float(np.max((r_pr - d_los[los_pair]) / r_pr)) if los_pair.any() else 0.0,
+    }
+
+
+def encounter_metrics(log: RunLog) -> dict:
+    """The figures of :data:`METHOD_KEYS` for one encounter's log (DESIGN.md definitions).
+
+    Separation in continuous time over every pair of the encounter (:func:`pair_track_approach`:
+    :func:`fieldctl.separation.segment_approach` on every step of the log, the UAVs taking part
+    given by :func:`comparisons.metrics.flying`), the same function for the reference ``none``
+    and for every method, so a closest approach between two steps counts the same for all:
+    LoS while horizontal < r_pr and vertical < h_pr; ``min_separation_m`` the smallest horizontal
+    distance while vertically within h_pr (NaN if never); ``min_scaled_separation`` the smallest
+    ``sqrt(dxy^2 + (dh r_pr / h_pr)^2) / r_pr``; ``los_time_s`` pair-seconds in LoS;
     ``intrusion_severity_max`` ``(r_pr - d_min) / r_pr`` of the worst LoS pair (0 without LoS).
     Arrival, envelope violations and filter counts are :mod:`comparisons.metrics`' own.
     """
     sc = log.scenario
-    r_pr, h_pr = sc.protection_radius, sc.protection_height
-    st = np.asarray(log.states)
-    mask = flying(log)
-    i, j = np.triu_indices(st.shape[1], 1)
-    both = mask[:, i] & mask[:, j]
-    dxy = np.hypot(st[:, i, 0] - st[:, j, 0], st[:, i, 1] - st[:, j, 1])
-    dh = np.abs(st[:, i, H] - st[:, j, H])
-    co = both & (dh < h_pr)
-    los = co & (dxy < r_pr)
-    scaled = np.sqrt(dxy**2 + (dh * r_pr / h_pr) ** 2) / r_pr
-    w = time_weights(log.t)
-    los_pair = los.any(axis=0)
-    d_los = np.where(los, dxy, np.inf).min(axis=0)
+    sep = pair_track_approach(log.t, np.asarray(log.states)[:, :, :3], sc.protection_radius,
+                              sc.protection_height, flying(log))
     env = envelope_violations(log)
-    return {
-        "los": bool(los_pair.any()),
-        "los_pairs": int(los_pair.sum()),
-        "los_time_s": float(np.sum(los * w[:, None])),
-        "min_separation_m": float(dxy[co].min()) if co.any() else math.nan,
-        "min_scaled_separation": float(scaled[both].min()) if both.any() else math.nan,
-        "intrusion_severity_max": float(np.max((r_pr - d_los[los_pair]) / r_pr)) if los_pair.any() else 0.0,
+    return sep | {
         "arrived_fraction": arrived_fraction(log),
         "envelope_violations": int(env["total"]),
         "filter_interventions": filter_count(log, "intervened"),
@@ -880,15 +1060,76 @@ def fly_encounters(encs: list, shifts: list, method: str, seed: int, template: S
 
 
 # --------------------------------------------------------------------------------------------
+# fingerprints
+STUDY_MODULES = ("comparisons.encounters",)
+"""The study's own code (sampling, calibration, resolvability, chunking, cutting and judging the
+logs), part of every row's fingerprint with every module of this project it imports
+(:func:`comparisons.runner.source_modules`)."""
+
+
+def study_fingerprint(template: Scenario, kind: str) -> tuple[str, dict]:
+    """``(fingerprint, parts)`` of the code that computes a study row of ``kind`` in this process.
+
+    Parameters
+    ----------
+    template : Scenario
+        The study's scenario template (its ``[methods.*]`` options are part of the fingerprint).
+    kind : str
+        :data:`GEOMETRY` or a registered method name.
+
+    Returns
+    -------
+    tuple of (str, dict)
+        A 16-hex-digit SHA-256 and the JSON-ready parts it hashes.
+
+    Notes
+    -----
+    A geometry row is the fingerprint of ``none`` (:func:`comparisons.runner.fingerprint`:
+    :func:`calibrate` flies it) with the sources of :data:`STUDY_MODULES`. A method row is the
+    method's runner fingerprint with the sources of the geometry row and the geometry row's
+    fingerprint (``geometry``): a method is flown from the calibrated starts, so a change of the
+    geometry's code recomputes the method rows too. ``runner_fingerprint`` keeps the runner's
+    own digest, so every change the runner sees changes the study's fingerprint.
+    """
+    base = REFERENCE_METHOD if kind == GEOMETRY else kind
+    fp, parts = _runner.fingerprint(template, base)
+    parts = dict(parts)
+    sources = dict(parts.get("sources") or {})
+    if kind == GEOMETRY:
+        sources.update({name: _runner._module_hash(name, path)
+                        for name, path in sorted(_runner.source_modules(STUDY_MODULES).items())})
+        parts.update(sources=dict(sorted(sources.items())), kind=GEOMETRY, runner_fingerprint=fp)
+    else:
+        geo_fp, geo_parts = study_fingerprint(template, GEOMETRY)
+        sources.update(geo_parts.get("sources") or {})
+        parts.update(sources=dict(sorted(sources.items())), kind="method", runner_fingerprint=fp, geometry=geo_fp)
+    blob = json.dumps(parts, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16], parts
+
+
+def _own_fingerprint(template: Scenario, kind: str) -> tuple[str, dict | None]:
+    """This process's :func:`study_fingerprint`, or :data:`NO_FINGERPRINT` when it cannot tell
+    (the row is then never reused)."""
+    try:
+        return study_fingerprint(template, kind)
+    except Exception:
+        return NO_FINGERPRINT, None
+
+
+# --------------------------------------------------------------------------------------------
 # worker tasks (top level: the spawn pool pickles them by name)
 @dataclass
 class _Task:
+    """One chunk of one kind; ``fingerprint`` is the one the study's process expects (the worker
+    stores the rows under its own, :func:`study_fingerprint`)."""
+
     kind: str              # GEOMETRY or a method name
     encounters: list
     shifts: list
     seed: int
     model: EncounterModel
     template: Scenario
+    fingerprint: str = NO_FINGERPRINT
 
 
 def _geometry_rows(task: _Task) -> list:
@@ -936,15 +1177,19 @@ def _method_rows(task: _Task) -> list:
     return list(zip(task.encounters, figures))
 
 
-def _execute(task: _Task) -> tuple[str, list]:
-    """Run one task: ``(its kind, [(encounter, metrics), ...])``."""
-    return task.kind, (_geometry_rows(task) if task.kind == GEOMETRY else _method_rows(task))
+def _execute(task: _Task) -> tuple[str, list, str, dict | None]:
+    """Run one task: ``(its kind, [(encounter, metrics), ...], fingerprint, its parts)``, under
+    the fingerprint of the code this process runs."""
+    fp, parts = _own_fingerprint(task.template, task.kind)
+    return task.kind, (_geometry_rows(task) if task.kind == GEOMETRY else _method_rows(task)), fp, parts
 
 
-def _crash_rows(task: _Task, why: str) -> tuple[str, list]:
+def _crash_rows(task: _Task, why: str) -> tuple[str, list, str, dict | None]:
     if task.kind == GEOMETRY:
-        return task.kind, [(e, _geometry_metrics(e, None, "", "", why)) for e in task.encounters]
-    return task.kind, [(e, _error_metrics(why)) for e in task.encounters]
+        rows = [(e, _geometry_metrics(e, None, "", "", why)) for e in task.encounters]
+    else:
+        rows = [(e, _error_metrics(why)) for e in task.encounters]
+    return task.kind, rows, task.fingerprint, None
 
 
 def _failure(exc: BaseException) -> str:
@@ -1106,6 +1351,23 @@ def summarize(table: list, methods: list, confidence: float = 0.95) -> dict:
             "geometry_errors": int(sum(1 for r in table if r.get("geometry_error")))}
 
 
+def rejection_summary(encs: list, model: EncounterModel, template: Scenario) -> dict:
+    """The draws the sampler rejected for ``encs`` (``summary.json``'s ``rejected_draws``).
+
+    ``total`` rejected draws, ``by_reason`` (each draw under the first reason of
+    :data:`REJECTION_REASONS` it fails), ``encounters_redrawn`` (encounters whose first draw was
+    rejected), ``draws`` (all draws made), the margins ``zone_margin_m`` (horizontal, vertical)
+    and ``sensing_range_m`` the rule used (:func:`start_rejection`).
+    """
+    by = {r: int(sum(e.rejected.get(r, 0) for e in encs)) for r in REJECTION_REASONS}
+    total = sum(by.values())
+    f = model.start_margin_factor
+    return {"total": total, "by_reason": by, "encounters_redrawn": int(sum(1 for e in encs if e.rejected)),
+            "draws": len(encs) + total,
+            "zone_margin_m": [f * template.protection_radius, f * template.protection_height],
+            "sensing_range_m": template.field_params.sensing_range}
+
+
 # --------------------------------------------------------------------------------------------
 # outputs
 def encounter_table(encs: list, records: dict, methods: list, seed: int) -> list:
@@ -1119,7 +1381,8 @@ def encounter_table(encs: list, records: dict, methods: list, seed: int) -> list
                "vertical_rate_max_abs": g["vertical_rate_max_abs"], "calibration_shift_m": g["calibration_shift_m"],
                "resolvable": bool(g["resolvable"]), "escape": g["escape"],
                "resolvable_from_start": bool(g["resolvable_from_start"]), "escape_from_start": g["escape_from_start"],
-               "geometry_error": g.get("error"), "digest": enc.digest}
+               "geometry_error": g.get("error"), "rejected_draws": sum(enc.rejected.values()),
+               "digest": enc.digest}
         for m in methods:
             rec = records.get((enc.name, enc.digest, m, seed))
             mm = rec.metrics if rec is not None else _error_metrics("not run")
@@ -1139,9 +1402,21 @@ def summary_markdown(summary: dict) -> str:
     """``summary.md``: the study's table and its definitions."""
     lines = [f"# Encounter study: {summary['n']} encounters, seed {summary['seed']}", "",
              f"{summary['pairs']} pairwise and {summary['multi']} multi-UAV encounters. "
-             f"Unresolvable (no admissible escape found with sensing-limited start): **{summary['unresolvable']}**; "
-             f"from t = 0 with full information: {summary['unresolvable_from_start']}. "
-             f"Geometry errors: {summary['geometry_errors']}.", "",
+             f"Not resolvable by any manoeuvre of the tested family, checked in continuous time "
+             f"(escapes starting at first sensing): **{summary['unresolvable']}**; "
+             f"with the family flown from t = 0: {summary['unresolvable_from_start']}. "
+             f"Geometry errors: {summary['geometry_errors']}.", ""]
+    rej = summary.get("rejected_draws")
+    if rej:
+        by = rej["by_reason"]
+        zh, zv = rej["zone_margin_m"]
+        lines += [f"Rejected draws (redrawn, same seed -> same encounters): {rej['total']} of {rej['draws']} "
+                  f"({rej['encounters_redrawn']} encounters redrawn): {by.get('start_in_zone_margin', 0)} started "
+                  f"with a pair inside the protection zone or within {zh:g} m horizontally and {zv:g} m vertically "
+                  f"of it; {by.get('start_within_sensing_range', 0)} had a time to CPA shorter than the time from "
+                  f"first sensing (a pair within the {rej['sensing_range_m']:g} m sensing range at t = 0). "
+                  "Each draw counts under the first reason it fails; a redraw keeps the kind (pair or multi).", ""]
+    lines += [
              "| method | n | errors | LoS | P(LoS) [95 % Wilson] | risk ratio vs none [95 % Katz] | "
              "P(LoS) resolvable | LoS unresolvable | closest approach p1 / p5 / p50 [m] | scaled p1 / p5 / p50 | "
              "arrived | compute [s] |",
@@ -1158,12 +1433,16 @@ def summary_markdown(summary: dict) -> str:
             f"{_fmt(cs['p1'], 2)} / {_fmt(cs['p5'], 2)} / {_fmt(cs['p50'], 2)} | {_fmt(r['arrived_mean'], 3)} | "
             f"{_fmt(r['compute_s'], 1)} |")
     zone = summary["scenario"]
-    lines += ["", "Definitions: LoS = horizontal distance < r_pr and vertical < h_pr at a logged step "
+    lines += ["", "Definitions: LoS = horizontal distance < r_pr and vertical < h_pr at any time, judged in "
+              "continuous time inside every simulation step, the same function for none and every method "
               f"(r_pr = {zone['protection_radius']} m, h_pr = {zone['protection_height']} m). "
               "Risk ratio = P(LoS | method) / P(LoS | none) on the encounters both flew without error. "
               "Closest approach: smallest horizontal distance while vertically within h_pr (inf: never), "
-              "scaled: smallest spheroidal distance / r_pr. Resolvable: an admissible escape manoeuvre on the "
-              "vehicle model was found (comparisons/encounters.py). "
+              "scaled: smallest spheroidal distance / r_pr, both in continuous time. Resolvable: some manoeuvre "
+              "of the tested family (turns of 0, +-45, +-90 deg and/or climbs or descents of 2 h_pr from first "
+              "sensing, on the vehicle model) keeps every pair out of LoS, checked in continuous time "
+              "(comparisons/encounters.py); the others are not resolvable by any manoeuvre of that family, "
+              "which does not prove that no escape exists. "
               f"Wall time of this call: {summary['wall_time_s']:.1f} s.", ""]
     return "\n".join(lines)
 
@@ -1197,7 +1476,7 @@ def histogram_figure(table: list, methods: list, r_pr: float):
 
 # --------------------------------------------------------------------------------------------
 def run_encounters(n: int, methods: list[str], seed: int, out: Path, workers: int = 2,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, force: bool = False, rerun_errors: bool = False) -> dict:
     """Run the encounter study and write its files (``fieldctl encounters``).
 
     Parameters
@@ -1212,12 +1491,17 @@ def run_encounters(n: int, methods: list[str], seed: int, out: Path, workers: in
         Seeds the sampling (encounter i uses ``default_rng([seed, i])``) and every run.
     out : Path
         The study directory: ``encounters.sqlite`` (store of record; a second call resumes and
-        skips every stored row), ``encounters.csv``, ``summary.json``, ``summary.md``,
-        ``closest_approach.png`` (written atomically).
+        reuses every row stored by the same code, see Notes), ``encounters.csv``,
+        ``summary.json``, ``summary.md``, ``closest_approach.png`` (written atomically).
     workers : int
         Processes (spawn pool); 1 runs in this process.
     progress : bool
         tqdm progress bars on stderr.
+    force : bool
+        Recompute every row, even those stored under the current fingerprint (``--force``).
+    rerun_errors : bool
+        Recompute the stored rows of the current fingerprint that ended in error
+        (``--rerun-errors``); a method row skipped for a geometry error is one of them.
 
     Returns
     -------
@@ -1227,20 +1511,103 @@ def run_encounters(n: int, methods: list[str], seed: int, out: Path, workers: in
         ``p_los_resolvable`` (and its interval), ``los_unresolvable``, ``p_los_pair``,
         ``p_los_multi``, ``closest_approach_m`` and ``closest_approach_scaled`` (p1, p5, p50),
         ``arrived_mean``, ``envelope_violation_encounters``, ``compute_s``; top level ``n``,
-        ``pairs``, ``multi``, ``unresolvable``, ``unresolvable_from_start``, ``geometry_errors``,
-        the model, the scenario's envelope, versions, machine and wall time.
+        ``pairs``, ``multi``, ``unresolvable`` (not resolvable by any manoeuvre of the tested family,
+        checked in continuous time), ``unresolvable_from_start``, ``geometry_errors``,
+        ``rejected_draws`` (:func:`rejection_summary`: the sampler's rejected draws per reason),
+        ``fingerprints`` (kind -> :func:`study_fingerprint` of this call's rows), the model, the
+        scenario's envelope, versions, machine and wall time.
 
     Raises
     ------
     EncounterError
         A bad ``n``, ``seed`` or ``workers``; :class:`comparisons.methods.UnknownMethodError` for
         an unknown method (both before anything is written).
+
+    Notes
+    -----
+    A row (an encounter's geometry, or one method on one encounter) is identified by the
+    encounter's name and digest, its kind and the seed, and the code that computed it by its
+    :func:`study_fingerprint`. A second call reuses a stored row only when both match, and says
+    on stderr how many it reuses; a row of another fingerprint (the method, the simulator, the
+    metrics, the study's own code or a package changed since), or of none (a store of a study
+    that did not fingerprint its rows, or a migrated schema-1 store), is recomputed, and stderr
+    says how many and what changed. A row that ended in error is reused like the others unless
+    ``rerun_errors``. Rows of other fingerprints are kept in the store; the outputs hold this
+    call's.
     """
-    return run_study(n, methods, seed, out, workers=workers, progress=progress)
+    return run_study(n, methods, seed, out, workers=workers, progress=progress, force=force,
+                     rerun_errors=rerun_errors)
+
+
+def _plan_reuse(keys: list, prints: dict, stored: dict, force: bool, rerun_errors: bool,
+                where: Path) -> tuple[set, dict]:
+    """Which study rows to compute, and the stored rows reused for the others; announced on stderr.
+
+    Parameters
+    ----------
+    keys : list of tuple
+        The rows of this call (:attr:`RunRecord.key`: encounter name, digest, kind, seed).
+    prints : dict
+        Kind -> ``(fingerprint, parts)`` of this process (:func:`study_fingerprint`).
+    stored : dict
+        :meth:`ResultStore.stored_fingerprints` of the study's store.
+    force, rerun_errors : bool
+        As in :func:`run_encounters`.
+    where : Path
+        The store, named in the notices.
+
+    Returns
+    -------
+    tuple of (set, dict)
+        The keys to compute, and key -> :attr:`RunRecord.store_key` of each reused row.
+    """
+    pending, chosen = set(), {}
+    reused = reused_errors = forced = rerun = unprinted = other = 0
+    changed: set[str] = set()
+    for key in keys:
+        fp, parts = prints[key[2]]
+        rows = stored.get(key, {})
+        if fp != NO_FINGERPRINT and fp in rows:
+            failed = rows[fp][0] is not None
+            if force:
+                forced += 1
+            elif rerun_errors and failed:
+                rerun += 1
+            else:
+                reused += 1
+                reused_errors += failed
+                chosen[key] = (*key, fp)
+                continue
+        elif rows:
+            if set(rows) == {NO_FINGERPRINT}:
+                unprinted += 1
+            else:
+                other += 1  # what changed since the closest stored version of this row
+                changed.update(min((_runner.changed_parts(p, parts) for f, (_, p) in rows.items()
+                                    if f != NO_FINGERPRINT), key=len))
+        pending.add(key)
+    if reused:
+        errs = (f"; {reused_errors} of them ended in error (--rerun-errors recomputes those)"
+                if reused_errors else "")
+        _runner._notice(f"{where}: reusing {reused} of {len(keys)} rows stored by the same code (encounter, "
+                        f"kind, seed and fingerprint match){errs}; --force recomputes every row")
+    if other:
+        names = sorted(changed)
+        what = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+        _runner._notice(f"{where}: {other} stored rows were computed by other code (changed: {what}): recomputed")
+    if unprinted:
+        _runner._notice(f"{where}: {unprinted} stored rows have no fingerprint (stored before fingerprints): "
+                        "treated as stale and recomputed")
+    if forced:
+        _runner._notice(f"{where}: recomputing {forced} stored rows (--force)")
+    if rerun:
+        _runner._notice(f"{where}: recomputing {rerun} stored rows that ended in error (--rerun-errors)")
+    return pending, chosen
 
 
 def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2, progress: bool = True,
-              model: EncounterModel | None = None, template: Scenario | None = None) -> dict:
+              model: EncounterModel | None = None, template: Scenario | None = None, force: bool = False,
+              rerun_errors: bool = False) -> dict:
     """:func:`run_encounters` with a chosen :class:`EncounterModel` and scenario template."""
     start_wall = time.perf_counter()
     for name, value, lo in (("n", n, 1), ("seed", seed, 0), ("workers", workers, 1)):
@@ -1258,9 +1625,27 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
     out.mkdir(parents=True, exist_ok=True)
     context = context_digest(model, template)
     encs = [sample_encounter(model, template, seed, i, context) for i in range(n)]
+    rejections = rejection_summary(encs, model, template)
+    prints = {k: study_fingerprint(template, k) for k in (GEOMETRY, *methods)}
 
-    with ResultStore(out / STORE_NAME) as store:
-        done = store.done_keys()
+    store_path = out / STORE_NAME
+    with ResultStore(store_path) as store:
+        if store.migrated_rows:
+            _runner._notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored rows "
+                            "have no fingerprint and are never reused")
+        keys = [(e.name, e.digest, k, seed) for k in (GEOMETRY, *methods) for e in encs]
+        pending, chosen = _plan_reuse(keys, prints, store.stored_fingerprints(), force, rerun_errors, store_path)
+        mismatched = []
+
+        def insert(record: RunRecord) -> None:
+            store.insert(record, replace=force or rerun_errors)
+            chosen[record.key] = record.store_key
+            if record.fingerprint != prints[record.method][0]:
+                mismatched.append(record.key)
+
+        def chosen_records() -> dict:
+            by_row = {r.store_key: r for r in store.records() if r.seed == seed}
+            return {k: by_row[sk] for k, sk in chosen.items() if sk in by_row}
 
         def run_phase(tasks, desc):
             if not tasks:
@@ -1272,9 +1657,10 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
                            unit="enc", dynamic_ncols=True)
 
             def sink(result):
-                kind, rows = result
+                kind, rows, fp, parts = result
                 for enc, metrics in rows:
-                    store.insert(RunRecord(enc.name, enc.digest, kind, seed, metrics, provenance()))
+                    insert(RunRecord(enc.name, enc.digest, kind, seed, metrics,
+                                     provenance() | {"fingerprint_parts": parts}, fp))
                 if bar is not None:
                     bar.update(len(rows))
                     bar.set_postfix_str(kind, refresh=False)
@@ -1285,39 +1671,45 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
                 if bar is not None:
                     bar.close()
 
-        geo_pending = [e for e in encs if (e.name, e.digest, GEOMETRY, seed) not in done]
+        geo_pending = [e for e in encs if (e.name, e.digest, GEOMETRY, seed) in pending]
         t_phase = time.perf_counter()
-        run_phase([_Task(GEOMETRY, c, [None] * len(c), seed, model, template)
+        run_phase([_Task(GEOMETRY, c, [None] * len(c), seed, model, template, prints[GEOMETRY][0])
                    for c in _chunks(geo_pending, model.chunk_size)], "geometry")
-        records = {r.key: r for r in store.records() if r.seed == seed}
+        records = chosen_records()
         geo = {e.index: records[(e.name, e.digest, GEOMETRY, seed)].metrics for e in encs}
         geometry_wall = time.perf_counter() - t_phase
 
         tasks = []
         per_method = {}
         for m in methods:
-            pending = [e for e in encs if (e.name, e.digest, m, seed) not in records]
-            flyable = [e for e in pending if geo[e.index].get("error") is None]
-            per_method[m] = [e for e in pending if geo[e.index].get("error") is not None]
+            todo = [e for e in encs if (e.name, e.digest, m, seed) in pending]
+            flyable = [e for e in todo if geo[e.index].get("error") is None]
+            per_method[m] = [e for e in todo if geo[e.index].get("error") is not None]
             for c in _chunks(flyable, model.chunk_size):
-                tasks.append(_Task(m, c, [np.array(geo[e.index]["shift"], float) for e in c], seed, model, template))
+                tasks.append(_Task(m, c, [np.array(geo[e.index]["shift"], float) for e in c], seed, model, template,
+                                   prints[m][0]))
         # methods interleaved chunk by chunk, so a killed study has every method on the early chunks
         tasks.sort(key=lambda t: (min(e.t_max for e in t.encounters), methods.index(t.kind)))
         for m, skipped in per_method.items():
             for e in skipped:
-                store.insert(RunRecord(e.name, e.digest, m, seed,
-                                       _error_metrics(f"geometry: {geo[e.index]['error']}"), provenance()))
+                insert(RunRecord(e.name, e.digest, m, seed, _error_metrics(f"geometry: {geo[e.index]['error']}"),
+                                 provenance() | {"fingerprint_parts": prints[m][1]}, prints[m][0]))
         t_phase = time.perf_counter()
         run_phase(tasks, "runs")
         runs_wall = time.perf_counter() - t_phase
-        records = {r.key: r for r in store.records() if r.seed == seed}
+        records = chosen_records()
+        if mismatched:
+            _runner._notice(f"{store_path}: {len(mismatched)} rows were computed by code whose fingerprint differs "
+                            "from this process's (a source file changed during the study, or a worker runs other "
+                            "code); they are stored under the worker's fingerprint and used, and the next call "
+                            "recomputes them")
 
     table = encounter_table(encs, records, methods, seed)
     columns = list(GEOMETRY_COLUMNS) + [f"{m}.{k}" for m in methods for k in METHOD_KEYS]
     write_csv_atomic(out / CSV_NAME, columns, table)
     summary = summarize(table, methods)
     summary.update({
-        "seed": seed, "method_names": methods, "model": dataclasses.asdict(model),
+        "seed": seed, "method_names": methods, "model": dataclasses.asdict(model), "rejected_draws": rejections,
         "scenario": {"protection_radius": template.protection_radius,
                      "protection_height": template.protection_height,
                      "v_min": template.envelope.v_min, "v_max": template.envelope.v_max,
@@ -1328,6 +1720,7 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
         "timing": {"geometry_wall_s": geometry_wall, "geometry_pending": len(geo_pending), "runs_wall_s": runs_wall,
                    "runs_pending": sum(len(t.encounters) for t in tasks),
                    "geometry_compute_s": float(np.nansum([geo[e.index].get("wall_time_s", math.nan) for e in encs]))},
+        "fingerprints": {k: fp for k, (fp, _) in prints.items()},
         "versions": software_versions(), "machine": machine_info(),
         "finished_at": provenance()["finished_at"],
     })
@@ -1342,4 +1735,5 @@ __all__ = ["run_encounters", "run_study", "EncounterModel", "Encounter", "Encoun
            "sample_encounter", "context_digest", "back_project", "encounter_scenario", "batch_scenario", "split_log", "calibrate",
            "escape_combos", "escape_search", "encounter_metrics", "fly_encounters", "wilson_interval",
            "katz_interval", "summarize", "encounter_table", "holdable_vertical_rates", "nominal_pair_geometry",
-           "cell_spacing", "isolation_margin", "METHOD_KEYS", "GEOMETRY_COLUMNS"]
+           "cell_spacing", "isolation_margin", "METHOD_KEYS", "GEOMETRY_COLUMNS", "start_rejection",
+           "rejection_summary", "pair_track_approach", "REJECTION_REASONS", "study_fingerprint", "STUDY_MODULES"]

@@ -20,7 +20,15 @@ Time weights
     these backward rectangle weights ``w[k] = t[k] - t[k-1]``, ``w[0] = 0``.
 Pairs
     A pair is unordered and counted once. Pair searches use a k-d tree (scipy ``cKDTree``)
-    within the relevant radius per logged step, so no N x N array is built.
+    within the relevant radius per step, so no N x N array is built.
+Separation in continuous time
+    ``min_separation_m``, ``min_scaled_separation``, ``los_pairs``, ``los_time_s`` and the
+    intrusion severities are judged inside every simulation step, not at the logged samples
+    (:mod:`fieldctl.separation`: the closest approach of each pair's relative motion over the
+    step, with the vertical overlap of the cylinder zone), so ``log_every`` changes none of them.
+    ``separation_interp_bound_m`` is the largest error of the linear motion assumed inside a
+    step (``A dt^2 / 4`` for the vehicle's acceleration bound A). A log built without the
+    simulator is judged the same way between its samples.
 Taking part
     At each logged sample only the UAVs flying then take part (:func:`flying`): those flagged
     ``active`` and, in a log with UAV losses (``removal_time``), those not yet removed; a lost
@@ -28,6 +36,29 @@ Taking part
     the loss counts. The per-UAV outcome metrics (arrival, time to destination, path
     efficiency) are taken over the UAVs still ``active`` at the end: a UAV lost by an injected
     fault is not a failure to arrive.
+Envelope: flown violations and saturated commands
+    Two kinds of keys. *Flown* limits, judged on the logged states (:func:`envelope_violations`):
+    ``envelope_<V|climb_rate|descent_rate|h>_<count|time_s|excess>`` (logged samples in
+    violation, UAV-seconds, worst excess in m/s or m) and their total ``envelope_violations``,
+    the count the tables' success criterion requires to be 0. Bank, load factor and thrust are
+    clipped before they act, so their flown values cannot exceed the limits and have no flown
+    keys. Instead the simulator counts, at every simulation step (independent of ``log_every``)
+    and per UAV-step, the *commands that had to be saturated*
+    (:class:`fieldctl.vehicle.SaturationTally`, handed over as ``log.extra["saturation"]``):
+    ``envelope_<phi|n|T|roll_rate>_saturated_count`` (UAV-steps whose demanded value, the
+    unclipped inverse of the virtual controls the method or filter asked for, lay beyond the
+    limit), ``..._saturated_time_s`` (that count times dt, UAV-seconds) and
+    ``envelope_<lim>_demand_excess`` (the worst demanded excess: rad, g, N, rad/s; 0 if none).
+    The roll rate is saturated when the commanded bank lies further from the bank flown over the
+    previous step than ``roll_rate_max * dt`` (only with ``roll_rate_max_deg``; otherwise its
+    count is 0 and its excess NaN). ``envelope_saturations`` counts the UAV-steps with any of
+    them saturated. ``envelope_autopilot_saturations`` counts, apart, the UAV-steps where the
+    autopilot's LQR law demanded bank, load factor or thrust beyond the limits before it clipped
+    them (how hard the commanded velocities drive the tracking loop; per limit in
+    ``log.extra["saturation"]["autopilot"]``); a filter's virtual controls do not pass that
+    stage. Saturations are reported beside ``envelope_violations``, not in it. The particle has
+    none of these limits (counts 0, excesses NaN); a fixed-wing log built without the simulator
+    has no tally (all NaN: not measured).
 """
 
 from __future__ import annotations
@@ -41,7 +72,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from fieldctl.obstacles import is_manned, obstacle_distances
-from fieldctl.vehicle import GAMMA, H, N_LOAD, PHI, THRUST, V, velocity_vectors
+from fieldctl.separation import SeparationSummary, track_separation
+from fieldctl.vehicle import ENVELOPE_TOLERANCE, GAMMA, H, SATURATION_LIMITS, THRUST, V, velocity_vectors
 
 CONFLICT_LOOKAHEAD_S = 10.0
 """Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
@@ -56,11 +88,14 @@ CONFLICT_INTERVAL_S = 1.0
 MAX_SWARM_SAMPLES = 200
 """At most this many evenly spaced samples of the steady phase feed the swarm metrics."""
 
-ENVELOPE_LIMITS = ("V", "phi", "n", "T", "climb_rate", "descent_rate", "h")
-"""The envelope limits checked, in the order of the ``envelope_<limit>_*`` keys."""
+ENVELOPE_LIMITS = ("V", "climb_rate", "descent_rate", "h")
+"""The flown envelope limits checked on the logged states, in the order of the
+``envelope_<limit>_<count|time_s|excess>`` keys."""
 
-ENVELOPE_TOLERANCE = 1e-6
-"""Relative tolerance of the envelope check (of ``max(1, |limit|)``): rounding is not a violation."""
+# SATURATION_LIMITS (bank, load factor, thrust, roll rate: the order of the
+# ``envelope_<limit>_saturated_count`` / ``_saturated_time_s`` / ``_demand_excess`` keys) and
+# ENVELOPE_TOLERANCE (relative, of ``max(1, |limit|)``: rounding is neither a violation nor a
+# saturation) come from fieldctl.vehicle, where the simulator's saturation count uses them.
 
 PLANNER_SUMMARY_DEFAULTS: dict = {
     "planner_failures": 0, "planner_fallbacks": 0, "planner_gap_max": float("nan"),
@@ -78,14 +113,19 @@ STRING_KEYS = ("error", "planner_error_last")
 
 METRIC_KEYS: tuple[str, ...] = (
     "steps", "sim_time_s", "error",
-    "min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s",
+    "min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s", "separation_interp_bound_m",
     "conflicts", "conflict_episodes", "ipr", "dep", "dep_episodes",
     "intrusion_severity_max", "intrusion_severity_mean",
     "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m", "min_manned_clearance_m",
     "path_efficiency", "extra_distance_pct", "work_J", "control_effort",
     "envelope_violations",
     *[f"envelope_{lim}_{part}" for lim in ENVELOPE_LIMITS for part in ("count", "time_s", "excess")],
-    "filter_interventions", "filter_infeasible", "filter_fallbacks", "filter_slack_max",
+    "envelope_saturations",
+    *[f"envelope_{lim}_{part}" for lim in SATURATION_LIMITS
+      for part in ("saturated_count", "saturated_time_s", "demand_excess")],
+    "envelope_autopilot_saturations",
+    "filter_interventions", "filter_infeasible", "filter_inaccurate", "filter_fallbacks",
+    "filter_barrier_relaxed", "filter_rows_dropped", "filter_one_way_rows", "filter_slack_max",
     "filter_solve_us_p50", "filter_solve_us_p99",
     "swarm_order", "swarm_union", "formation_shape_error",
     "compute_us_per_uav_step_p50", "compute_us_per_uav_step_p99", "wall_time_s",
@@ -159,89 +199,27 @@ def _pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
     return cKDTree(points).query_pairs(radius, output_type="ndarray")
 
 
-@dataclass
-class PairScan:
-    """One pass over the logged steps: the pair facts that several metrics share.
+def scan_pairs(log) -> SeparationSummary:
+    """The run's separation judged in continuous time (:mod:`fieldctl.separation`).
 
-    Attributes
-    ----------
-    min_separation : float
-        Smallest horizontal distance of a pair with ``|dh| < h_pr`` (NaN if none ever).
-    min_scaled : float
-        Smallest spheroidal distance divided by r_pr (NaN with fewer than two UAVs).
-    los_keys, los_dist, los_weight : ndarray
-        One entry per (logged sample, pair in LoS): the pair key ``i * N + j`` (i < j, UAV
-        indices of the log), its horizontal distance and the sample's time weight.
+    A log from the simulator carries it (``log.separation``, judged at every simulation step,
+    independent of ``log_every``); for any other log (built by hand, a plan, a track read back)
+    the logged track is judged between its samples, the positions linear in between, with the
+    same :func:`fieldctl.separation.track_separation`.
     """
-
-    min_separation: float
-    min_scaled: float
-    los_keys: np.ndarray
-    los_dist: np.ndarray
-    los_weight: np.ndarray
-
-
-def scan_pairs(log) -> PairScan:
-    """Min separation, min scaled separation and the LoS samples of ``log`` in one pass.
-
-    The horizontal search radius per step shrinks to the best separation found so far (never
-    below r_pr, which LoS needs), starting from ``2 r_pr``; if no co-altitude pair is ever
-    within that start radius, the pass is repeated with an eight times larger one until the
-    radius covers the whole flown area. The result is exact: a closer co-altitude pair than
-    the one reported would have been inside the search radius.
-    """
+    summary = getattr(log, "separation", None)
+    if summary is not None:
+        return summary
     sc = log.scenario
-    r_pr, h_pr = sc.protection_radius, sc.protection_height
     states = np.asarray(log.states)
-    k_steps, n = states.shape[:2]
-    mask = flying(log)
-    w = time_weights(log.t)
-    members = [_members(mask[k]) for k in range(k_steps)]
-    counts = mask.sum(axis=1)
-    empty = np.zeros(0)
-    if k_steps == 0 or counts.max(initial=0) < 2:
-        return PairScan(NAN, NAN, empty.astype(np.int64), empty, empty)
+    if states.shape[0] == 0:
+        return track_separation(np.zeros(0), np.zeros((0, states.shape[1] if states.ndim > 1 else 0, 3)),
+                                sc.protection_radius, sc.protection_height)
+    return track_separation(log.t, states[:, :, :3], sc.protection_radius, sc.protection_height, flying(log))
 
-    min_scaled = np.inf
-    for k in range(k_steps):
-        if counts[k] < 2:
-            continue
-        pts = _scaled(_take(states[k], members[k]), r_pr, h_pr)
-        d, _ = cKDTree(pts).query(pts, k=2)
-        min_scaled = min(min_scaled, float(np.min(d[:, 1])))
 
-    xy_all = states[:, :, :2][mask]
-    span = float(np.hypot(*(xy_all.max(axis=0) - xy_all.min(axis=0))))
-    start = 2.0 * r_pr
-    while True:
-        best = np.inf
-        keys, dists, weights = [], [], []
-        for k in range(k_steps):
-            if counts[k] < 2:
-                continue
-            sk = _take(states[k], members[k])
-            radius = max(r_pr, min(best, start))
-            pairs = _pairs_within(sk[:, :2], radius)
-            if len(pairs) == 0:
-                continue
-            i, j = pairs[:, 0], pairs[:, 1]
-            dh = np.abs(sk[i, H] - sk[j, H])
-            dxy = np.hypot(*(sk[i, :2] - sk[j, :2]).T)
-            co_alt = dh < h_pr
-            if np.any(co_alt):
-                best = min(best, float(np.min(dxy[co_alt])))
-            los = co_alt & (dxy < r_pr)
-            if np.any(los):
-                gi, gj = _glob(members[k], i[los]), _glob(members[k], j[los])
-                keys.append(np.minimum(gi, gj).astype(np.int64) * n + np.maximum(gi, gj))
-                dists.append(dxy[los])
-                weights.append(np.full(int(los.sum()), w[k]))
-        if np.isfinite(best) or start >= span:
-            break
-        start *= 8.0
-    cat = (lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype))
-    return PairScan(float(best) if np.isfinite(best) else NAN, float(min_scaled) / r_pr,
-                    cat(keys, np.int64), cat(dists, float), cat(weights, float))
+PairScan = SeparationSummary
+"""The separation facts several metrics share (the name of earlier versions)."""
 
 
 def _scan(log, scan):
@@ -251,11 +229,11 @@ def _scan(log, scan):
 # --------------------------------------------------------------------------------------------
 # separation
 def min_separation(log, scan: PairScan | None = None) -> float:
-    """Smallest horizontal distance [m] between two UAVs while their ``|dh| < h_pr`` (DESIGN.md).
+    """Smallest horizontal distance [m] between two UAVs while their ``|dh| < h_pr``, in continuous time.
 
     NaN if no two UAVs are ever within h_pr of each other vertically (or fewer than two UAVs).
     """
-    return _scan(log, scan).min_separation
+    return _scan(log, scan).min_separation_m
 
 
 def min_scaled_separation(log, scan: PairScan | None = None) -> float:
@@ -264,29 +242,22 @@ def min_scaled_separation(log, scan: PairScan | None = None) -> float:
     Dimensionless: below 1 the spheroidal protection zone of Fig. 9 was entered. NaN with fewer
     than two UAVs.
     """
-    return _scan(log, scan).min_scaled
+    return _scan(log, scan).min_scaled_separation
 
 
 def los_pairs(log, scan: PairScan | None = None) -> int:
-    """Unique pairs ever in loss of separation (horizontal < r_pr and vertical < h_pr)."""
-    return int(len(np.unique(_scan(log, scan).los_keys)))
+    """Unique pairs ever in loss of separation (horizontal < r_pr and vertical < h_pr), in continuous time."""
+    return _scan(log, scan).los_pairs
 
 
 def los_time(log, scan: PairScan | None = None) -> float:
-    """Total LoS time [s]: the sum over pairs of the time each spent in LoS (pair-seconds)."""
-    return float(np.sum(_scan(log, scan).los_weight))
+    """Total LoS time [s]: the sum over pairs of the time each spent in LoS (pair-seconds), in continuous time."""
+    return _scan(log, scan).los_time_s
 
 
 def intrusion_severities(log, scan: PairScan | None = None) -> np.ndarray:
     """Per LoS pair, ``(r_pr - d_min) / r_pr`` with d_min its smallest horizontal distance in LoS."""
-    s = _scan(log, scan)
-    if len(s.los_keys) == 0:
-        return np.zeros(0)
-    uniq, inv = np.unique(s.los_keys, return_inverse=True)
-    d_min = np.full(len(uniq), np.inf)
-    np.minimum.at(d_min, inv, s.los_dist)
-    r_pr = log.scenario.protection_radius
-    return (r_pr - d_min) / r_pr
+    return _scan(log, scan).intrusion_severities(log.scenario.protection_radius)
 
 
 def intrusion_severity_max(log, scan: PairScan | None = None) -> float:
@@ -545,39 +516,31 @@ def control_effort(log) -> float:
 # --------------------------------------------------------------------------------------------
 # flight envelope
 def envelope_excess(log) -> dict[str, np.ndarray | None]:
-    """Per limit, the excess beyond it (K, n) in the limit's units (<= 0 inside), or None.
+    """Per flown limit (:data:`ENVELOPE_LIMITS`), the excess beyond it (K, n) in the limit's units
+    (<= 0 inside), or None.
 
-    Limits (fixed-wing): V in [v_min, v_max] [m/s]; |phi| <= bank_max [rad];
-    n in [n_min, n_max] [g]; T in [0, thrust_max] [N]; climb rate ``V sin(gamma)`` <=
+    Limits (fixed-wing): V in [v_min, v_max] [m/s]; climb rate ``V sin(gamma)`` <=
     climb_rate_max and descent rate ``-V sin(gamma)`` <= descent_rate_max [m/s];
-    h in [h_min, h_max] [m]. The particle has no bank, load factor, thrust or vertical-rate
-    limits (None: not applicable); its speed is checked against ``[0, speed_max]`` and its
-    altitude against the envelope's floor and ceiling. Control rows without a control (row 0)
-    are -inf (never a violation), and so are the samples where a UAV does not take part.
+    h in [h_min, h_max] [m]. The particle has no vertical-rate limits (None: not applicable);
+    its speed is checked against ``[0, speed_max]`` and its altitude against the envelope's floor
+    and ceiling. The samples where a UAV does not take part are -inf (never a violation). Bank,
+    load factor and thrust are not here: they are clipped before they act (see
+    :func:`envelope_saturations` for the commands that had to be).
     """
     sc = log.scenario
     env = sc.envelope
     s = np.asarray(log.states)
-    c = np.asarray(log.controls)
     out: dict[str, np.ndarray | None] = {}
     speed, h = s[:, :, V], s[:, :, H]
     out["h"] = np.maximum(env.h_min - h, h - env.h_max)
     if sc.vehicle == "particle":
         out["V"] = speed - sc.particle.speed_max
-        for lim in ("phi", "n", "T", "climb_rate", "descent_rate"):
-            out[lim] = None
+        out["climb_rate"] = out["descent_rate"] = None
         return _mask_excess(log, out)
     out["V"] = np.maximum(env.v_min - speed, speed - env.v_max)
     vs = speed * np.sin(s[:, :, GAMMA])
     out["climb_rate"] = vs - env.climb_rate_max
     out["descent_rate"] = -vs - env.descent_rate_max
-
-    def ctrl(x):
-        return np.where(np.isfinite(x), x, -np.inf)
-
-    out["phi"] = ctrl(np.abs(c[:, :, PHI]) - env.bank_max)
-    out["n"] = ctrl(np.maximum(env.n_min - c[:, :, N_LOAD], c[:, :, N_LOAD] - env.n_max))
-    out["T"] = ctrl(np.maximum(-c[:, :, THRUST], c[:, :, THRUST] - env.thrust_max))
     return _mask_excess(log, out)
 
 
@@ -588,17 +551,21 @@ def _mask_excess(log, out: dict) -> dict:
 
 def _limit_scale(log, lim: str) -> float:
     env = log.scenario.envelope
-    scale = {"V": env.v_max, "phi": env.bank_max, "n": env.n_max, "T": env.thrust_max,
-             "climb_rate": env.climb_rate_max, "descent_rate": env.descent_rate_max, "h": env.h_max}[lim]
+    scale = {"V": env.v_max, "climb_rate": env.climb_rate_max, "descent_rate": env.descent_rate_max,
+             "h": env.h_max}[lim]
     return max(1.0, abs(scale))
 
 
 def envelope_violations(log) -> dict[str, float]:
-    """Per limit: ``count`` of (logged sample, UAV) in violation, total ``time_s`` in violation
-    (UAV-seconds, backward weights) and worst ``excess`` (0 if none; NaN if not applicable);
-    plus ``total``, the count over all limits.
+    """The flown limits: per limit of :data:`ENVELOPE_LIMITS`, ``count`` of (logged sample, UAV)
+    in violation, total ``time_s`` in violation (UAV-seconds, backward weights) and worst
+    ``excess`` (0 if none; NaN if not applicable); plus ``total``, the count over all limits
+    (the ``envelope_violations`` key, which the tables' success requires to be 0).
 
     A value beyond its limit by more than ``ENVELOPE_TOLERANCE * max(1, |limit|)`` violates it.
+    Bank, load factor, thrust and roll rate cannot be flown beyond their limits (the vehicle
+    clips them); the commands that had to be clipped are reported beside this total, not in
+    it, by :func:`envelope_saturations`.
     """
     w = time_weights(log.t)
     res: dict[str, float] = {}
@@ -618,8 +585,59 @@ def envelope_violations(log) -> dict[str, float]:
     return res
 
 
+def envelope_saturations(log) -> dict[str, float]:
+    """The commands that had to be saturated, as the simulator counted them at every step.
+
+    Per limit of :data:`SATURATION_LIMITS` (phi, n, T, roll_rate): ``<lim>_saturated_count``
+    (UAV-steps whose demand lay beyond the limit), ``<lim>_saturated_time_s`` (UAV-seconds:
+    the count times dt) and ``<lim>_demand_excess`` (the worst demanded excess, rad, g, N,
+    rad/s; 0 if none; NaN for the roll rate when ``roll_rate_max_deg`` is unset); ``total``
+    (UAV-steps with any limit saturated) and ``autopilot_total`` (UAV-steps where the
+    autopilot's LQR law was clipped). Read from ``log.extra["saturation"]``
+    (:meth:`fieldctl.vehicle.SaturationTally.totals`, independent of ``log_every``); see the
+    module docstring. The particle: counts 0, excesses NaN; a fixed-wing log without the
+    tally (not from the simulator): all NaN.
+    """
+    tally = log.extra.get("saturation") if isinstance(log.extra, dict) else None
+    res: dict[str, float] = {}
+    if tally is None:
+        fill = (0, 0.0, NAN, 0, 0) if log.scenario.vehicle == "particle" else (NAN,) * 5
+        for lim in SATURATION_LIMITS:
+            res[f"{lim}_saturated_count"], res[f"{lim}_saturated_time_s"], res[f"{lim}_demand_excess"] = fill[:3]
+        res["total"], res["autopilot_total"] = fill[3:]
+        return res
+    for lim in SATURATION_LIMITS:
+        res[f"{lim}_saturated_count"] = int(tally["count"][lim])
+        res[f"{lim}_saturated_time_s"] = float(tally["time_s"][lim])
+        res[f"{lim}_demand_excess"] = float(tally["demand_excess"][lim])
+    res["total"] = int(tally["any_count"])
+    res["autopilot_total"] = int(tally["autopilot"]["any_count"])
+    return res
+
+
 # --------------------------------------------------------------------------------------------
 # safety filter
+#
+# The filter_* keys, each summed over the UAV-steps taking part (0 without a filter), from the
+# per-step FilterStepReport (safety_filter.filter's docstring defines the flags):
+#   filter_interventions    UAV-steps whose command the filter changed;
+#   filter_infeasible       real infeasibility: no command met every row within the slack
+#                           tolerance (the exact re-solve needed slack too, or a row was capped at
+#                           what the rate box can reach, or could not be acted on), or no QP answer
+#                           could be flown (fallback); solver inaccuracy is not counted here;
+#   filter_inaccurate       UAV-steps whose command missed a row by more than the tolerance only
+#                           through the solver's inaccuracy (e.g. OSQP "solved inaccurate"): an
+#                           exact re-solve of the same QP met every row;
+#   filter_fallbacks        UAV-steps that flew the fallback manoeuvre;
+#   filter_barrier_relaxed  possible barrier violations: UAV-steps where a separation, obstacle
+#                           or geofence row was relaxed beyond tolerance (whatever the cause), or
+#                           the fallback was flown;
+#   filter_rows_dropped     sensed neighbours left out by the filter's row cap
+#                           (max_neighbour_rows), summed over UAV-steps;
+#   filter_one_way_rows     separation rows to a cooperative neighbour that had no row back that
+#                           step (one-way link or its row dropped): the UAV took responsibility 1;
+#   filter_slack_max        the largest slack (deficit) used, m/s^2;
+#   filter_solve_us_p50/p99 the per-UAV QP solve time percentiles, NaN without a filter.
 def _step_mask(log, steps: int) -> np.ndarray:
     """(steps, N) mask of the UAVs taking part at each simulation step (step s at s dt)."""
     return flying_at(log, np.arange(steps) * float(log.scenario.simulation.dt))
@@ -638,6 +656,15 @@ def filter_count(log, key: str) -> int:
     """Sum over (step, UAV) of a boolean filter report (``intervened``, ``infeasible``,
     ``fallback``); 0 without a filter."""
     return int(np.count_nonzero(_filter_array(log, key)))
+
+
+def filter_sum(log, key: str) -> int:
+    """Sum over (step, UAV) of an integer filter report (``rows_dropped``, ``one_way_rows``); 0
+    without a filter or from a filter that does not report it."""
+    s = _filter_array(log, key)
+    if s.dtype == object:      # a report that carried no array
+        return 0
+    return int(np.sum(s, dtype=np.int64))
 
 
 def filter_slack_max(log) -> float:
@@ -834,6 +861,7 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "min_scaled_separation": min_scaled_separation(log, scan),
         "los_pairs": n_los,
         "los_time_s": los_time(log, scan),
+        "separation_interp_bound_m": float(getattr(log, "separation_interp_bound_m", NAN)),
         "conflicts": n_conf,
         "conflict_episodes": n_ep,
         "ipr": ipr(n_conf, n_los),
@@ -854,10 +882,20 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
     for lim in ENVELOPE_LIMITS:
         for part in ("count", "time_s", "excess"):
             m[f"envelope_{lim}_{part}"] = env[f"{lim}_{part}"]
+    sat = envelope_saturations(log)
+    m["envelope_saturations"] = sat["total"]
+    for lim in SATURATION_LIMITS:
+        for part in ("saturated_count", "saturated_time_s", "demand_excess"):
+            m[f"envelope_{lim}_{part}"] = sat[f"{lim}_{part}"]
+    m["envelope_autopilot_saturations"] = sat["autopilot_total"]
     m.update({
         "filter_interventions": filter_count(log, "intervened"),
         "filter_infeasible": filter_count(log, "infeasible"),
+        "filter_inaccurate": filter_count(log, "inaccurate"),
         "filter_fallbacks": filter_count(log, "fallback"),
+        "filter_barrier_relaxed": filter_count(log, "barrier_relaxed"),
+        "filter_rows_dropped": filter_sum(log, "rows_dropped"),
+        "filter_one_way_rows": filter_sum(log, "one_way_rows"),
         "filter_slack_max": filter_slack_max(log),
         "filter_solve_us_p50": filter_solve_us(log, 50),
         "filter_solve_us_p99": filter_solve_us(log, 99),
@@ -914,14 +952,14 @@ def from_jsonable(doc: dict) -> dict:
 
 
 __all__ = [
-    "METRIC_KEYS", "TIMING_KEYS", "ENVELOPE_LIMITS", "CONFLICT_LOOKAHEAD_S", "CONFLICT_INTERVAL_S",
+    "METRIC_KEYS", "TIMING_KEYS", "ENVELOPE_LIMITS", "SATURATION_LIMITS", "CONFLICT_LOOKAHEAD_S", "CONFLICT_INTERVAL_S",
     "compute_metrics", "empty_metrics", "to_jsonable", "from_jsonable", "scan_pairs", "PairScan",
     "time_weights", "min_separation", "min_scaled_separation", "los_pairs", "los_time",
     "intrusion_severities", "intrusion_severity_max", "intrusion_severity_mean", "conflicts",
     "conflict_pair_keys", "conflict_episodes", "scan_conflicts", "ConflictScan", "PLANNER_SUMMARY_DEFAULTS",
     "STRING_KEYS", "ipr", "dep", "arrived_fraction", "time_to_destination",
     "min_obstacle_clearance", "path_lengths", "path_efficiency", "extra_distance_pct", "work",
-    "control_effort", "envelope_excess", "envelope_violations", "filter_count", "filter_slack_max",
+    "control_effort", "envelope_excess", "envelope_violations", "envelope_saturations", "filter_count", "filter_sum", "filter_slack_max",
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
     "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
 ]

@@ -10,7 +10,8 @@ protocol as every other method. This module holds what both planners share:
 * :func:`verify_plan_separation`: a check of a plan that does NOT reuse the solver's constraints.
   REFERENCES.md (MILP) warns that sampled separation constraints hold only at the samples; the
   check therefore densifies the plan's own interpolation and computes, per pair and per linear
-  piece, the exact closest approach inside the vertical window of the protection zone;
+  piece, the exact closest approach inside the vertical window of the protection zone with
+  :func:`fieldctl.separation.segment_approach`, the function that judges the flown runs;
 * :func:`verify_plan_obstacles`: the same idea for the scenario's obstacles, through
   :func:`fieldctl.obstacles.obstacle_distances` (the function the metrics use);
 * :func:`straight_line_plan`: the go-to-goal plan (what ``none`` would fly: the command of
@@ -41,8 +42,9 @@ from typing import ClassVar
 import numpy as np
 
 from fieldctl.autopilot import AutopilotGains
-from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.guidance import goal_velocity
 from fieldctl.obstacles import Cylinder, Prism, Sphere, obstacle_distances
+from fieldctl.separation import segment_approach
 from fieldctl.simulator import make_vehicle
 from fieldctl.vehicle import CHI, GAMMA, G0, V, FixedWing, polar_from_velocity, velocity_vectors, wrap_angle
 
@@ -254,39 +256,19 @@ def segment_closest_approach(rel0: np.ndarray, rel1: np.ndarray, protection_radi
 
     Returns ``(horizontal, scaled)``: the smallest horizontal distance while ``|dh| <
     protection_height`` (inf when the segment never enters that vertical window), and the
-    smallest spheroidal distance (dh scaled by r_pr / h_pr). Along the segment the relative
-    position is ``a + s b`` for s in [0, 1], so the vertical window is an interval of s and both
-    squared distances are quadratics in s whose minimiser is clipped into the admissible interval.
+    smallest spheroidal distance [m] (dh scaled by r_pr / h_pr). A shape adapter over
+    :func:`fieldctl.separation.segment_approach`, the project's one closest-approach function
+    (the run metrics, the encounter study and its escape search use it too): any leading shape,
+    and the spheroidal distance in metres rather than over r_pr.
     """
-    r, hh = float(protection_radius), float(protection_height)
-    z0 = rel0[..., 2]
-    dz = rel1[..., 2] - z0
-    flat = np.abs(dz) < 1e-12
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s1 = np.where(flat, -np.inf, (-hh - z0) / dz)
-        s2 = np.where(flat, np.inf, (hh - z0) / dz)
-    lo = np.maximum(0.0, np.minimum(s1, s2))
-    hi = np.minimum(1.0, np.maximum(s1, s2))
-    window = np.where(flat, np.abs(z0) < hh, lo < hi)
-    lo = np.where(flat, 0.0, lo)
-    hi = np.where(flat, 1.0, hi)
-    a = rel0[..., :2]
-    b = rel1[..., :2] - a
-    bb = np.einsum("...k,...k->...", b, b)
-    ab = np.einsum("...k,...k->...", a, b)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_star = np.where(bb > 1e-18, -ab / bb, 0.0)
-    s_h = np.clip(s_star, lo, np.maximum(lo, hi))
-    closest = a + s_h[..., None] * b
-    horizontal = np.where(window, np.linalg.norm(closest, axis=-1), np.inf)
-    scale = r / hh
-    a3 = np.concatenate((a, scale * z0[..., None]), axis=-1)
-    b3 = np.concatenate((b, scale * dz[..., None]), axis=-1)
-    bb3 = np.einsum("...k,...k->...", b3, b3)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s3 = np.clip(np.where(bb3 > 1e-18, -np.einsum("...k,...k->...", a3, b3) / bb3, 0.0), 0.0, 1.0)
-    scaled = np.linalg.norm(a3 + s3[..., None] * b3, axis=-1)
-    return horizontal, scaled
+    rel0 = np.asarray(rel0, float)
+    rel1 = np.asarray(rel1, float)
+    shape = np.broadcast_shapes(rel0.shape, rel1.shape)[:-1]
+    res = segment_approach(np.broadcast_to(rel0, shape + (3,)).reshape(-1, 3),
+                           np.broadcast_to(rel1, shape + (3,)).reshape(-1, 3),
+                           float(protection_radius), float(protection_height))
+    return (res.min_horizontal.reshape(shape),
+            (res.min_scaled * float(protection_radius)).reshape(shape))
 
 
 def pair_indices(count: int) -> np.ndarray:
@@ -301,8 +283,10 @@ def verify_plan_separation(plan: Plan, protection_radius: float, protection_heig
 
     Independent of any solver: the plan's own interpolation (:meth:`Plan.dense_positions`) is cut
     into ``substeps`` straight pieces per knot interval and every pair's relative motion on each
-    piece is checked exactly by :func:`segment_closest_approach`. A pair whose straight segments
-    cross between two samples that are themselves far apart is therefore caught. For a
+    piece is judged exactly by :func:`fieldctl.separation.segment_approach`, the function that
+    judges the flown runs (closest approach inside the vertical window of the cylinder, LoS while
+    some part of the piece is inside it). A pair whose straight segments cross between two
+    samples that are themselves far apart is therefore caught. For a
     ``"linear"`` plan the pieces lie on the plan itself, so the check is exact; for a ``"hermite"``
     plan the chord of a piece of length L on a curve of curvature kappa departs from the curve by
     at most about kappa L^2 / 8 (a few centimetres at the default ``substeps``).
@@ -327,10 +311,13 @@ def verify_plan_separation(plan: Plan, protection_radius: float, protection_heig
         empty = np.zeros((0, 2), int)
         return SeparationCheck(math.inf, math.inf, empty, np.zeros(0), empty, np.zeros(0))
     ts, pts = plan.dense_positions(substeps)
-    rel = pts[:, pairs[:, 0]] - pts[:, pairs[:, 1]]
-    horizontal, scaled = segment_closest_approach(rel[:-1], rel[1:], protection_radius, protection_height)
+    rel = pts[:, pairs[:, 1]] - pts[:, pairs[:, 0]]                    # (M + 1, P, 3)
+    pieces, n_pairs = rel.shape[0] - 1, rel.shape[1]
+    step = segment_approach(rel[:-1].reshape(-1, 3), rel[1:].reshape(-1, 3), protection_radius, protection_height)
+    horizontal = step.min_horizontal.reshape(pieces, n_pairs)
+    scaled = step.min_scaled.reshape(pieces, n_pairs) * protection_radius
     pair_min = horizontal.min(axis=0)
-    los = horizontal < protection_radius
+    los = step.los_fraction.reshape(pieces, n_pairs) > 0.0
     bad = np.flatnonzero(los.any(axis=0))
     first = ts[:-1][np.argmax(los[:, bad], axis=0)] if len(bad) else np.zeros(0)
     return SeparationCheck(min_separation_m=float(pair_min.min()), min_scaled_m=float(scaled.min()),
@@ -488,12 +475,12 @@ def planning_limits(vehicle: FixedWing, envelope_fraction: float = 0.75, speed_m
 
 
 def straight_line_plan(t0: float, state: np.ndarray, destinations: np.ndarray, destination_radius: np.ndarray,
-                       arrived: np.ndarray, speed: float, limits: PlanningLimits, step: float, knots: int,
+                       arrived: np.ndarray, speed, limits: PlanningLimits, step: float, knots: int,
                        planned: np.ndarray | None = None, substeps: int = 4) -> Plan:
     """The go-to-goal plan from the current state: the straight-line warm start and reference.
 
     Each UAV flies the command of :func:`fieldctl.guidance.goal_velocity` (straight at its
-    destination at ``speed``; round the loiter circle once it has arrived, the arrival latched as
+    destination at ``speed``, a scalar or one per UAV (N,); round the loiter circle once it has arrived, the arrival latched as
     the rollout enters the zone), turned into heading, speed and climb rate and flown under the
     planning envelope: heading rate ``clip(wrap(chi_goal - chi) / 1 s, +-turn bound)``, speed
     ``V' + g sin(gamma)`` within the excess-thrust bounds with a 2 s time constant, climb rate
@@ -736,7 +723,8 @@ class CentralizedPlanner(abc.ABC):
         self.vehicle = make_vehicle(scenario)
         self.limits = planning_limits(self.vehicle, o.envelope_fraction, o.speed_margin)
         self.destinations, self.destination_radius = scenario.destinations()
-        self.speed = float(np.clip(cruise_speed(scenario), self.limits.v_lo, self.limits.v_hi))
+        # each UAV's cruise speed (N,), inside the planned band (narrower by speed_margin)
+        self.speed = np.clip(scenario.cruise_speeds(), self.limits.v_lo, self.limits.v_hi)
         self.r_pr = scenario.protection_radius
         self.h_pr = scenario.protection_height
         self.keep_radius = self.r_pr * (1.0 + o.separation_margin)
@@ -872,7 +860,8 @@ class PlanTracker:
 
     which the simulator's autopilot turns into virtual controls inside the envelope. Where no
     usable plan covers ``t`` (before the first successful plan, or once the last one has run
-    out) it commands :func:`fieldctl.guidance.goal_velocity` at the cruise speed. A failed
+    out) it commands :func:`fieldctl.guidance.goal_velocity` at each UAV's planned cruise speed
+    (:meth:`Scenario.cruise_speeds` clipped into the planned speed band). A failed
     re-plan (solver error, infeasible, time limit without an incumbent, exception) never raises:
     its status and error are recorded and the UAVs keep flying the last good plan while it lasts,
     then the goal command; :attr:`fallbacks` counts these.
@@ -882,7 +871,16 @@ class PlanTracker:
     :attr:`errors`, :attr:`gaps`, :attr:`objectives`, :attr:`plan_min_separation`,
     :attr:`plan_violations` (pairs in LoS by :func:`verify_plan_separation`), :attr:`slacks`,
     :attr:`rounds`; latest: :attr:`status`, :attr:`error`, :attr:`plan`.
+
+    What it knows: it is centralized (:attr:`centralized`), so the simulator hands it
+    ``view.global_state``, every UAV's own state estimate gathered instantly, without loss,
+    latency or range limit (the true states unless sensor noise is injected). The planner plans
+    from that perfect communication picture; the faults that act on the links (drops, latency,
+    comm range) do not reach it. The tracking law reads row i of ``view.state`` for UAV i.
     """
+
+    centralized = True
+    """Declares the global picture: the simulator fills ``view.global_state`` for this controller."""
 
     def __init__(self, planner: CentralizedPlanner, name: str):
         self.planner = planner
@@ -919,9 +917,13 @@ class PlanTracker:
         self.destinations = self.planner.destinations
 
     def _replan(self, view) -> None:
-        n = len(view.state)
+        world = getattr(view, "global_state", None)
+        if world is None:
+            raise RuntimeError(f"{self.name}: a centralized planner needs view.global_state (the simulator fills it "
+                               "for a controller with centralized = True)")
+        n = len(world)
         try:
-            plan = self.planner.plan(view.t, view.state, np.asarray(view.active, bool), np.asarray(view.arrived, bool))
+            plan = self.planner.plan(view.t, world, np.asarray(view.active, bool), np.asarray(view.arrived, bool))
         except Exception as exc:  # solver trouble is a result, never a crash
             plan = failed_plan(view.t, n, "exception", f"{type(exc).__name__}: {exc}")
         self.plans.append(plan)

@@ -8,9 +8,11 @@ row with ``error`` set, never an exception out of the sweep.
 :func:`run_sweep` runs the grid in a process pool (spawn start method: workers import the
 registry afresh, so only methods registered by :mod:`comparisons.methods` are known there) or on
 a Dask distributed cluster, stores each run in the SQLite store of record as soon as it
-finishes (:mod:`comparisons.store`), skips what the store already holds, and exports
-``results.csv`` atomically. DEP is computed at export against the ``none`` run on the same
-scenario and seed, which the sweep runs when the grid does not contain it.
+finishes (:mod:`comparisons.store`), skips what the store already holds from the same code
+(:func:`fingerprint`: a row computed by another version of the method, the simulator or the
+metrics is recomputed), and exports ``results.csv`` atomically. DEP is computed at export
+against the ``none`` run on the same scenario and seed, which the sweep runs when the grid does
+not contain it.
 
 Determinism: a run is a function of (scenario, method, seed) alone (the simulator seeds the
 initial jitter and the controller's random stream from the seed), so serial, pooled and Dask
@@ -22,7 +24,12 @@ as its solver is.
 
 from __future__ import annotations
 
+import ast
 import concurrent.futures as cf
+import functools
+import hashlib
+import importlib.util
+import inspect
 import json
 import multiprocessing
 import sys
@@ -37,8 +44,8 @@ from fieldctl.simulator import simulate
 
 from .methods import build_method, get_method
 from .metrics import METRIC_KEYS, TIMING_KEYS, compute_metrics, dep, empty_metrics
-from .store import (STORE_NAME, ResultStore, RunRecord, atomic_write_text, machine_info, provenance,
-                    software_versions, write_csv_atomic)
+from .store import (NO_FINGERPRINT, STORE_NAME, ResultStore, RunRecord, _version, atomic_write_text, machine_info,
+                    provenance, software_versions, write_csv_atomic)
 
 DEFAULT_RUN_TIME_LIMIT_S = 300.0
 """Wall-time limit of one run in a sweep [s]; a run over it is an error row ("timeout")."""
@@ -179,32 +186,176 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
 
 
 # --------------------------------------------------------------------------------------------
+# fingerprints
+PROJECT_PACKAGES = ("fieldctl", "comparisons", "safety_filter")
+"""Top-level packages of this project: imports into them are followed by :func:`source_modules`."""
+
+ENGINE_MODULES = ("fieldctl.simulator", "fieldctl.vehicle", "comparisons.metrics")
+"""What flies and measures every method (the simulator's part of a fingerprint)."""
+
+FINGERPRINT_PACKAGES = ("fieldctl", "numpy", "scipy", "casadi", "osqp", "qpsolvers", "daqp", "numba", "control")
+"""Distributions whose installed versions are part of a fingerprint: fieldctl and the numerical
+packages whose code computes a row."""
+
+
+@functools.lru_cache(maxsize=None)
+def _import_targets(path: str, module: str, is_package: bool) -> frozenset[str]:
+    """Absolute names a module's ``import`` statements (anywhere in it, lazy ones in functions
+    too) may load: ``from a import b`` names ``a`` and ``a.b`` (b may be a submodule)."""
+    tree = ast.parse(Path(path).read_bytes(), filename=path)
+    package = module if is_package else module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                if node.level - 1 > len(parts):
+                    continue
+                base = parts[:len(parts) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            out.add(target)
+            out.update(f"{target}.{a.name}" for a in node.names if a.name != "*")
+    return frozenset(out)
+
+
+@functools.lru_cache(maxsize=None)
+def _module_file(name: str) -> tuple[str, bool] | None:
+    """(source file, is a package) of an importable module, or None (not a module, or no .py)."""
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError, AttributeError):
+        return None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    return spec.origin, spec.submodule_search_locations is not None
+
+
+def source_modules(roots) -> dict[str, str]:
+    """Module name -> source file of ``roots`` and of every module of :data:`PROJECT_PACKAGES`
+    they import, transitively (and the packages above each, whose ``__init__`` runs on import).
+    Imports are read from the source (:mod:`ast`), so a lazy import inside a function counts."""
+    found: dict[str, str] = {}
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        if name in found:
+            continue
+        where = _module_file(name)
+        if where is None:
+            continue
+        found[name] = where[0]
+        parts = name.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]
+        todo += [t for t in _import_targets(where[0], name, where[1]) if t.split(".")[0] in PROJECT_PACKAGES]
+    return found
+
+
+@functools.lru_cache(maxsize=None)
+def _module_hash(name: str, path: str) -> str:
+    """SHA-256 (16 hex digits) of a module's source bytes, read once per process: the code a
+    process runs is the code it imported, so an edit after the first read does not change what
+    this process reports (a new process, a new sweep call in a new process, reads it afresh)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _method_module(method: str) -> str:
+    """The module that registered ``method`` (its factory's module)."""
+    return getattr(get_method(method).build, "__module__", None) or "?"
+
+
+def fingerprint_parts(scenario: Scenario, method: str) -> dict:
+    """What a fingerprint covers (JSON-ready): ``versions`` (of :data:`FINGERPRINT_PACKAGES`),
+    ``method_module``, ``sources`` (module -> hash of its source: the method's module and
+    :data:`ENGINE_MODULES`, with every module of this project they import, transitively) and
+    ``options`` (the scenario's ``[methods.<method>]`` table; the whole scenario, every
+    ``[methods.*]`` table included, is in the row's key through its digest)."""
+    module = _method_module(method)
+    sources = source_modules([module, *ENGINE_MODULES])
+    if module not in sources:  # a factory whose module find_spec cannot locate (a test's): its file
+        try:
+            sources[module] = inspect.getsourcefile(get_method(method).build) or ""
+        except TypeError:  # no source file at all (built in C, or made at run time)
+            sources[module] = ""
+    return {
+        "versions": {p: _version(p) for p in FINGERPRINT_PACKAGES},
+        "method_module": module,
+        "sources": {name: (_module_hash(name, path) if path else "unknown") for name, path in sorted(sources.items())},
+        "options": scenario.methods.get(method),
+    }
+
+
+def fingerprint(scenario: Scenario, method: str) -> tuple[str, dict]:
+    """``(fingerprint, parts)``: a 16-hex-digit SHA-256 of :func:`fingerprint_parts`, naming the
+    code that computes the row of ``method`` on ``scenario`` in this process."""
+    parts = fingerprint_parts(scenario, method)
+    blob = json.dumps(parts, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16], parts
+
+
+def changed_parts(old: dict | None, new: dict) -> list[str]:
+    """What differs between two fingerprints' parts, for a notice: module names whose source
+    changed (or came or went), ``"<package> version"``, ``"options"``; ``["no fingerprint"]``
+    for a row stored without one."""
+    if not old:
+        return ["no fingerprint"]
+    out = []
+    ov, nv = old.get("versions", {}), new.get("versions", {})
+    out += [f"{p} version" for p in sorted(set(ov) | set(nv)) if ov.get(p) != nv.get(p)]
+    os_, ns = old.get("sources", {}), new.get("sources", {})
+    out += [m for m in sorted(set(os_) | set(ns)) if os_.get(m) != ns.get(m)]
+    if old.get("options") != new.get("options"):
+        out.append("options")
+    return out or ["fingerprint"]
+
+
+# --------------------------------------------------------------------------------------------
 # sweeps
 @dataclass(frozen=True)
 class Task:
-    """One run of a sweep; ``scenario`` travels as the validated object (picklable)."""
+    """One run of a sweep; ``scenario`` travels as the validated object (picklable).
+
+    ``fingerprint`` is the one the sweeping process expects (:func:`fingerprint`); the worker
+    computes its own for the row it returns, and that one is stored.
+    """
 
     scenario: Scenario
     digest: str
     method: str
     seed: int
     time_limit_s: float | None
+    fingerprint: str = NO_FINGERPRINT
 
     @property
     def key(self) -> tuple[str, str, str, int]:
         return (self.scenario.name, self.digest, self.method, self.seed)
 
 
+def _own_fingerprint(task: Task) -> tuple[str, dict | None]:
+    """This process's fingerprint of the task's method, or :data:`NO_FINGERPRINT` when it cannot
+    tell (the row is then never reused)."""
+    try:
+        return fingerprint(task.scenario, task.method)
+    except Exception:
+        return NO_FINGERPRINT, None
+
+
 def execute_task(task: Task) -> RunRecord:
-    """Run one task and return its row (the function pool and Dask workers execute)."""
+    """Run one task and return its row (the function pool and Dask workers execute), under the
+    fingerprint of the code this process runs."""
+    fp, parts = _own_fingerprint(task)
     _, metrics = run_one(task.scenario, task.method, task.seed, reference=False,
                          time_limit_s=task.time_limit_s, keep_log=False)
-    return RunRecord(task.scenario.name, task.digest, task.method, task.seed, metrics, provenance())
+    return RunRecord(task.scenario.name, task.digest, task.method, task.seed, metrics,
+                     provenance() | {"fingerprint_parts": parts}, fp)
 
 
 def _crash_record(task: Task, why: str) -> RunRecord:
     return RunRecord(task.scenario.name, task.digest, task.method, task.seed,
-                     empty_metrics(f"worker crashed: {why}"), provenance())
+                     empty_metrics(f"worker crashed: {why}"), provenance(), task.fingerprint)
 
 
 def _isolated(task: Task) -> RunRecord:
@@ -263,6 +414,11 @@ def _run_dask(tasks: list[Task], scheduler: str, sink) -> None:
                 sink(_crash_record(futures[fut], _failure("dask", exc)))
 
 
+def _notice(text: str) -> None:
+    """One line on stderr about what a sweep reuses or recomputes."""
+    print(f"fieldctl: {text}", file=sys.stderr, flush=True)
+
+
 def _with_dep(records: list[RunRecord]) -> list[RunRecord]:
     """Fill DEP (pairs and episodes) from the ``none`` row of the same scenario (digest) and seed."""
     ref = {(r.scenario, r.scenario_digest, r.seed): r.metrics
@@ -275,25 +431,27 @@ def _with_dep(records: list[RunRecord]) -> list[RunRecord]:
     return records
 
 
-def export_results(store: ResultStore, keys: list[tuple[str, str, str, int]], path: Path) -> Path:
-    """Write ``results.csv`` for the runs ``keys`` (in that order) from the store, atomically.
+def export_results(store: ResultStore, keys: list[tuple[str, str, str, int, str]], path: Path,
+                   reference_keys: list[tuple[str, str, str, int, str]] = ()) -> Path:
+    """Write ``results.csv`` for the rows ``keys`` (:attr:`RunRecord.store_key`, in that order)
+    from the store, atomically; DEP against the ``none`` rows among ``keys`` and
+    ``reference_keys`` (the rows of other fingerprints in the store are not looked at).
 
     Columns: scenario, method, seed, then every key of :data:`METRIC_KEYS` (every method has
     every column; undefined values are empty cells).
     """
-    records = _with_dep(store.records())
-    by_key = {r.key: r for r in records}
-    rows = []
-    for k in keys:
-        r = by_key.get(k)
-        if r is not None:
-            rows.append({"scenario": r.scenario, "method": r.method, "seed": r.seed} | r.metrics)
+    by_key = {r.store_key: r for r in store.records()}
+    chosen = {k: by_key[k] for k in [*keys, *reference_keys] if k in by_key}
+    _with_dep(list(chosen.values()))
+    rows = [{"scenario": r.scenario, "method": r.method, "seed": r.seed} | r.metrics
+            for r in (chosen.get(k) for k in keys) if r is not None]
     return write_csv_atomic(path, ["scenario", "method", "seed", *METRIC_KEYS], rows)
 
 
 def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, workers: int = 2,
               scheduler: str | None = None, progress: bool = True,
-              time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT_S) -> Path:
+              time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT_S, force: bool = False,
+              rerun_errors: bool = False) -> Path:
     """Run scenario x method x seed, store every run as it finishes, export ``results.csv``.
 
     Parameters
@@ -315,6 +473,11 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
         A tqdm progress bar on stderr.
     time_limit_s : float or None
         Wall-time limit per run (:data:`DEFAULT_RUN_TIME_LIMIT_S`); None for none.
+    force : bool
+        Recompute every run, even those stored under the current fingerprint (``--force``).
+    rerun_errors : bool
+        Recompute the stored runs of the current fingerprint that ended in error
+        (``--rerun-errors``), e.g. with a larger time limit.
 
     Returns
     -------
@@ -323,9 +486,14 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
 
     Notes
     -----
-    A run is identified by (scenario name, scenario digest, method, seed); a failed run (an
-    error row) is a result too, so a second call does not repeat it: use a new ``out`` to run
-    failures again (e.g. with a larger time limit). Repeated scenarios or methods run once.
+    A run is identified by (scenario name, scenario digest, method, seed) and the code that
+    computed it by its :func:`fingerprint`. A second call reuses a stored row only when both
+    match, and says on stderr how many it reuses; a row of another fingerprint (the method, the
+    simulator, the metrics or a package changed since), or of none (a schema-1 store), is
+    recomputed, and stderr says how many and what changed. A failed run (an error row) is a
+    result too and is reused like the others unless ``rerun_errors``. Rows of other
+    fingerprints are kept in the store; ``results.csv`` holds this call's. Repeated scenarios
+    or methods run once.
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: must be a whole number >= 1, got {seeds!r}")
@@ -346,13 +514,62 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     out.mkdir(parents=True, exist_ok=True)
 
     run_methods = methods + ([REFERENCE_METHOD] if REFERENCE_METHOD not in methods else [])
-    tasks = list({t.key: t for t in (Task(sc, dg, m, seed, time_limit_s) for sc, dg in zip(scs, digests)
+    prints = {}  # (digest, method) -> (fingerprint, parts) of the code in this process
+    for sc, dg in zip(scs, digests):
+        for m in run_methods:
+            prints.setdefault((dg, m), fingerprint(sc, m))
+    tasks = list({t.key: t for t in (Task(sc, dg, m, seed, time_limit_s, prints[(dg, m)][0])
+                                     for sc, dg in zip(scs, digests)
                                      for seed in range(seeds) for m in run_methods)}.values())
-    export_keys = [t.key for t in tasks if t.method in methods]
 
-    with ResultStore(out / STORE_NAME) as store:
-        done = store.done_keys()
-        pending = [t for t in tasks if t.key not in done]
+    store_path = out / STORE_NAME
+    with ResultStore(store_path) as store:
+        if store.migrated_rows:
+            _notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored runs have no "
+                    "fingerprint and are never reused")
+        stored = store.stored_fingerprints()
+        chosen: dict[tuple, tuple] = {}  # run key -> the row exported for it (store key)
+        pending, reused, reused_errors, forced, rerun, unprinted, other = [], 0, 0, 0, 0, 0, 0
+        changed: set[str] = set()
+        for t in tasks:
+            rows = stored.get(t.key, {})
+            if t.fingerprint in rows and t.fingerprint != NO_FINGERPRINT:
+                failed = rows[t.fingerprint][0] is not None
+                if force:
+                    forced += 1
+                elif rerun_errors and failed:
+                    rerun += 1
+                else:
+                    reused += 1
+                    reused_errors += failed
+                    chosen[t.key] = (*t.key, t.fingerprint)
+                    continue
+            elif rows:
+                if set(rows) == {NO_FINGERPRINT}:
+                    unprinted += 1
+                else:
+                    other += 1  # what changed since the closest stored version of this run
+                    changed.update(min((changed_parts(parts, prints[(t.digest, t.method)][1])
+                                        for fp, (_, parts) in rows.items() if fp != NO_FINGERPRINT), key=len))
+            pending.append(t)
+        if reused:
+            errs = (f"; {reused_errors} of them ended in error (--rerun-errors recomputes those)"
+                    if reused_errors else "")
+            _notice(f"{store_path}: reusing {reused} of {len(tasks)} runs stored by the same code (scenario, "
+                    f"method, seed and fingerprint match){errs}; --force recomputes every run")
+        if other:
+            names = sorted(changed)
+            what = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+            _notice(f"{store_path}: {other} stored runs were computed by other code (changed: {what}): recomputed")
+        if unprinted:
+            _notice(f"{store_path}: {unprinted} stored runs have no fingerprint (stored before fingerprints, "
+                    "schema 1): treated as stale and recomputed")
+        if forced:
+            _notice(f"{store_path}: recomputing {forced} stored runs (--force)")
+        if rerun:
+            _notice(f"{store_path}: recomputing {rerun} stored runs that ended in error (--rerun-errors)")
+        expected = {t.key: t.fingerprint for t in pending}
+        mismatched = []
         bar = None
         if progress:
             from tqdm import tqdm
@@ -360,7 +577,10 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
                        desc="runs", unit="run", dynamic_ncols=True)
 
         def sink(record: RunRecord) -> None:
-            store.insert(record)
+            store.insert(record, replace=force or rerun_errors)
+            chosen[record.key] = record.store_key
+            if record.fingerprint != expected.get(record.key):
+                mismatched.append(record.key)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"{record.scenario} {record.method} seed {record.seed}", refresh=False)
@@ -376,7 +596,13 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
         finally:
             if bar is not None:
                 bar.close()
-        path = export_results(store, export_keys, out / RESULTS_NAME)
+        if mismatched:
+            _notice(f"{store_path}: {len(mismatched)} runs were computed by code whose fingerprint differs from "
+                    "this process's (a source file changed during the sweep, or a worker runs other code); they "
+                    "are stored under the worker's fingerprint and exported, and the next call recomputes them")
+        export_keys = [chosen[t.key] for t in tasks if t.method in methods and t.key in chosen]
+        reference_keys = [chosen[t.key] for t in tasks if t.method == REFERENCE_METHOD and t.key in chosen]
+        path = export_results(store, export_keys, out / RESULTS_NAME, reference_keys)
 
     sweep = {
         "scenarios": [{"name": s.name, "digest": d, "uav_count": s.count, "protection_radius": s.protection_radius,
@@ -384,6 +610,8 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
         "methods": methods,
         "seeds": seeds,
         "time_limit_s": time_limit_s,
+        "fingerprints": [{"scenario": s.name, "digest": d, "method": m, "fingerprint": prints[(d, m)][0]}
+                         for s, d in zip(scs, digests) for m in run_methods],
         "timing_columns": list(TIMING_KEYS),
         "versions": software_versions(),
         "machine": machine_info(),
@@ -394,4 +622,6 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
 
 
 __all__ = ["run_one", "run_sweep", "fly", "execute_task", "export_results", "Task", "RunTimeout",
+           "fingerprint", "fingerprint_parts", "source_modules", "changed_parts", "ENGINE_MODULES",
+           "FINGERPRINT_PACKAGES", "PROJECT_PACKAGES",
            "DEFAULT_RUN_TIME_LIMIT_S", "REFERENCE_METHOD", "RESULTS_NAME", "SWEEP_NAME"]

@@ -2,9 +2,18 @@
 
 DESIGN.md ("Data contracts"): an embedded SQLite database (Python's own :mod:`sqlite3`) in the
 sweep's directory, one row per run committed in its own transaction, ``results.csv`` exported
-from it. A run is identified by (scenario name, scenario digest, method, seed): a changed
-scenario file gets a new digest and is run again, a repeated call skips what is stored, and the
-primary key makes a duplicate row impossible even with two sweeps writing into one directory.
+from it. A row is identified by (scenario name, scenario digest, method, seed, fingerprint): a
+changed scenario file gets a new digest and is run again; the fingerprint
+(:func:`comparisons.runner.fingerprint`) names the code that computed the row (fieldctl's and the
+numerical packages' versions, a hash of the method's sources and of the simulator's, and the
+method's options), so a row computed by other code is never taken for this code's. A repeated
+call skips what is stored under the same fingerprint, and the primary key makes a duplicate row
+impossible even with two sweeps writing into one directory. Rows of other fingerprints stay in
+the store (the history of the directory); the export picks the rows of the current call.
+
+Schema 2 added the fingerprint. A schema-1 store is migrated in place when opened: its rows get
+the empty fingerprint, which no code has, so a sweep treats them as stale and recomputes them
+(:attr:`ResultStore.migrated_rows` says how many were migrated by this open).
 
 Each row carries its provenance (issue 5): the scenario digest (:meth:`Scenario.digest`), the
 method, the seed, the fieldctl version, the numpy, scipy, casadi (which bundles IPOPT, HiGHS and
@@ -38,14 +47,19 @@ from fieldctl.output import atomic_write_text
 from .metrics import STRING_KEYS, from_jsonable, to_jsonable
 
 STORE_NAME = "results.sqlite"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
+NO_FINGERPRINT = ""
+"""The fingerprint of a row stored without one (migrated from schema 1, or written by a caller
+that does not fingerprint its rows): no code has it, so a sweep never reuses such a row."""
+
+_RUNS_TABLE = """
+CREATE TABLE runs (
     scenario         TEXT    NOT NULL,
     scenario_digest  TEXT    NOT NULL,
     method           TEXT    NOT NULL,
     seed             INTEGER NOT NULL,
+    fingerprint      TEXT    NOT NULL DEFAULT '',
     error            TEXT,
     metrics          TEXT    NOT NULL,
     fieldctl_version TEXT,
@@ -57,16 +71,22 @@ CREATE TABLE IF NOT EXISTS runs (
     host             TEXT,
     finished_at      TEXT    NOT NULL,
     versions         TEXT,
-    PRIMARY KEY (scenario, scenario_digest, method, seed)
-);
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    fingerprint_parts TEXT,
+    PRIMARY KEY (scenario, scenario_digest, method, seed, fingerprint)
+)
 """
 
+_V1_COLUMNS = ("scenario", "scenario_digest", "method", "seed", "error", "metrics", "fieldctl_version",
+               "numpy_version", "scipy_version", "casadi_version", "osqp_version", "python_version", "host",
+               "finished_at", "versions")
+"""The columns of a schema-1 ``runs`` table (copied by the migration)."""
+
 PROVENANCE_FIELDS = ("fieldctl_version", "numpy_version", "scipy_version", "casadi_version",
-                     "osqp_version", "python_version", "host", "finished_at", "versions")
+                     "osqp_version", "python_version", "host", "finished_at", "versions", "fingerprint_parts")
 """Provenance columns; ``versions`` is a JSON object of every numerical package's version
 (also qpsolvers, daqp, control, distributed), so solver versions are on record even for
-packages without a column of their own."""
+packages without a column of their own; ``fingerprint_parts`` the JSON object the row's
+fingerprint is the hash of (None for a row without fingerprint)."""
 
 OTHER_PACKAGES = ("qpsolvers", "daqp", "control", "distributed")
 
@@ -120,7 +140,8 @@ def machine_info() -> dict[str, str]:
 
 @dataclass
 class RunRecord:
-    """One run's row: its identity, its metrics (flat dict, NaN allowed) and its provenance."""
+    """One run's row: its identity, its metrics (flat dict, NaN allowed), its provenance and the
+    fingerprint of the code that computed it (:data:`NO_FINGERPRINT` for none)."""
 
     scenario: str
     scenario_digest: str
@@ -128,10 +149,17 @@ class RunRecord:
     seed: int
     metrics: dict
     provenance: dict = field(default_factory=dict)
+    fingerprint: str = NO_FINGERPRINT
 
     @property
     def key(self) -> tuple[str, str, str, int]:
+        """The run: (scenario, digest, method, seed), whatever code computed it."""
         return (self.scenario, self.scenario_digest, self.method, int(self.seed))
+
+    @property
+    def store_key(self) -> tuple[str, str, str, int, str]:
+        """The row: :attr:`key` and the fingerprint (the store's primary key)."""
+        return (*self.key, self.fingerprint)
 
 
 class ResultStore:
@@ -140,23 +168,57 @@ class ResultStore:
     Parameters
     ----------
     path : Path
-        The database file (created with its schema if missing).
+        The database file (created with its schema if missing; a schema-1 store is migrated).
+
+    Attributes
+    ----------
+    migrated_rows : int
+        Rows this open migrated from schema 1 (0 if there was nothing to migrate); they have
+        :data:`NO_FINGERPRINT`.
     """
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.migrated_rows = 0
         self._conn = sqlite3.connect(self.path, timeout=60.0)
-        self._conn.execute("PRAGMA journal_mode=WAL")
-        self._conn.execute("PRAGMA synchronous=NORMAL")
-        with self._conn:
-            self._conn.executescript(_SCHEMA)
-            self._conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        found = self._conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
-        if found != str(SCHEMA_VERSION):
+        try:
+            self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=NORMAL")
+            self._open_schema()
+        except BaseException:
             self._conn.close()
-            raise ValueError(f"{self.path}: a result store of schema version {found}; this fieldctl writes "
-                             f"version {SCHEMA_VERSION}: use a new output directory")
+            raise
+
+    def _open_schema(self) -> None:
+        """Create the schema, or check it, migrating schema 1, in one write transaction (two
+        processes opening one new or old store do it once)."""
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if "meta" not in tables:
+                conn.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+                conn.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            if "runs" not in tables:
+                conn.execute(_RUNS_TABLE)
+            found = conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
+            if found == "1" and "runs" in tables:
+                cols = ", ".join(_V1_COLUMNS)
+                conn.execute("ALTER TABLE runs RENAME TO runs_v1")
+                conn.execute(_RUNS_TABLE)
+                conn.execute(f"INSERT INTO runs ({cols}, fingerprint) SELECT {cols}, ? FROM runs_v1", (NO_FINGERPRINT,))
+                self.migrated_rows = int(conn.execute("SELECT COUNT(*) FROM runs_v1").fetchone()[0])
+                conn.execute("DROP TABLE runs_v1")
+                conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+                found = str(SCHEMA_VERSION)
+            if found != str(SCHEMA_VERSION):
+                raise ValueError(f"{self.path}: a result store of schema version {found}; this fieldctl writes "
+                                 f"version {SCHEMA_VERSION}: use a new output directory")
+            conn.commit()
+        except BaseException:
+            conn.rollback()
+            raise
 
     def close(self) -> None:
         self._conn.close()
@@ -168,12 +230,23 @@ class ResultStore:
         self.close()
 
     def done_keys(self) -> set[tuple[str, str, str, int]]:
-        """Identities of every stored run."""
+        """Identities (:attr:`RunRecord.key`) of every stored run, whatever its fingerprint."""
         cur = self._conn.execute("SELECT scenario, scenario_digest, method, seed FROM runs")
         return {(s, d, m, int(k)) for s, d, m, k in cur}
 
-    def insert(self, record: RunRecord) -> bool:
-        """Store one run in its own transaction; False if that run was stored already.
+    def stored_fingerprints(self) -> dict[tuple[str, str, str, int], dict[str, tuple[str | None, dict | None]]]:
+        """Per stored run (:attr:`RunRecord.key`), its rows: fingerprint -> (error text or None,
+        the fingerprint's parts or None)."""
+        out: dict = {}
+        cur = self._conn.execute("SELECT scenario, scenario_digest, method, seed, fingerprint, error, "
+                                 "fingerprint_parts FROM runs")
+        for s, d, m, k, fp, err, parts in cur:
+            out.setdefault((s, d, m, int(k)), {})[fp] = (err, json.loads(parts) if parts else None)
+        return out
+
+    def insert(self, record: RunRecord, replace: bool = False) -> bool:
+        """Store one row in its own transaction; False if that row (:attr:`RunRecord.store_key`)
+        was stored already, unless ``replace``, which overwrites it.
 
         The metrics go in as JSON with NaN as ``null`` (:func:`comparisons.metrics.to_jsonable`);
         Python's float repr round-trips exactly, so an export reproduces the computed numbers.
@@ -181,23 +254,29 @@ class ResultStore:
         prov = {k: record.provenance.get(k) for k in PROVENANCE_FIELDS}
         if not prov["finished_at"]:
             prov["finished_at"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        if isinstance(prov["fingerprint_parts"], dict):
+            prov["fingerprint_parts"] = json.dumps(prov["fingerprint_parts"], sort_keys=True)
         metrics_json = json.dumps(to_jsonable(record.metrics), allow_nan=False)
+        columns = ("scenario", "scenario_digest", "method", "seed", "fingerprint", "error", "metrics",
+                   *PROVENANCE_FIELDS)
         with self._conn:
             cur = self._conn.execute(
-                "INSERT OR IGNORE INTO runs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (record.scenario, record.scenario_digest, record.method, int(record.seed),
+                f"INSERT OR {'REPLACE' if replace else 'IGNORE'} INTO runs ({', '.join(columns)}) "
+                f"VALUES ({', '.join('?' * len(columns))})",
+                (record.scenario, record.scenario_digest, record.method, int(record.seed), record.fingerprint,
                  record.metrics.get("error"), metrics_json, *(prov[k] for k in PROVENANCE_FIELDS)))
         return cur.rowcount == 1
 
     def records(self) -> list[RunRecord]:
-        """Every stored run, in the order of its identity."""
+        """Every stored row, in the order of its identity and fingerprint."""
         cur = self._conn.execute(
-            f"SELECT scenario, scenario_digest, method, seed, metrics, {', '.join(PROVENANCE_FIELDS)} "
-            "FROM runs ORDER BY scenario, scenario_digest, method, seed")
+            f"SELECT scenario, scenario_digest, method, seed, fingerprint, metrics, {', '.join(PROVENANCE_FIELDS)} "
+            "FROM runs ORDER BY scenario, scenario_digest, method, seed, fingerprint")
         out = []
         for row in cur:
-            s, d, m, k, mj, *prov = row
-            out.append(RunRecord(s, d, m, int(k), from_jsonable(json.loads(mj)), dict(zip(PROVENANCE_FIELDS, prov))))
+            s, d, m, k, fp, mj, *prov = row
+            out.append(RunRecord(s, d, m, int(k), from_jsonable(json.loads(mj)), dict(zip(PROVENANCE_FIELDS, prov)),
+                                 fp))
         return out
 
     def count(self) -> int:
@@ -269,5 +348,6 @@ def read_csv(path: Path) -> tuple[list[str], list[dict]]:
     return columns, rows
 
 
-__all__ = ["ResultStore", "RunRecord", "STORE_NAME", "provenance", "software_versions", "machine_info",
+__all__ = ["ResultStore", "RunRecord", "STORE_NAME", "NO_FINGERPRINT", "SCHEMA_VERSION", "provenance",
+           "software_versions", "machine_info",
            "count_rows", "atomic_write_text", "write_csv_atomic", "read_csv", "format_cell"]

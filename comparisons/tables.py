@@ -13,8 +13,11 @@ Conventions
   is defined (NaN values, e.g. the time to destination of a run where not all arrived, are left
   out; the cell says how many runs it averages when that is fewer than all). A single value
   has no standard deviation.
-* Success: the run finished without error, had no LoS pair, every UAV arrived, no envelope
-  limit was violated and no UAV entered an obstacle (see :func:`is_success`).
+* Success: the run finished without error, had no LoS pair judged in continuous time, every UAV
+  arrived, no envelope limit was violated, no UAV entered an obstacle or a manned aircraft's
+  zone and no barrier was relaxed (:data:`SUCCESS_REQUIRES`; :func:`failed_criteria` lists what
+  a run fails, :func:`is_success` is its emptiness; ``fieldctl run`` prints the same verdict).
+  The tables' headers say it.
 * Runtime: the run's wall time ``wall_time_s``; a failed run counts at the sweep's time limit
   (``sweep.json``; without one, the longest run of the sweep). ``shgeom(v, s) = exp(mean(log(v +
   s))) - s`` with ``s = 10`` s over the seeds, divided by the best method's value on the same
@@ -40,6 +43,7 @@ MAIN_METRICS: tuple[tuple[str, str, str], ...] = (
     # key, markdown header, LaTeX header
     ("min_separation_m", "min sep [m]", r"min sep [m]"),
     ("los_pairs", "LoS pairs", r"LoS pairs"),
+    ("filter_barrier_relaxed", "barriers relaxed", r"barr.\ relaxed"),
     ("conflicts", "conflicts", r"conflicts"),
     ("ipr", "IPR", r"IPR"),
     ("dep", "DEP", r"DEP"),
@@ -69,18 +73,67 @@ def shifted_geometric_mean(values, shift: float = SHIFT_S) -> float:
     return float(np.exp(np.mean(np.log(v + shift))) - shift)
 
 
-def is_success(row: dict) -> bool:
-    """No error, no LoS pair, every UAV arrived, no envelope violation, no obstacle entered.
+SUCCESS_REQUIRES = ("no error, 0 LoS pairs (separation judged in continuous time, between samples too), "
+                    "every UAV arrived, 0 envelope violations, no obstacle entered, no manned aircraft's zone "
+                    "entered, 0 relaxed barriers (UAV-steps whose filter relaxed a separation or obstacle row "
+                    "beyond tolerance or flew its fallback)")
+"""What a successful run requires (:func:`failed_criteria`), as the tables' headers say it."""
 
-    DESIGN.md's success rate has the first four; a UAV inside an obstacle (a building, a
-    restricted area, a manned aircraft's zone) has crashed or infringed, so it fails too.
+
+def _value(row: dict, key: str, missing: float = float("nan")) -> float:
+    x = row.get(key)
+    if x is None or x == "":
+        return missing
+    x = float(x)
+    return missing if math.isnan(x) and not math.isnan(missing) else x
+
+
+def format_fraction(x: float) -> str:
+    """A fraction short, never rounded up to 1 when below it (7 of 1000 missing is not "1.00")."""
+    text = f"{x:.2f}"
+    return text if x >= 1.0 or text != "1.00" else f"{math.floor(x * 1e6) / 1e6:g}"
+
+
+def failed_criteria(row: dict) -> list[str]:
+    """The success criteria a run (a ``results.csv`` row or a ``metrics.json``) fails, in the
+    order of :data:`SUCCESS_REQUIRES`; empty: success.
+
+    Each item names the criterion and its value: ``"run error"``, ``"LoS pairs 6"``,
+    ``"arrived 0.88"``, ``"envelope violations 2"``, ``"obstacle entered 14.60 m deep"``,
+    ``"manned zone entered 1.20 m deep"``, ``"barriers relaxed at 5 UAV-steps"``. A criterion
+    whose value is undefined (NaN) fails as ``"<criterion> n/a"``, except after a run error (it
+    is the error's doing) and the clearances (NaN: no obstacle, no manned aircraft).
+    ``filter_barrier_relaxed`` missing or NaN counts as 0 (a method without a filter). The
+    obstacle clearance covers every obstacle, manned zones included; a manned zone entered
+    fails both.
     """
-    def val(k):
-        x = row.get(k)
-        return float("nan") if x is None or x == "" else float(x)
-    clearance = val("min_obstacle_clearance_m")
-    return (row.get("error") in (None, "")) and val("los_pairs") == 0 and val("arrived_fraction") == 1.0 \
-        and val("envelope_violations") == 0 and not clearance < 0.0
+    failed = []
+    error = row.get("error") not in (None, "")
+    if error:
+        failed.append("run error")
+    checks = (("los_pairs", "LoS pairs", lambda v: v == 0, lambda v: f"{v:.0f}"),
+              ("arrived_fraction", "arrived", lambda v: v == 1.0, format_fraction),
+              ("envelope_violations", "envelope violations", lambda v: v == 0, lambda v: f"{v:.0f}"))
+    for key, label, ok, fmt in checks:
+        v = _value(row, key)
+        if math.isnan(v):
+            if not error:
+                failed.append(f"{label} n/a")
+        elif not ok(v):
+            failed.append(f"{label} {fmt(v)}")
+    for key, label in (("min_obstacle_clearance_m", "obstacle"), ("min_manned_clearance_m", "manned zone")):
+        c = _value(row, key)
+        if c < 0.0:
+            failed.append(f"{label} entered {-c:.2f} m deep")
+    relaxed = _value(row, "filter_barrier_relaxed", missing=0.0)
+    if relaxed != 0:
+        failed.append(f"barriers relaxed at {relaxed:.0f} UAV-steps")
+    return failed
+
+
+def is_success(row: dict) -> bool:
+    """No criterion of :data:`SUCCESS_REQUIRES` failed (:func:`failed_criteria` is empty)."""
+    return not failed_criteria(row)
 
 
 def _mean_std(values) -> tuple[float, float, int]:
@@ -169,7 +222,7 @@ def _markdown(summaries: list[dict], sweep: dict) -> str:
     head = ["method", "runs", "errors", "success", "runtime (shgeom, x best)", *[h for _, h, _ in MAIN_METRICS]]
     lines = ["# Method comparison", "",
              "Mean ± standard deviation over seeds; (n/runs) when a value is defined for fewer runs. "
-             "Success: no error, no LoS, all arrived, no envelope violation, no obstacle entered. Runtime: shifted geometric "
+             f"Success requires: {SUCCESS_REQUIRES}. Runtime: shifted geometric "
              f"mean (shift {SHIFT_S:g} s) of the run's wall time, failed runs at the time limit, "
              "divided by the best method's.", ""]
     lines += [f"- {t}" for t in _context_lines(sweep)]
@@ -211,8 +264,8 @@ def _latex(summaries: list[dict], sweep: dict) -> str:
             lines.append(" & ".join(cells) + r" \\")
         ctx = " ".join(tex_escape(t) for t in _context_lines(sweep))
         lines += [r"\bottomrule", r"\end{tabular}",
-                  r"\caption{" + tex_escape(sc) + ": mean $\\pm$ standard deviation over seeds. Success: no error, "
-                  "no LoS, all arrived, no envelope violation, no obstacle entered. Runtime: shifted geometric mean (shift "
+                  r"\caption{" + tex_escape(sc) + ": mean $\\pm$ standard deviation over seeds. Success requires: "
+                  + tex_escape(SUCCESS_REQUIRES) + ". Runtime: shifted geometric mean (shift "
                   f"{SHIFT_S:g}\\,s) of the wall time, failed runs at the time limit, relative to the best method. "
                   + ctx + "}", r"\end{table}", ""]
     return "\n".join(lines)
@@ -289,5 +342,5 @@ def write_tables(out: Path) -> list[Path]:
     return paths
 
 
-__all__ = ["write_tables", "summarize", "shifted_geometric_mean", "is_success", "tex_escape", "MAIN_METRICS",
-           "SHIFT_S"]
+__all__ = ["write_tables", "summarize", "shifted_geometric_mean", "is_success", "failed_criteria", "format_fraction",
+           "SUCCESS_REQUIRES", "tex_escape", "MAIN_METRICS", "SHIFT_S"]

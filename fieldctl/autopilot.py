@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from .vehicle import (C_BANK_MAX, C_MASS, CHI, G0, GAMMA, H, V, FixedWing, Particle, clip_control_row,
-                      control_terms, drag_of, eq1, fclip, fmax, fmin, fwrap, polar_row, rate_bounds_row,
-                      velocity_vectors)
+                      control_terms, demand_excess_row, drag_of, eq1, fclip, fmax, fmin, fwrap, polar_row,
+                      rate_bounds_row, velocity_vectors)
 
 
 @dataclass(frozen=True)
@@ -114,8 +114,9 @@ def _gain_index(speed, table_v0, table_dv, last):
 
 
 @njit(**_JIT)
-def _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c):
-    """(phi, n, T) of one UAV: trim plus the scheduled LQR correction, clipped to the envelope."""
+def _demand_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c):
+    """(phi, n, T) of one UAV as the LQR demands them, before the envelope clips them: the bank
+    ``delta_3``, the load factor and thrust of the bank-clipped trim plus the correction."""
     e0, e1, e2 = v_c - v_s, gam_c - gam, fwrap(chi_c - chi)
     k = _gain_index(v_s, table_v0, table_dv, table.shape[0] - 1)
     d0 = table[k, 0, 0] * e0 + table[k, 0, 1] * e1 + table[k, 0, 2] * e2
@@ -124,6 +125,13 @@ def _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c)
     phi = fclip(d2, -c[C_BANK_MAX], c[C_BANK_MAX])
     n = math.cos(gam) / math.cos(phi) + d1
     thrust = drag_of(v_s, n, c) + c[C_MASS] * G0 * math.sin(gam) + d0
+    return d2, n, thrust
+
+
+@njit(**_JIT)
+def _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c):
+    """(phi, n, T) of one UAV: trim plus the scheduled LQR correction, clipped to the envelope."""
+    phi, n, thrust = _demand_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c)
     return clip_control_row(phi, n, thrust, c)
 
 
@@ -167,11 +175,13 @@ def _controls_kernel(state, v_des, table, table_v0, table_dv, p, c, out):
 
 
 @njit(**_JIT)
-def _rates_kernel(state, v_des, table, table_v0, table_dv, p, pushover, c, out):
+def _rates_kernel(state, v_des, table, table_v0, table_dv, p, pushover, c, out, excess):
     for i in range(state.shape[0]):
         v_s, gam, chi = state[i, V], state[i, GAMMA], state[i, CHI]
         v_c, gam_c, chi_c = _setpoint_row(v_des[i, 0], v_des[i, 1], v_des[i, 2], state[i, H], chi, p)
-        phi, n, thrust = _control_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c)
+        phi, n, thrust = _demand_row(v_s, gam, chi, v_c, gam_c, chi_c, table, table_v0, table_dv, c)
+        excess[i, 0], excess[i, 1], excess[i, 2] = demand_excess_row(phi, n, thrust, c)
+        phi, n, thrust = clip_control_row(phi, n, thrust, c)
         out[i, 0], out[i, 1], out[i, 2] = _guarded_rates_row(v_s, gam, chi, phi, n, thrust, p, pushover, c)
 
 
@@ -267,7 +277,7 @@ class FixedWingAutopilot:
                          self.vehicle._coef, out)
         return out
 
-    def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+    def rates(self, state: np.ndarray, v_des: np.ndarray, excess: np.ndarray | None = None) -> np.ndarray:
         """The autopilot's virtual control u_ref = (V', chi', gamma'), the safety filter's input.
 
         The controls of :meth:`controls` give, through eq. 1, the LQR's rates. They pass an
@@ -277,12 +287,19 @@ class FixedWingAutopilot:
         gamma' given V' (``b' = -V' sin(gamma) - V cos(gamma) gamma'``); then the admissible box of
         :meth:`~fieldctl.vehicle.FixedWing.rate_bounds`, so the result is always flyable.
         One compiled pass over the UAVs (:func:`_guarded_rates_row`).
+
+        ``excess``, an (N, 3) float array, receives how far the LQR's demanded (phi, n, T)
+        (:func:`_demand_row`, before the clipping of :meth:`controls`) lay beyond the control limits
+        (:func:`fieldctl.vehicle.demand_excess_row`; <= 0: not saturated): the simulator's
+        saturation count (:class:`fieldctl.vehicle.SaturationTally`) reads it.
         """
         state, v_des = _f64(state), _f64(v_des)
         veh = self.vehicle
         out = np.empty((len(state), 3))
+        if excess is None:
+            excess = np.empty((len(state), 3))
         _rates_kernel(state, v_des, self._gain_table, self._table_v0, self._table_dv, self._pilot_coef(),
-                      float(veh.pushover), veh._coef, out)
+                      float(veh.pushover), veh._coef, out, excess)
         return out
 
 
@@ -297,7 +314,8 @@ class ParticleAutopilot:
         self.vehicle = vehicle
         self.time_constant = time_constant
 
-    def rates(self, state: np.ndarray, v_des: np.ndarray) -> np.ndarray:
+    def rates(self, state: np.ndarray, v_des: np.ndarray, excess: np.ndarray | None = None) -> np.ndarray:
+        """The clipped acceleration; ``excess`` is ignored (the particle has no saturation count)."""
         sp = np.linalg.norm(v_des, axis=1, keepdims=True)
         v_des = v_des * np.minimum(1.0, self.vehicle.limits.speed_max / np.maximum(sp, 1e-12))
         return self.vehicle.clip_controls((v_des - velocity_vectors(state)) / self.time_constant)

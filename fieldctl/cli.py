@@ -4,16 +4,19 @@ Sub-commands::
 
     fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot] [--animate]
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
-                     [--time-limit S]
+                     [--time-limit S] [--rerun-errors] [--force]
     fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
-    fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W]
+    fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W] [--rerun-errors] [--force]
     fieldctl scenarios
     fieldctl methods
 
 Every error a user can cause (an unknown scenario, method or option, a bad number) prints one
 line ``fieldctl: error: ...`` naming what was wrong and what is allowed, and exits with code 2,
 before anything is written. A run that fails while flying (a solver error, a non-finite state)
-still writes its ``metrics.json`` with the ``error`` key and exits with code 1.
+still writes its ``metrics.json`` with the ``error`` key and exits with code 1. A run that
+completes exits with code 0 whatever it measured: a run that loses separation or enters an
+obstacle is a valid measurement, and its summary line gives the verdict (``success``, or the
+success criteria it failed, those of the comparison tables: :func:`comparisons.tables.failed_criteria`).
 """
 
 from __future__ import annotations
@@ -67,7 +70,14 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldctl", description="Decentralized fixed-wing UAV swarm flight control.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("run", help="fly one scenario with one method and write its files")
+    r = sub.add_parser(
+        "run", help="fly one scenario with one method and write its files",
+        description="Fly one scenario with one method; write trajectory.csv, scenario.json and metrics.json, "
+                    "and print a summary line whose verdict is 'success' or the success criteria the run "
+                    "failed (those of the comparison tables: LoS pairs in continuous time, arrival, envelope "
+                    "violations, obstacle or manned zone entered, relaxed barriers). Exit code: 0 for a run "
+                    "that completed, also when it fails the criteria (a valid measurement: read the verdict); "
+                    "1 when the run itself failed (a solver error, a non-finite state); 2 for a usage error.")
     r.add_argument("scenario", help="a built-in name (see `fieldctl scenarios`) or a TOML file")
     r.add_argument("--method", default="field", help="method name (see `fieldctl methods`); default field")
     r.add_argument("--out", required=True, help="output directory")
@@ -84,6 +94,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
     c.add_argument("--time-limit", default="300", help="per-run wall-time limit [s]; a run over it is an error row")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.add_argument("--rerun-errors", action="store_true",
+                   help="recompute the stored runs that ended in error (e.g. with a larger --time-limit)")
+    c.add_argument("--force", action="store_true",
+                   help="recompute every run, also those stored by the same code (by default a run stored in "
+                        "--out under the same scenario, method, seed and code fingerprint is reused, and a run "
+                        "stored by other code is recomputed; stderr says how many of each)")
 
     s = sub.add_parser("scaling", help="time methods against the number of UAVs (circle-N)")
     s.add_argument("--methods", required=True)
@@ -93,13 +109,26 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", default="120", help="per-run wall-time limit [s]; larger N is skipped past it")
     s.add_argument("--workers", default="1")
 
-    e = sub.add_parser("encounters", help="random pairwise and multi-UAV encounters: P(LoS) and risk ratio")
+    e = sub.add_parser(
+        "encounters", help="random pairwise and multi-UAV encounters: P(LoS) and risk ratio",
+        description="Sample random pairwise and multi-UAV encounters, fly every method and the reference none "
+                    "on them, and write encounters.sqlite, encounters.csv, summary.json, summary.md and "
+                    "closest_approach.png in --out. A second call into the same --out resumes: a row stored "
+                    "by the same code (encounter, method, seed and code fingerprint match) is reused, a row "
+                    "stored by other code is recomputed; stderr says how many of each and what changed.")
     e.add_argument("--n", default="1000", help="number of encounters")
     e.add_argument("--method", required=True, help="method name(s), comma-separated; none is always added")
     e.add_argument("--seed", default="0")
     e.add_argument("--out", required=True)
     e.add_argument("--workers", default="2")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.add_argument("--rerun-errors", action="store_true",
+                   help="recompute the stored rows that ended in error (also the method rows skipped for a "
+                        "geometry error)")
+    e.add_argument("--force", action="store_true",
+                   help="recompute every row, also those stored by the same code (by default a row stored in "
+                        "--out under the same encounter, method, seed and code fingerprint is reused, and a row "
+                        "stored by other code is recomputed)")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("methods", help="list the registered methods")
@@ -136,15 +165,38 @@ def _cmd_run(args) -> int:
     return 1 if metrics.get("error") else 0
 
 
-def _print_summary(name, method, seed, m, out, written):
-    def f(key, fmt="{:.2f}"):
-        v = m.get(key)
-        return "n/a" if v is None or v != v else fmt.format(v)
+def verdict(m: dict) -> str:
+    """``"success"``, or ``"failed (<criterion>; ...)"`` with the criteria of the comparison
+    tables the run failed (:func:`comparisons.tables.failed_criteria`)."""
+    from comparisons.tables import failed_criteria
 
-    print(f"{name} / {method} / seed {seed}: arrived {f('arrived_fraction')}, time to destination "
-          f"{f('time_to_destination_s', '{:.1f}')} s, min separation {f('min_separation_m')} m, "
-          f"LoS pairs {f('los_pairs', '{:d}')}, envelope violations {f('envelope_violations', '{:d}')}, "
-          f"wall {f('wall_time_s')} s")
+    failed = failed_criteria(m)
+    return "success" if not failed else f"failed ({'; '.join(failed)})"
+
+
+def summary_line(name, method, seed, m: dict) -> str:
+    """The run's summary: its verdict, then arrival, time to destination, separation, LoS,
+    envelope, clearances, relaxed barriers and wall time; an undefined value is ``n/a`` (no unit)."""
+    from comparisons.tables import format_fraction
+
+    def f(key, fmt="{:.2f}", unit="", missing="n/a"):
+        v = m.get(key, missing)
+        if isinstance(v, str):
+            return v
+        return missing if v is None or v != v else (fmt(v) if callable(fmt) else fmt.format(v)) + unit
+
+    return (f"{name} / {method} / seed {seed}: {verdict(m)}; arrived {f('arrived_fraction', format_fraction)}, "
+            f"time to destination {f('time_to_destination_s', '{:.1f}', ' s')}, "
+            f"min separation {f('min_separation_m', unit=' m')}, LoS pairs {f('los_pairs', '{:.0f}')}, "
+            f"envelope violations {f('envelope_violations', '{:.0f}')}, "
+            f"obstacle clearance {f('min_obstacle_clearance_m', unit=' m')}, "
+            f"manned clearance {f('min_manned_clearance_m', unit=' m')}, "
+            f"barriers relaxed {f('filter_barrier_relaxed', '{:.0f}', missing='0')}, "
+            f"wall {f('wall_time_s', unit=' s')}")
+
+
+def _print_summary(name, method, seed, m, out, written):
+    print(summary_line(name, method, seed, m))
     if m.get("error"):
         print(f"run failed: {m['error']}", file=sys.stderr)
     print(f"wrote {', '.join(written)} in {out}")
@@ -173,7 +225,8 @@ def _cmd_compare(args) -> int:
     limit = _seconds(args.time_limit, "time-limit")
     out = _out_dir(args.out)
     run_sweep(scenarios, methods, seeds, out, workers=workers, scheduler=args.scheduler,
-              progress=not args.no_progress, time_limit_s=limit)
+              progress=not args.no_progress, time_limit_s=limit, force=args.force,
+              rerun_errors=args.rerun_errors)
     paths = write_tables(out)
     print(f"wrote {', '.join(p.name for p in paths)} in {out}")
     return 0
@@ -201,11 +254,23 @@ def _cmd_encounters(args) -> int:
     seed = _int(args.seed, "seed", 0, 2**31 - 1)
     workers = _int(args.workers, "workers", 1, 512)
     out = _out_dir(args.out)
-    summary = run_encounters(n, methods, seed, out, workers=workers, progress=not args.no_progress)
+    summary = run_encounters(n, methods, seed, out, workers=workers, progress=not args.no_progress,
+                             force=args.force, rerun_errors=args.rerun_errors)
     print(f"wrote the encounter study of {n} encounters in {out}")
     for name, row in summary.get("methods", {}).items():
         print(f"  {name:10s} P(LoS) {row.get('p_los', float('nan')):.4f}  risk ratio {row.get('risk_ratio', float('nan')):.3f}")
+    print(f"  {rejected_draws_line(summary.get('rejected_draws'))}")
     return 0
+
+
+def rejected_draws_line(rejected: dict | None) -> str:
+    """One short line of the sampler's rejected draws (``summary.json``'s ``rejected_draws``):
+    the total of all draws, then the count per reason."""
+    if not rejected:
+        return "rejected draws: n/a"
+    by = ", ".join(f"{reason} {count}" for reason, count in rejected.get("by_reason", {}).items())
+    return (f"rejected draws {rejected.get('total', 0)} of {rejected.get('draws', 'n/a')}"
+            + (f" ({by})" if by else ""))
 
 
 def _cmd_scenarios(args) -> int:

@@ -74,7 +74,9 @@ class FieldParams:
     sensing_range : float
         Range within which a UAV senses neighbours and obstacles [m].
     cruise_speed : float or None
-        Speed at ``|F| = P`` [m/s]; ``None``: 40 % of the way up the speed band.
+        Speed at ``|F| = P`` [m/s]; ``None``: 40 % of the way up the speed band. A scenario's
+        field (:meth:`FieldController.for_scenario`) flies the scenario's per-UAV cruise speeds
+        instead; the loader keeps this equal to the scenario-wide default.
     max_neighbours : int or None
         Sense at most this many nearest neighbours (``None``: all within range).
     pair_force_cap : float or None
@@ -150,6 +152,9 @@ def _moving(obstacles: tuple) -> tuple:
 class FieldController:
     """The potential/vortex field as a controller for the simulator (decentralized, vectorized).
 
+    Each UAV reads its own row of ``view.state`` and its neighbours only as heard
+    (``view.neighbours.heard``), as received: no dead reckoning by the message's age.
+
     Parameters
     ----------
     params : FieldParams
@@ -180,13 +185,12 @@ class FieldController:
 
     @classmethod
     def for_scenario(cls, scenario) -> "FieldController":
-        """The field of a scenario: its ``[field]`` table, protection zone, speed band and mass."""
-        if scenario.vehicle == "particle":
-            band = (0.0, scenario.particle.speed_max)
-        else:
-            band = (scenario.envelope.v_min, scenario.envelope.v_max)
-        return cls(scenario.field_params, scenario.protection_radius, scenario.protection_height, band,
-                   mass=scenario.airframe.mass)
+        """The field of a scenario: its ``[field]`` table, protection zone, speed band and mass,
+        and each UAV's cruise speed (:meth:`~fieldctl.scenario.Scenario.cruise_speeds`, (N,))."""
+        ctrl = cls(scenario.field_params, scenario.protection_radius, scenario.protection_height,
+                   scenario.speed_band(), mass=scenario.airframe.mass)
+        ctrl.cruise = scenario.cruise_speeds()
+        return ctrl
 
     def reset(self, scenario, rng) -> None:
         """The field is memoryless; it only reads which swarm each UAV belongs to."""
@@ -194,18 +198,28 @@ class FieldController:
         self.swarm_ids = ids if len(np.unique(ids)) > 1 else None
 
     # -- forces ---------------------------------------------------------------------------
-    def neighbour_forces(self, positions: np.ndarray, graph, heard: np.ndarray | None = None) -> np.ndarray:
+    def neighbour_forces(self, positions: np.ndarray, graph) -> np.ndarray:
         """Sum over sensed neighbours of ``(F+ - F-) e_ij`` (eqs. 5-8, 17), per UAV (N, 3).
 
-        ``positions`` are each UAV's own; ``heard`` the neighbours' positions as received
-        (default: the same). UAVs of different swarms (``reset`` reads the scenario's swarm ids)
-        repel but do not attract: a swarm holds together, two swarms pass each other as a gas.
+        Parameters
+        ----------
+        positions : ndarray (N, 3)
+            Each UAV's own position; row i is read only for UAV i's own force.
+        graph : NeighbourGraph
+            The links; neighbour ``dst[k]`` is taken where ``src[k]`` heard it,
+            ``graph.heard[k, :3]``, as received (no dead reckoning: the field of the paper is a
+            function of the sensed positions, and a stale report acts as it was heard). A graph
+            without messages (:meth:`NeighbourGraph.build`, for offline analyses) reads the
+            neighbours from ``positions``.
+
+        UAVs of different swarms (``reset`` reads the scenario's swarm ids) repel but do not
+        attract: a swarm holds together, two swarms pass each other as a gas.
         """
         if len(graph.src) == 0:
             return np.zeros((len(positions), 3))
-        heard = positions if heard is None else heard
+        heard = positions.take(graph.dst, axis=0) if graph.heard is None else graph.heard[:, :3]
         p = self.params
-        d = heard.take(graph.dst, axis=0) - positions.take(graph.src, axis=0)
+        d = heard - positions.take(graph.src, axis=0)
         if self.h_scale != 1.0:  # a scale of 1 changes nothing: skip the pass
             d[:, 2] *= self.h_scale
         r = np.maximum(row_norm(d), 1e-6)
@@ -280,11 +294,12 @@ class FieldController:
                              approach_radius=None)
 
     def resultant(self, view, velocities: np.ndarray | None = None) -> np.ndarray:
-        """F_i of eq. 17 for every UAV: neighbours + obstacles + destination."""
+        """F_i of eq. 17 for every UAV: neighbours (as heard, ``view.neighbours.heard``) + obstacles
+        + destination; row i of ``view.state`` is read for UAV i only."""
         pos = view.state[:, :3]
         if velocities is None:
             velocities = velocity_vectors(view.state)
-        force = self.neighbour_forces(pos, view.neighbours, view.others[:, :3])
+        force = self.neighbour_forces(pos, view.neighbours)
         obstacle = self._obstacle_forces(pos, view.obstacles, view.t, velocities)
         if obstacle is not None:  # (adding the zeros of a step far from every obstacle changes nothing)
             force = force + obstacle

@@ -47,10 +47,21 @@ def goal_velocity(positions: np.ndarray, destinations: np.ndarray, arrived: np.n
     return v * np.reshape(speed, (-1, 1)) if np.ndim(speed) else v * speed
 
 
+CRUISE_BAND_FRACTION = 0.4
+"""Where the default cruise speed lies in the speed band: 40 % of the way up from its bottom."""
+
+
+def band_cruise_speed(v_lo: float, v_hi: float) -> float:
+    """The default cruise speed of a speed band [v_lo, v_hi]: 40 % of the way up it."""
+    return v_lo + CRUISE_BAND_FRACTION * (v_hi - v_lo)
+
+
 def cruise_speed(scenario) -> float:
-    """Cruise speed of go-to-goal commands: 40 % of the way up the speed band."""
-    if scenario.vehicle == "particle":
-        return 0.6 * scenario.particle.speed_max
-    env = scenario.envelope
-    return env.v_min + 0.4 * (env.v_max - env.v_min)
+    """The scenario-wide default cruise speed (a scalar): :meth:`Scenario.default_cruise_speed`.
+
+    A method flies :meth:`Scenario.cruise_speeds`, the per-UAV values (N,): a ``[[uavs]]`` entry
+    may give its own. This scalar is for code that needs one nominal speed (the encounter
+    sampler, the benchmarks' similarity factors).
+    """
+    return scenario.default_cruise_speed()
 

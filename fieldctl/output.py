@@ -93,7 +93,7 @@ def write_trajectory_csv(log, path: Path) -> Path:
     """``trajectory.csv``: SI units and radians; controls are empty at t = 0 (none has acted yet)."""
     buf = io.StringIO()
     table = trajectory_table(log)
-    fmt = ["%.4f", "%d"] + ["%.6g"] * 9 + ["%d"]
+    fmt = ["%.4f", "%d"] + ["%.10g"] * 9 + ["%d"]  # mm at 1,000 km: enough to re-judge separation from the file
     np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(TRAJECTORY_COLUMNS), comments="")
     text = buf.getvalue().replace(",nan", ",")
     return atomic_write_bytes(path, text.encode())

@@ -5,6 +5,14 @@ trust its numbers. Every problem a user can cause raises :class:`ScenarioError`,
 names the offending field, what was given and what is allowed; the command line turns it into
 exit code 2 without a traceback.
 
+Cruise speed: one per UAV, flown by every method (the go-to-goal speed of the baselines, the
+field's speed at ``|F| = P``, the planners' planned speed): ``[[uavs]] cruise_speed`` where a UAV
+gives its own, else the scenario-wide default, the top-level ``cruise_speed`` key, else 40 % of
+the way up the speed band (:meth:`Scenario.cruise_speeds`). Each value must lie in the speed band
+([v_min, v_max] for the fixed-wing, [0, speed_max] for the particle). ``[field] cruise_speed``,
+where older files set the default, is still read as that default (giving both is an error).
+``scenario.json`` records the default and each UAV's effective value.
+
 The TOML schema is documented in the README (section "Scenario files"). Built-in names:
 ``paper-exp1``, ``paper-exp2``, ``paper-exp3`` (files in ``fieldctl/scenarios/``) and the
 generator ``circle-N`` (N UAVs evenly on a circle, each flying to the antipodal point).
@@ -26,6 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .field import PRESETS, SIDE_RULES, FieldParams
+from .guidance import band_cruise_speed
 from .obstacles import Cylinder, Prism, Sphere, obstacle_distances
 from .vehicle import Airframe, Envelope, ParticleLimits
 
@@ -65,13 +74,15 @@ class Destination:
 
 @dataclass(frozen=True)
 class UAVSpec:
-    """Initial state of one UAV, and its own destination when the scenario gives one per UAV."""
+    """Initial state of one UAV, its own destination when the scenario gives one per UAV, and its
+    own cruise speed [m/s] (``None``: the scenario-wide default, :meth:`Scenario.cruise_speeds`)."""
 
     position: tuple[float, float, float]
     speed: float
     heading_deg: float = 0.0
     destination: tuple[float, float, float] | None = None
     swarm: int = 0
+    cruise_speed: float | None = None
 
 
 @dataclass(frozen=True)
@@ -92,7 +103,13 @@ class Faults:
         UAVs removed at given times; the rest must re-form and go on.
     drop_probability : float
         Probability that one neighbour message is lost in one step (each directed link, each step,
-        independently): the receiver does not hear that neighbour in that step.
+        independently): the receiver gets no new message from that neighbour in that step and
+        keeps its last one (see ``stale_after_s``).
+    stale_after_s : float
+        Staleness bound [s] of a carried message: when a link's message is dropped, the receiver
+        keeps the neighbour's last heard state, its age growing by ``dt`` per step, while that age
+        is at most ``stale_after_s``; after that the neighbour is gone until a message gets
+        through again. A link never heard is absent. Default 1 s.
     latency_s : float
         Age of every neighbour message: UAV i hears UAV j's state of ``latency_s`` ago (rounded to
         whole steps). Own states are current.
@@ -105,6 +122,7 @@ class Faults:
 
     losses: tuple = ()
     drop_probability: float = 0.0
+    stale_after_s: float = 1.0
     latency_s: float = 0.0
     comm_range: float | None = None
     position_noise_std: float = 0.0
@@ -145,10 +163,38 @@ class Scenario:
     jitter: Jitter = dc_field(default_factory=Jitter)
     faults: Faults = dc_field(default_factory=Faults)
     methods: dict = dc_field(default_factory=dict)
+    cruise_speed: float | None = None
 
     @property
     def count(self) -> int:
         return len(self.uavs)
+
+    def speed_band(self) -> tuple[float, float]:
+        """The vehicle's speed band [m/s]: (v_min, v_max) of the fixed-wing, (0, speed_max) of the particle."""
+        if self.vehicle == "particle":
+            return 0.0, self.particle.speed_max
+        return self.envelope.v_min, self.envelope.v_max
+
+    def default_cruise_speed(self) -> float:
+        """The scenario-wide default cruise speed [m/s]: the top-level ``cruise_speed``.
+
+        When it is not given: ``field_params.cruise_speed`` (a scenario built in code with only
+        that), else 40 % of the way up the speed band (:func:`fieldctl.guidance.band_cruise_speed`).
+        """
+        if self.cruise_speed is not None:
+            return float(self.cruise_speed)
+        if self.field_params.cruise_speed is not None:
+            return float(self.field_params.cruise_speed)
+        return band_cruise_speed(*self.speed_band())
+
+    def cruise_speeds(self) -> np.ndarray:
+        """Effective cruise speed of each UAV (N,) [m/s]: its own, else the scenario-wide default.
+
+        The one source every method flies (go-to-goal speed, the field's speed at ``|F| = P``,
+        the planners' planned speed).
+        """
+        default = self.default_cruise_speed()
+        return np.array([default if u.cruise_speed is None else u.cruise_speed for u in self.uavs], float)
 
     @property
     def protection_radius(self) -> float:
@@ -180,13 +226,20 @@ class Scenario:
         return pos, speed, heading
 
     def to_dict(self, seed: int | None = None) -> dict:
-        """The scenario as flown, every default filled in (``scenario.json``)."""
+        """The scenario as flown, every default filled in (``scenario.json``).
+
+        ``cruise_speed`` is the scenario-wide default and each ``uavs[k].cruise_speed`` that UAV's
+        effective value (:meth:`cruise_speeds`); ``field.cruise_speed`` repeats the default.
+        """
+        default = self.default_cruise_speed()
+        cruise = self.cruise_speeds().tolist()
         d = {
             "name": self.name,
             "description": self.description,
             "vehicle": self.vehicle,
             "uav_count": self.count,
-            "uavs": [asdict(u) for u in self.uavs],
+            "cruise_speed": default,
+            "uavs": [asdict(u) | {"cruise_speed": c} for u, c in zip(self.uavs, cruise)],
             "destination": None if self.destination is None else asdict(self.destination),
             "destination_radius": self.destination_radius,
             "obstacles": [o.to_dict() for o in self.obstacles],
@@ -199,7 +252,7 @@ class Scenario:
             "v_min": self.envelope.v_min,
             "v_max": self.envelope.v_max,
             "bank_max_deg": self.envelope.bank_max_deg,
-            "field": asdict(self.field_params.resolved()),
+            "field": asdict(self.field_params.resolved()) | {"cruise_speed": default},
             "simulation": asdict(self.simulation),
             "jitter": asdict(self.jitter),
             "faults": asdict(self.faults),
@@ -351,8 +404,8 @@ def _parse_intruder(table, where, k) -> Cylinder:
 
 def _parse_faults(table) -> Faults:
     table = _table(table, "faults")
-    _check_keys(table, ["losses", "drop_probability", "latency_s", "comm_range", "position_noise_std",
-                        "speed_noise_std", "heading_noise_std_deg"], "faults")
+    _check_keys(table, ["losses", "drop_probability", "stale_after_s", "latency_s", "comm_range",
+                        "position_noise_std", "speed_noise_std", "heading_noise_std_deg"], "faults")
     losses_raw = table.get("losses", [])
     if not isinstance(losses_raw, list):
         _fail("faults.losses", f"must be a list of {{uav, time}} tables, got {losses_raw!r}")
@@ -366,6 +419,7 @@ def _parse_faults(table) -> Faults:
     return Faults(
         losses=tuple(losses),
         drop_probability=_number(table.get("drop_probability", 0.0), "faults.drop_probability", 0.0, 1.0),
+        stale_after_s=_number(table.get("stale_after_s", 1.0), "faults.stale_after_s", 0.0, 60.0),
         latency_s=_number(table.get("latency_s", 0.0), "faults.latency_s", 0.0, 60.0),
         comm_range=None if comm is None else _number(comm, "faults.comm_range", 0.0, None, True),
         position_noise_std=_number(table.get("position_noise_std", 0.0), "faults.position_noise_std", 0.0, 1000.0),
@@ -403,7 +457,7 @@ def _parse_obstacle(table, where) -> object:
 
 TOP_KEYS = ("name", "description", "vehicle", "uavs", "destination", "destination_radius", "obstacles",
             "intruders", "airframe", "envelope", "particle", "separation", "field", "simulation", "jitter",
-            "faults", "methods")
+            "faults", "methods", "cruise_speed")
 
 
 def scenario_from_dict(doc: dict, source: str = "scenario") -> Scenario:
@@ -464,11 +518,28 @@ def _scenario_from_dict(doc: dict) -> Scenario:
     if len(uav_list) > 100000:
         _fail("uavs", f"at most 100000 UAVs, got {len(uav_list)}")
     v_lo, v_hi = ((envelope.v_min, envelope.v_max) if vehicle == "fixed-wing" else (0.0, particle.speed_max))
+    band = "envelope.v_min, envelope.v_max" if vehicle == "fixed-wing" else "0, particle.speed_max"
+
+    def cruise(value, where):
+        x = _number(value, where)
+        if not v_lo <= x <= v_hi:
+            _fail(where, f"must lie in the speed band [{band}] = [{v_lo}, {v_hi}] m/s, got {value!r}")
+        return x
+
+    # The scenario-wide default cruise speed: the top-level key; [field] cruise_speed is the
+    # older place, still read (alone) so that older files stay valid.
+    top, legacy = doc.get("cruise_speed"), fparams.cruise_speed
+    if top is not None and legacy is not None:
+        _fail("cruise_speed", f"given twice, here ({top!r}) and as field.cruise_speed ({legacy!r}); "
+              "give the scenario-wide default once, at the top level")
+    default_cruise = (cruise(top, "cruise_speed") if top is not None
+                      else cruise(legacy, "field.cruise_speed") if legacy is not None else None)
+    fparams = replace(fparams, cruise_speed=default_cruise)  # the field's copy, kept in step
     uavs = []
     for k, u in enumerate(uav_list):
         where = f"uavs[{k}]"
         u = _table(u, where)
-        _check_keys(u, ["position", "speed", "heading_deg", "destination", "swarm"], where)
+        _check_keys(u, ["position", "speed", "heading_deg", "destination", "swarm", "cruise_speed"], where)
         pos = _vector(u.get("position"), f"{where}.position", (3,))
         if not envelope.h_min <= pos[2] <= envelope.h_max:
             _fail(f"{where}.position[2]", f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
@@ -480,7 +551,10 @@ def _scenario_from_dict(doc: dict) -> Scenario:
         elif destination is None:
             _fail(f"{where}.destination", "each UAV needs a destination when the scenario has no shared [destination]")
         swarm = _number(u.get("swarm", 0), f"{where}.swarm", 0, 1000, integer=True)
-        uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest, swarm=swarm))
+        own_cruise = u.get("cruise_speed")
+        own_cruise = None if own_cruise is None else cruise(own_cruise, f"{where}.cruise_speed")
+        uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest, swarm=swarm,
+                            cruise_speed=own_cruise))
 
     obstacles_raw = doc.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
@@ -500,7 +574,8 @@ def _scenario_from_dict(doc: dict) -> Scenario:
     scen = Scenario(faults=faults, name=name, description=description, vehicle=vehicle, uavs=tuple(uavs),
                     destination=destination, destination_radius=dest_radius, obstacles=obstacles,
                     airframe=airframe, envelope=envelope, particle=particle, separation=separation,
-                    field_params=fparams, simulation=simulation, jitter=jitter, methods=methods)
+                    field_params=fparams, simulation=simulation, jitter=jitter, methods=methods,
+                    cruise_speed=default_cruise)
     if obstacles:
         pos = np.array([u.position for u in uavs], float)
         dist, _ = obstacle_distances(obstacles, pos)
@@ -516,7 +591,8 @@ def circle_scenario(count: int) -> Scenario:
     """``circle-N``: N UAVs evenly on a circle at one altitude, each flying to its antipode.
 
     The radius is ``max(150, 6 N)`` m so that neighbours start about 37 m or more apart along the
-    circle; they cruise at 15 m/s, so every pair meets near the centre: the super-conflict.
+    circle; they start at 15 m/s and cruise at the default 16 m/s (40 % up the band [10, 25] m/s),
+    so every pair meets near the centre: the super-conflict.
     Destinations are per UAV (traffic, not a formation), so the field uses the ``gas`` preset.
     The destination zones (25 m) are larger than the tightest turn at V_min (17.7 m at 10 m/s and
     30 deg of bank), so a UAV that slows on its final approach cannot orbit outside its zone.
@@ -603,7 +679,7 @@ def two_swarms(kind: str) -> Scenario:
     return Scenario(name=f"swarms-{kind}", uavs=tuple(uavs), destination_radius=30.0,
                     description=f"two swarms of 8 crossing {label}, each to its own destination zone",
                     field_params=FieldParams(preset="solid", equilibrium_distance=spacing, cruise_speed=12.0),
-                    simulation=SimulationSettings(dt=0.1, t_max=150.0))
+                    simulation=SimulationSettings(dt=0.1, t_max=150.0), cruise_speed=12.0)
 
 
 VARIANTS = {
@@ -624,7 +700,7 @@ def _path_geometry(sc: Scenario):
         dest = start + np.array([1.0, 0.0, 0.0]) * np.mean([np.linalg.norm(np.subtract(u.position, start)) for u in sc.uavs])
         start = start - (dest - start)
     direction = (dest - start)[:2] / np.linalg.norm((dest - start)[:2])
-    speed = sc.field_params.cruise_speed or (sc.envelope.v_min + 0.4 * (sc.envelope.v_max - sc.envelope.v_min))
+    speed = float(np.mean(sc.cruise_speeds()))  # the swarm's mean cruise speed
     return start, dest, direction, speed
 
 

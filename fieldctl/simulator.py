@@ -12,6 +12,23 @@ Each step: build the sensing graph (k-d tree), ask the controller, run the autop
 filter modify the virtual controls, invert them to (phi, n, T), integrate eq. 1 with RK4, latch
 arrivals, log. The run stops when every active UAV has arrived or at the time limit. A non-finite
 state stops the run with :class:`SimulationError` naming the UAV and the time.
+
+The fixed-wing inversion goes through a :class:`fieldctl.vehicle.SaturationTally`: it clips the
+demanded (phi, n, T), rate-limits the bank when the envelope sets ``roll_rate_max_deg`` (the flown
+bank is carried there between steps; the state rows stay (x, y, h, V, gamma, chi)), and counts at
+every step the commands that had to be saturated, and the autopilot's clipped LQR demands; its
+totals are ``RunLog.extra["saturation"]`` (independent of ``log_every``). The logged controls are
+the flown ones.
+
+What a UAV hears (:class:`SwarmView`): the links are the directed edges of the graph built on the
+true positions within the link range (``faults.comm_range``, else the sensing range) and
+``max_neighbours``. Every UAV broadcasts its own state estimate; a link's message is that
+broadcast ``faults.latency_s`` old (age = the latency). With ``faults.drop_probability`` each
+directed link's message of the step is dropped independently (the faults' own random stream);
+the receiver then keeps the last message it heard on that link, its age growing by ``dt`` per
+step, while the age is at most ``faults.stale_after_s``; beyond that, or when the link was never
+heard, the neighbour is absent. Without faults every in-range link hears the current own
+estimates, age 0. The memory of messages is O(links) (sorted link keys, binary search).
 """
 
 from __future__ import annotations
@@ -25,9 +42,10 @@ from typing import Protocol
 import numpy as np
 
 from .autopilot import autopilot_for
-from .neighbours import NeighbourGraph
+from .neighbours import NeighbourGraph, edge_keys, find_keys
 from .scenario import Scenario
-from .vehicle import STATE_DIM, FixedWing, Particle, row_norm, wrap_angle
+from .separation import SeparationMonitor, SeparationSummary, interpolation_error_bound
+from .vehicle import STATE_DIM, FixedWing, Particle, SaturationTally, row_norm, wrap_angle
 
 
 class SimulationError(RuntimeError):
@@ -38,11 +56,29 @@ class SimulationError(RuntimeError):
 class SwarmView:
     """What the UAVs know at one step, handed to the controller and the filter.
 
-    ``state`` rows are (x, y, h, V, gamma, chi): each UAV's estimate of its own state (the true
-    state unless sensor noise is injected). ``neighbours`` holds the links heard this step; a
-    decentralized method reads a neighbour only through them, and reads it from
-    :attr:`others` (``others[j]`` is what UAV j broadcast, ``heard_age_s`` old: a method may
-    dead-reckon it), not from ``state``.
+    The rows of the arrays are the UAVs; row i is what UAV i knows of itself, for UAV i's own
+    command only. A decentralized method knows its neighbours only as heard, through the edge
+    table ``neighbours``.
+
+    Attributes
+    ----------
+    t, dt : float
+        Time and step [s].
+    state : ndarray (N, 6)
+        Rows (x, y, h, V, gamma, chi): each UAV's estimate of its **own** state (the true state
+        unless sensor noise is injected). Row j is not what UAV i knows of UAV j: a method reads
+        row i for UAV i's command and nothing else of it.
+    neighbours : NeighbourGraph
+        The links heard this step, with their messages: ``heard[k]`` is the state of
+        ``dst[k]`` as last heard by ``src[k]``, ``age[k]`` seconds old (latency, plus the time it
+        was carried over dropped messages); ``mutual[k]`` says ``dst[k]`` hears ``src[k]`` too.
+    obstacles, destinations, destination_radius, arrived, active, scenario
+        The scenario's obstacles, each UAV's destination zone, arrival and activity flags.
+    global_state : ndarray (N, 6) or None
+        Only for a controller that declares ``centralized = True`` (a class attribute): every
+        UAV's own state estimate, gathered instantly and without loss or range limit (the
+        centralized planners' assumption of a perfect communication picture; the true states
+        unless sensor noise is injected). ``None`` for every other method.
     """
 
     t: float
@@ -55,13 +91,80 @@ class SwarmView:
     arrived: np.ndarray
     active: np.ndarray
     scenario: Scenario
-    broadcast: np.ndarray | None = None
-    heard_age_s: float = 0.0
+    global_state: np.ndarray | None = None
 
-    @property
-    def others(self) -> np.ndarray:
-        """The neighbour states as heard (N, 6): index with ``neighbours.dst``."""
-        return self.state if self.broadcast is None else self.broadcast
+
+class _Messages:
+    """What each UAV last heard on each directed link: the simulator's message memory.
+
+    Kept as arrays sorted by the link key ``src * N + dst`` (:func:`~fieldctl.neighbours.edge_keys`)
+    with the heard state and the step the message was sent, looked up by binary search: O(links),
+    never N x N. A link's message is kept while its age ``(step - sent) dt`` is at most
+    ``stale_after_s``; older ones are forgotten.
+    """
+
+    def __init__(self, n: int, dt: float, lag_steps: int, stale_after_s: float):
+        self.n, self.dt, self.lag = n, dt, lag_steps
+        self.max_age_steps = int(math.floor(stale_after_s / dt + 1e-9))
+        self.keys = np.zeros(0, np.int64)
+        self.heard = np.zeros((0, STATE_DIM))
+        self.sent = np.zeros(0, np.int64)
+
+    def hear(self, graph: NeighbourGraph, broadcast: np.ndarray, delivered: np.ndarray, step: int) -> NeighbourGraph:
+        """The step's graph with its messages, and the memory updated.
+
+        Parameters
+        ----------
+        graph : NeighbourGraph
+            The links in range this step (no messages needed).
+        broadcast : ndarray (N, 6)
+            What each UAV sent ``lag`` steps ago.
+        delivered : ndarray of bool (E,)
+            Per link of ``graph``: this step's message got through.
+        step : int
+            The step's index.
+
+        Returns
+        -------
+        NeighbourGraph
+            The delivered links, heard ``lag`` steps old, and the dropped links that carry an
+            earlier message within the staleness bound, with its age; ``mutual`` on these edges.
+        """
+        n, dt = self.n, self.dt
+        # work in key order (sorted look-ups are cache-friendly); the graph keeps the build's order
+        keys = edge_keys(graph.src, graph.dst, n)
+        order = np.argsort(keys)
+        ks = keys[order]
+        got = delivered[order]
+        sent = np.full(len(keys), step - self.lag, np.int64)
+        heard = broadcast.take(graph.dst, axis=0)
+        keep = delivered
+        old_ok = self.sent >= step - self.max_age_steps  # memory entries not yet stale
+        if len(self.keys):
+            found, at = find_keys(self.keys, ks)
+            found &= old_ok[at]
+            carried = np.flatnonzero(found & ~got)
+            if len(carried):
+                idx, src_at = order.take(carried), at.take(carried)
+                keep = delivered.copy()
+                keep[idx] = True
+                heard[idx] = self.heard.take(src_at, axis=0)
+                sent[idx] = self.sent.take(src_at)
+            old_ok[at[found & got]] = False  # replaced by this step's message
+        # the memory: this step's messages, and the older ones still within the bound on the
+        # links that got no message this step (dropped, or out of range or capped out for now)
+        # (integer take, not boolean indexing: several times faster on the (E, 6) rows)
+        old = np.flatnonzero(old_ok)
+        mk = np.concatenate((self.keys.take(old), ks[got]))
+        merge = np.argsort(mk, kind="stable")  # two sorted runs
+        fresh = order[got]
+        self.keys = mk.take(merge)
+        self.heard = np.concatenate((self.heard.take(old, axis=0), heard.take(fresh, axis=0))).take(merge, axis=0)
+        self.sent = np.concatenate((self.sent.take(old), sent.take(fresh))).take(merge)
+        kept = np.flatnonzero(keep)
+        src, dst = graph.src.take(kept), graph.dst.take(kept)
+        mutual, _ = find_keys(ks[keep[order]], edge_keys(dst, src, n))
+        return NeighbourGraph(src, dst, graph.count, heard.take(kept, axis=0), (step - sent.take(kept)) * dt, mutual)
 
 
 @dataclass
@@ -72,6 +175,14 @@ class FilterStepReport:
     were active or violated (empty tuples when none); ``status`` is the solver's status text.
     These three are read-only sequences of length N (a filter may make their entries only when
     they are read).
+
+    ``infeasible`` is real infeasibility (no command met every row within tolerance, or no QP
+    answer could be flown); ``inaccurate`` marks a command that missed a row only through the
+    solver's inaccuracy (an exact re-solve met every row); ``barrier_relaxed`` a separation,
+    obstacle or geofence row relaxed beyond tolerance, or the fallback flown (a possible barrier
+    violation). ``rows_dropped`` (int) counts the sensed neighbours left out by the filter's row
+    cap and ``one_way_rows`` (int) the rows to a cooperative neighbour that had no row back this
+    step (full responsibility). A filter that does not report one of these four gets zeros.
     """
 
     intervened: np.ndarray
@@ -82,6 +193,17 @@ class FilterStepReport:
     status: Sequence = field(default_factory=list)
     active_barriers: Sequence = field(default_factory=list)
     violated_barriers: Sequence = field(default_factory=list)
+    inaccurate: np.ndarray | None = None
+    barrier_relaxed: np.ndarray | None = None
+    rows_dropped: np.ndarray | None = None
+    one_way_rows: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = len(self.intervened)
+        for name, dtype in (("inaccurate", bool), ("barrier_relaxed", bool), ("rows_dropped", np.intp),
+                            ("one_way_rows", np.intp)):
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros(n, dtype))
 
 
 class Controller(Protocol):
@@ -105,6 +227,15 @@ class RunLog:
     ``removal_time`` (N,) is the time each lost UAV was removed (NaN: never; ``None``: a log
     built without fault support, where every UAV flies throughout). A lost UAV's rows after
     its removal repeat its last state: use :meth:`alive` to mask them out.
+
+    ``separation`` is the run's separation judged in continuous time at every simulation step
+    (:class:`fieldctl.separation.SeparationMonitor`), whatever ``log_every`` kept; None for a log
+    built without the simulator, whose metrics then judge the logged track between its samples.
+    ``separation_interp_bound_m`` bounds the error of that judgement (the linear motion assumed
+    inside a step; :func:`fieldctl.separation.interpolation_error_bound`).
+
+    ``extra["saturation"]`` (fixed-wing runs) holds the commands that had to be saturated,
+    counted at every simulation step (:meth:`fieldctl.vehicle.SaturationTally.totals`).
     """
 
     scenario: Scenario
@@ -123,6 +254,8 @@ class RunLog:
     filter_time_s: np.ndarray
     filter_reports: dict = field(default_factory=dict)
     error: str | None = None
+    separation: SeparationSummary | None = None
+    separation_interp_bound_m: float = float("nan")
     extra: dict = field(default_factory=dict)
     removal_time: np.ndarray | None = None
 
@@ -197,9 +330,12 @@ class Simulator:
 
         log_t, log_s, log_c, log_uref, log_u = [], [], [], [], []
         ctrl_time, filt_time = [], []
-        reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": []}
+        reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": [],
+                   "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": []}
         zeros3 = np.zeros((n, 3))
         error = None
+        # the referee: every pair's closest approach inside every step, whatever is logged
+        separation = SeparationMonitor(n, sc.protection_radius, sc.protection_height)
 
         def record(t, s, c, ur, u):
             log_t.append(t)
@@ -220,7 +356,13 @@ class Simulator:
         vehicle, autopilot, controller, safety_filter = self.vehicle, self.autopilot, self.controller, self.safety_filter
         obstacles = sc.obstacles
         heard_age = lag_steps * dt
+        messages = _Messages(n, dt, lag_steps, faults.stale_after_s)
+        centralized = bool(getattr(controller, "centralized", False))
         log_every = sim.log_every
+        # the commands the vehicle had to saturate, counted at every step, and the flown bank
+        # (rate-limited when the envelope sets roll_rate_max_deg): fixed-wing only
+        tally = SaturationTally(vehicle, n, dt) if isinstance(vehicle, FixedWing) else None
+        pilot_excess = None if tally is None else tally.pilot_excess
         perf = time.perf_counter
         all_active = n > 0  # no UAV lost yet: skips the masks below
         check_done = False
@@ -236,18 +378,20 @@ class Simulator:
             if not all_active and not active.any():
                 break
             own = self._estimate(state, faults, fault_rng) if faults_any else state
-            heard = history[0] if lag_steps else own
+            broadcast = history[0] if lag_steps else own  # what each UAV sent, latency ago
             graph = NeighbourGraph.build(state[:, :3], link_range, None if all_active else active, cap)
             if drop > 0.0:
-                graph = graph.subset(fault_rng.random(len(graph.src)) >= drop)
+                graph = messages.hear(graph, broadcast, fault_rng.random(len(graph.src)) >= drop, step)
+            else:
+                graph = graph.with_messages(broadcast, heard_age)
             view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=obstacles,
                              destinations=destinations, destination_radius=dest_radius,
                              arrived=arrived, active=active, scenario=sc,
-                             broadcast=None if heard is own else heard, heard_age_s=heard_age)
+                             global_state=own if centralized else None)
             t0 = perf()
             v_des = np.asarray(controller.command(view), float)
             ctrl_time.append(perf() - t0)
-            u_ref = autopilot.rates(state, v_des)
+            u_ref = autopilot.rates(state, v_des, pilot_excess)
             u = u_ref
             if safety_filter is not None:
                 t1 = perf()
@@ -259,7 +403,10 @@ class Simulator:
                     bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
                     error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
                     break
-            controls = vehicle.controls_for_rates(state, u)
+            if tally is None:
+                controls = vehicle.controls_for_rates(state, u)
+            else:
+                controls = tally.fly(state, u, None if all_active else active)
             new_state = vehicle.step(state, controls, dt)
             if not all_active:
                 new_state[~active] = state[~active]
@@ -269,6 +416,7 @@ class Simulator:
                 bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
                 error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
                 break
+            separation.update(state[:, :3], new_state[:, :3], dt, None if all_active else active)
             state = new_state
             if lag_steps:
                 history = history[1:] + [self._estimate(state, faults, fault_rng) if faults_any else state]
@@ -296,12 +444,16 @@ class Simulator:
         stats = getattr(self.controller, "stats", None)
         if isinstance(stats, dict):
             extra["controller_stats"] = dict(stats)
+        if tally is not None:
+            extra["saturation"] = tally.totals()  # SaturationTally.totals; read by comparisons.metrics
         return RunLog(scenario=sc, seed=self.seed, method=self.method, t=np.array(log_t),
                       states=np.stack(log_s), controls=np.stack(log_c), rates_ref=np.stack(log_uref),
                       rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(),
                       removal_time=removal_time, steps=step,
                       wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
-                      filter_reports=rep_arrays, error=error, extra=extra)
+                      filter_reports=rep_arrays, error=error, extra=extra,
+                      separation=separation.summary(),
+                      separation_interp_bound_m=interpolation_error_bound(vehicle.acceleration_bound(), dt))
 
     @staticmethod
     def _estimate(state, faults, rng):

@@ -22,6 +22,11 @@ column    meaning
 
 The particle stores its velocity in the same polar form (V, gamma, chi), so a particle at rest
 has V = 0 and its heading is kept from the last motion.
+
+Control saturation and roll dynamics: :class:`SaturationTally` flies a run's virtual controls
+(:func:`demand_for_rates_row`, clipped), rate-limits the bank when the envelope sets
+``roll_rate_max_deg`` (:func:`roll_limit`; the flown bank is carried there, not in the state rows)
+and counts every command that had to be saturated.
 """
 
 from __future__ import annotations
@@ -41,6 +46,14 @@ STATE_DIM = 6
 STATE_NAMES = ("x", "y", "h", "V", "gamma", "chi")
 PHI, N_LOAD, THRUST = range(3)
 CONTROL_NAMES = ("phi", "n", "T")
+
+SATURATION_LIMITS = ("phi", "n", "T", "roll_rate")
+"""The limits the vehicle saturates, in the column order of :class:`SaturationTally`."""
+SATURATION_UNITS = ("rad", "g", "N", "rad/s")
+"""Units of the demanded excess of each of :data:`SATURATION_LIMITS`."""
+ENVELOPE_TOLERANCE = 1e-6
+"""Relative tolerance of the envelope checks (of ``max(1, |limit|)``): rounding is neither a
+violation nor a saturation (``comparisons.metrics`` uses the same value)."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +76,8 @@ class Envelope:
     """The flight envelope: bounds on speed, altitude, load factor, thrust, bank and vertical rate.
 
     Degrees appear only here at the user-facing edge (``bank_max_deg``); the model uses radians.
-    ``roll_rate_max_deg`` is optional (``None``: bank changes instantly, as in eq. 1).
+    ``roll_rate_max_deg`` is optional (``None``: bank changes instantly, as in eq. 1); set, the
+    simulator rate-limits the flown bank to it (:class:`SaturationTally`, :func:`roll_limit`).
     """
 
     v_min: float = 10.0
@@ -286,8 +300,12 @@ def rate_bounds_row(speed, gam, pushover, c):
 
 
 @njit(**_JIT)
-def controls_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c):
-    """Exact inverse of eq. 1's dynamic rows for one UAV, clipped (see :meth:`FixedWing.controls_for_rates`)."""
+def demand_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c):
+    """Exact inverse of eq. 1's dynamic rows for one UAV, *not* clipped: the demanded (phi, n, T).
+
+    ``n cos(phi) = V gamma'/g + cos(gamma)``, ``n sin(phi) = V cos(gamma) chi'/g`` (phi from
+    ``atan2``, its cosine part floored at 1e-6), ``T = m (V' + g sin(gamma)) + D(V, n)``.
+    """
     v = fmax(speed, 1e-3)
     cg = math.cos(gam)
     a = v * gam_dot / G0 + cg
@@ -295,7 +313,32 @@ def controls_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c):
     n = math.hypot(a, b)
     phi = math.atan2(b, fmax(a, 1e-6))
     thrust = c[C_MASS] * (vdot + G0 * math.sin(gam)) + drag_of(v, n, c)
+    return phi, n, thrust
+
+
+@njit(**_JIT)
+def controls_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c):
+    """Exact inverse of eq. 1's dynamic rows for one UAV, clipped (see :meth:`FixedWing.controls_for_rates`)."""
+    phi, n, thrust = demand_for_rates_row(speed, gam, vdot, chi_dot, gam_dot, c)
     return clip_control_row(phi, n, thrust, c)
+
+
+@njit(**_JIT)
+def demand_excess_row(phi, n, thrust, c):
+    """How far a demanded (phi, n, T) lies beyond the control limits: ``|phi| - phi_max`` [rad],
+    ``max(n_min - n, n - n_max)`` [g], ``max(-T, T - T_max)`` [N] (<= 0: inside, no saturation)."""
+    return (abs(phi) - c[C_BANK_MAX], fmax(c[C_N_MIN] - n, n - c[C_N_MAX]),
+            fmax(-thrust, thrust - c[C_THRUST_MAX]))
+
+
+@njit(**_JIT)
+def roll_limit(bank, bank_cmd, max_step):
+    """The flown bank after one step of the rate-limited roll: ``bank_cmd`` if it lies within
+    ``max_step`` (= roll_rate_max * dt) of the flown ``bank``, else ``bank +- max_step`` towards it."""
+    d = bank_cmd - bank
+    if not abs(d) > max_step:  # (a nan command stays nan)
+        return bank_cmd
+    return bank + max_step if d > 0.0 else bank - max_step
 
 
 @njit(**_JIT)
@@ -340,6 +383,63 @@ def _controls_for_rates_kernel(state, rates, c, out):
 
 
 @njit(**_JIT)
+def _tally(count, worst, i, k, excess, threshold):
+    """Count one saturation of limit ``k`` for UAV ``i`` if ``excess`` passes ``threshold``; keep the worst."""
+    if excess > worst[i, k]:  # (a nan excess is ignored)
+        worst[i, k] = excess
+    if excess > threshold:
+        count[i, k] += 1
+        return True
+    return False
+
+
+@njit(**_JIT)
+def _fly_kernel(state, rates, pilot, flying, bank, roll_step, dt, threshold, c, out, count, worst):
+    """The flown (phi, n, T) of the virtual controls ``rates``, and the step's saturation tally.
+
+    Per UAV: the demanded controls (:func:`demand_for_rates_row`), clipped to the control limits
+    (:func:`clip_control_row`); with ``roll_step >= 0`` the flown ``bank`` moves towards the
+    clipped bank by at most ``roll_step`` (:func:`roll_limit`) and is updated in place. For the
+    UAVs ``flying``, each demanded excess (:func:`demand_excess_row` of phi, n, T; roll rate
+    ``|bank_cmd - bank| / dt - roll_rate_max``) that passes its ``threshold[k]`` is counted in
+    ``count[i, k]`` (k = 0..3) and its worst kept in ``worst[i, k]``; ``count[i, 4]`` counts the
+    UAV-steps with any of them saturated, ``count[i, 5]`` the UAV-steps accounted. The
+    autopilot's excess ``pilot`` (phi, n, T of its LQR law) is tallied alike in ``count[i, 6..8]``,
+    ``worst[i, 4..6]`` and ``count[i, 9]`` (any), then consumed (reset to -inf).
+    """
+    roll = roll_step >= 0.0
+    for i in range(state.shape[0]):
+        phi_d, n_d, t_d = demand_for_rates_row(state[i, V], state[i, GAMMA], rates[i, 0], rates[i, 1], rates[i, 2], c)
+        phi, n, thrust = clip_control_row(phi_d, n_d, t_d, c)
+        e_phi, e_n, e_t = demand_excess_row(phi_d, n_d, t_d, c)
+        e_roll = -math.inf
+        if roll:
+            e_roll = (abs(phi - bank[i]) - roll_step) / dt
+            phi = roll_limit(bank[i], phi, roll_step)
+            bank[i] = phi
+        out[i, PHI], out[i, N_LOAD], out[i, THRUST] = phi, n, thrust
+        if flying[i]:
+            hit = _tally(count, worst, i, 0, e_phi, threshold[0])
+            hit = _tally(count, worst, i, 1, e_n, threshold[1]) or hit
+            hit = _tally(count, worst, i, 2, e_t, threshold[2]) or hit
+            if roll:
+                hit = _tally(count, worst, i, 3, e_roll, threshold[3]) or hit
+            if hit:
+                count[i, 4] += 1
+            count[i, 5] += 1
+            hit = False
+            for k in range(3):
+                if pilot[i, k] > worst[i, 4 + k]:
+                    worst[i, 4 + k] = pilot[i, k]
+                if pilot[i, k] > threshold[k]:
+                    count[i, 6 + k] += 1
+                    hit = True
+            if hit:
+                count[i, 9] += 1
+        pilot[i, 0] = pilot[i, 1] = pilot[i, 2] = -math.inf
+
+
+@njit(**_JIT)
 def _rate_bounds_kernel(state, pushover, c, lower, upper):
     for i in range(state.shape[0]):
         vd_lo, vd_hi, chi_rate, gam_lo, gam_hi = rate_bounds_row(state[i, V], state[i, GAMMA], pushover, c)
@@ -361,7 +461,9 @@ class FixedWing:
 
     Controls are bank ``phi``, load factor ``n = L / (m g)`` and thrust ``T``, held constant over
     a step (zero-order hold) and integrated with fixed-step RK4. Controls are clipped to the
-    envelope before they act, so the vehicle cannot leave its control limits; the state limits
+    envelope before they act, so the vehicle cannot leave its control limits (the commands that
+    had to be clipped are counted by :class:`SaturationTally`, which also rate-limits the bank
+    when the envelope sets ``roll_rate_max_deg``); the state limits
     (speed, vertical rate, altitude) are protected by the autopilot and the safety filter, and
     any excursion is counted by the metrics.
 
@@ -414,6 +516,21 @@ class FixedWing:
         self._coef = c
         self._control_lo = np.array([-e.bank_max, e.n_min, 0.0])
         self._control_hi = np.array([e.bank_max, e.n_max, e.thrust_max])
+
+    def acceleration_bound(self) -> float:
+        """An upper bound [m/s^2] on ``|p''|``, the inertial acceleration, anywhere in the envelope.
+
+        Along the velocity ``V' = (T - D)/m - g sin(gamma)``, so ``|V'| <= max(T_max, D_max)/m + g``
+        with ``D_max`` the drag at ``v_max`` and ``n_max``; across it the lift ``g n`` and gravity's
+        normal part ``g cos(gamma)`` give at most ``g (n_max + 1)``. The two are orthogonal, so
+        ``|p''| <= sqrt(along^2 + across^2)``. Used to bound the error of interpolating a step
+        linearly (:mod:`fieldctl.separation`).
+        """
+        e = self._envelope
+        d_max = float(self.drag(e.v_max, e.n_max))
+        along = max(e.thrust_max, d_max) / self._airframe.mass + G0
+        across = G0 * (e.n_max + 1.0)
+        return float(math.hypot(along, across))
 
     # -- aerodynamics ---------------------------------------------------------------------
     def drag(self, speed, load_factor):
@@ -497,6 +614,109 @@ class FixedWing:
         return s
 
 
+class SaturationTally:
+    """What the vehicle did with the commands of one run: the flown bank and the saturations.
+
+    The simulator keeps one per run (fixed-wing only) and flies every step through :meth:`fly`
+    instead of :meth:`FixedWing.controls_for_rates`; :meth:`totals` is what the run hands to the
+    metrics (``RunLog.extra["saturation"]``).
+
+    Saturation accounting. At every simulation step (whatever ``[simulation] log_every`` keeps),
+    for every UAV flying then, and for each of :data:`SATURATION_LIMITS`, the *demanded* value is
+    compared with its limit, against what was flown:
+
+    * bank ``phi`` [rad], load factor ``n`` [g], thrust ``T`` [N]: the demand is the unclipped
+      inverse (:func:`demand_for_rates_row`) of the virtual controls the method or filter asked
+      for (the u the simulator flies); the flown value is its clip to the control limits;
+    * roll rate [rad/s] (only with ``roll_rate_max_deg``): the demand is ``|phi_cmd -
+      phi_prev| / dt``, with ``phi_cmd`` the bank-clipped command and ``phi_prev`` the bank flown
+      over the previous step; the flown roll rate is at most ``roll_rate_max``.
+
+    A UAV-step whose demand lies beyond a limit by more than ``ENVELOPE_TOLERANCE * max(1,
+    |limit|)`` is one saturation of that limit (it was flown clipped); the worst demanded excess
+    is kept. Counts are per UAV-step: a step saturating bank and load factor counts once for
+    each, and once in ``any_count``. The autopilot's box of virtual controls and the safety
+    filter's QP keep their u inside the limits, so a saturation here means a method or filter
+    asked for what the vehicle cannot fly, or a bank that it cannot roll to in one step.
+
+    Separately, when the autopilot is handed :attr:`pilot_excess` (``FixedWingAutopilot.rates(...,
+    excess=)``), the UAV-steps where its LQR law demanded (phi, n, T) beyond the limits before it
+    clipped them are counted (``autopilot``): how hard the commanded velocities drive the tracking
+    loop into its limits (a filter that acts on u directly bypasses this stage).
+
+    Roll dynamics. With ``Envelope.roll_rate_max_deg`` set the bank is rate-limited: the flown
+    bank moves towards the commanded (bank-clipped) one by at most ``roll_rate_max * dt`` per step
+    (:func:`roll_limit`), and is held over the step like the other controls; load factor and
+    thrust act as commanded (so while the bank lags, the lift's split between turn and climb
+    differs from what the virtual controls asked for). The flown bank is carried here
+    (:attr:`bank`, wings level at the start), not in the state rows, which stay (x, y, h, V,
+    gamma, chi); methods do not see it. Unset, the bank is the command, as in eq. 1, and
+    :meth:`fly` returns exactly :meth:`FixedWing.controls_for_rates`.
+    """
+
+    limits = SATURATION_LIMITS
+
+    def __init__(self, vehicle: FixedWing, count: int, dt: float):
+        env = vehicle.envelope
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        rr = env.roll_rate_max
+        self.roll_rate_max = rr
+        self.roll_step = -1.0 if rr is None else rr * self.dt
+        self.bank = np.zeros(count)
+        self.pilot_excess = np.full((count, 3), -np.inf)
+        """The autopilot's demanded excess of (phi, n, T) this step (written by it, consumed by :meth:`fly`)."""
+        self.count = np.zeros((count, 10), np.int64)
+        self.worst = np.full((count, 7), -np.inf)
+        scale = np.maximum(1.0, np.abs([env.bank_max, env.n_max, env.thrust_max, rr or 0.0]))
+        self.threshold = ENVELOPE_TOLERANCE * scale
+        self._everyone = np.ones(count, dtype=bool)
+
+    def fly(self, state: np.ndarray, rates: np.ndarray, flying: np.ndarray | None = None) -> np.ndarray:
+        """The (phi, n, T) flown for the virtual controls ``rates`` over the next step (clipped, and
+        rate-limited in bank when the envelope says so); tallies the saturations of the UAVs
+        ``flying`` (default: all) and advances the flown bank. Evaluated by :func:`_fly_kernel`."""
+        state = _rows(state)
+        n = len(state)
+        out = np.empty((n, 3))
+        _fly_kernel(state, _rows(rates, n), self.pilot_excess, self._everyone if flying is None else flying,
+                    self.bank, self.roll_step, self.dt, self.threshold, self.vehicle._coef, out, self.count,
+                    self.worst)
+        return out
+
+    def totals(self) -> dict:
+        """The run's totals, a plain dict.
+
+        ``count`` (saturated UAV-steps), ``time_s`` (``count * dt``, UAV-seconds) and
+        ``demand_excess`` (worst demanded excess, in ``units``; 0 if never saturated; NaN for the
+        roll rate when it is not modelled), each per limit of ``limits``; ``any_count`` (UAV-steps
+        with any limit saturated), ``uav_steps`` (UAV-steps accounted), ``dt``, ``roll_rate_max``
+        [rad/s] or None, ``per_uav_count`` (per limit, a list over the UAVs); ``autopilot``: the
+        same ``count`` and ``demand_excess`` for the autopilot's LQR law (phi, n, T) and its
+        ``any_count``.
+        """
+        c, w = self.count, self.worst
+        out = {"limits": list(SATURATION_LIMITS), "units": dict(zip(SATURATION_LIMITS, SATURATION_UNITS)),
+               "dt": self.dt, "roll_rate_max": self.roll_rate_max, "uav_steps": int(c[:, 5].sum()),
+               "any_count": int(c[:, 4].sum()), "count": {}, "time_s": {}, "demand_excess": {},
+               "per_uav_count": {},
+               "autopilot": {"any_count": int(c[:, 9].sum()), "count": {}, "demand_excess": {}}}
+        for k, lim in enumerate(SATURATION_LIMITS):
+            cnt = int(c[:, k].sum())
+            out["count"][lim] = cnt
+            out["time_s"][lim] = cnt * self.dt
+            out["per_uav_count"][lim] = c[:, k].tolist()
+            if lim == "roll_rate" and self.roll_rate_max is None:
+                out["demand_excess"][lim] = float("nan")
+            else:
+                out["demand_excess"][lim] = float(w[:, k].max()) if cnt else 0.0
+        for k, lim in enumerate(SATURATION_LIMITS[:3]):
+            cnt = int(c[:, 6 + k].sum())
+            out["autopilot"]["count"][lim] = cnt
+            out["autopilot"]["demand_excess"][lim] = float(w[:, 4 + k].max()) if cnt else 0.0
+        return out
+
+
 @dataclass(frozen=True)
 class ParticleLimits:
     """Limits of the paper's particle (a double integrator): speed and acceleration bounds."""
@@ -524,6 +744,10 @@ class Particle:
         scale = np.minimum(1.0, self.limits.accel_max / np.maximum(norm, 1e-12))
         return accel * scale
 
+    def acceleration_bound(self) -> float:
+        """An upper bound [m/s^2] on ``|p''|``: the acceleration limit (the speed cap only shortens steps)."""
+        return float(self.limits.accel_max)
+
     def controls_for_rates(self, state: np.ndarray, accel: np.ndarray) -> np.ndarray:
         """The particle's control is its acceleration: the identity, clipped to ``accel_max``."""
         return self.clip_controls(accel)
@@ -549,4 +773,5 @@ __all__ = [
     "G0", "X", "Y", "H", "V", "GAMMA", "CHI", "STATE_DIM", "STATE_NAMES", "CONTROL_NAMES",
     "PHI", "N_LOAD", "THRUST", "Airframe", "Envelope", "FixedWing", "Particle", "ParticleLimits",
     "velocity_vectors", "polar_from_velocity", "wrap_angle", "clip", "row_norm",
+    "SATURATION_LIMITS", "SATURATION_UNITS", "ENVELOPE_TOLERANCE", "SaturationTally",
 ]

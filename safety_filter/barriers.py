@@ -232,7 +232,9 @@ def separation(d: np.ndarray, dv: np.ndarray, fr_i: Frame, vertical_scale: float
     Safe set: the neighbour's relative velocity points outside the collision cone of the
     ellipsoid, which contains the protection cylinder (horizontal ``< r_pr``, vertical
     ``< h_pr``) of DESIGN.md; see :func:`collision_cone`. ``h(-p, -v) = h(p, v)``, so both UAVs
-    of a pair compute the same barrier and the responsibility split adds up. The drift assumes
+    of a pair compute the same barrier and the responsibility split adds up (exactly with fresh
+    messages; with aged ones each side sees the other dead-reckoned, within the widened radius
+    of :mod:`safety_filter.filter`, which is why the split needs a two-way link). The drift assumes
     the neighbour holds its velocity; the gain is the UAV's own share,
     ``-(S dh/dv)^T a_i``.
     """

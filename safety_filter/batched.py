@@ -75,6 +75,9 @@ class BatchedActiveSetBank:
     wants_csc = False
     ok_codes = np.array([SOLVED] + [off + c for off in (RESOLVED_MAXITER, RESOLVED_INFEASIBLE) for c in OSQP_OK])
     """The status codes of a usable solution: solved here, or solved by the OSQP re-solve."""
+    exact_codes = np.array([SOLVED])
+    """The status codes whose solution is the exact optimum: a deficit there is real infeasibility
+    (the filter's slack judge re-solves only the others, see ``CBFSafetyFilter._judge``)."""
 
     def __init__(self, layout: QPLayout, count: int, slack_quadratic: float, eps_abs: float = 1e-3,
                  eps_rel: float = 1e-3, max_iter: int = 100, reference_max_iter: int = 4000,

@@ -23,7 +23,9 @@ class FilterConfig:
         ``"quadprog"``, ...) solved fresh each step through its dense interface.
     max_neighbour_rows : int
         Separation rows per UAV (the QP's sparsity is fixed; unused rows are relaxed). A UAV
-        that senses more neighbours keeps the nearest ones.
+        that senses more neighbours keeps the most urgent ones (shortest time to the keep-out);
+        the others are counted in the report's ``rows_dropped``, and a neighbour whose row for
+        this UAV was dropped leaves this UAV with full responsibility for the pair.
     max_obstacle_rows : int
         Obstacle rows per UAV (the nearest sensed obstacles).
     separation_gain, obstacle_gain, envelope_gain : float
@@ -59,8 +61,9 @@ class FilterConfig:
         metres away is an intervention). ``None``: every sensed neighbour, always.
     cooperative : tuple of bool or None
         Per-UAV flag: a cooperative UAV runs this filter and takes half of each pairwise
-        constraint; a non-cooperative one (a manned aircraft) is left unfiltered and its
-        neighbours take the whole constraint. ``None``: all cooperative.
+        constraint whose rows exist on both sides this step (a mutual link, both rows kept),
+        the whole constraint otherwise; a non-cooperative one (a manned aircraft) is left
+        unfiltered and its neighbours take the whole constraint. ``None``: all cooperative.
     geofence : (x_min, x_max, y_min, y_max) or None
         Optional horizontal keep-in box [m], each side a turning-distance wall.
     sensing_range : float or None

@@ -13,12 +13,14 @@ are enforced exactly by the rate box; the barriers are
 * envelope: speed band, climb and descent rate, altitude floor and ceiling (with the vertical
   braking distance of a pull-up or push-over);
 * separation: a collision cone (C3BF, Thontepu et al.) on the ellipsoid that contains the
-  protection cylinder, one row per neighbour of the simulator's sensing graph (decentralized:
-  only ``view.neighbours`` edges are read), with the right-hand rule of
-  :func:`safety_filter.barriers.collision_cone` for symmetric encounters. Responsibility ``w``:
-  1/2 for a cooperative neighbour, 1 for a non-cooperative one (``FilterConfig.cooperative``;
-  a non-cooperative UAV itself is not filtered). At most ``max_neighbour_rows`` rows: the most
-  urgent neighbours (shortest time to reach the keep-out at the current closing speed) are kept.
+  protection cylinder, one row per neighbour of the simulator's sensing graph, with the
+  right-hand rule of :func:`safety_filter.barriers.collision_cone` for symmetric encounters.
+  Decentralized: a neighbour is read only from its edge's message in ``view.neighbours``
+  (``heard``, ``age``; see "Heard neighbours" below), never from ``view.state``, whose row ``i``
+  is UAV ``i``'s own state and is read for UAV ``i`` only. Responsibility ``w`` comes from the
+  link (see "Responsibility" below). At most ``max_neighbour_rows`` rows: the most
+  urgent neighbours (shortest time to reach the keep-out at the current closing speed) are kept;
+  the others are counted (``rows_dropped``).
   The cone ignores time, so with a conflict look-ahead ``T`` a pair further than ``T`` seconds
   from its keep-out is phased in between ``T`` and ``2T`` (the rows are relaxed towards the
   bound the rate box implies), as conflict detection does with its look-ahead;
@@ -39,6 +41,43 @@ corners). For the cones the relative path bends away from the straight line by a
 is enlarged by ``m = a_rel dt (dt + 1/k) / 2``. The walls and the geofence take their normal
 speed at the middle of the hold.
 
+Heard neighbours (dead reckoning and its margin). Edge ``e`` carries the state
+``(x, y, h, V, gamma, chi)`` of ``dst[e]`` as last heard by ``src[e]`` and the age ``tau`` of
+that message (latency, plus the steps it was carried after drops). The neighbour is
+dead-reckoned at constant velocity: ``p_hat = p + v tau`` with ``v = V e_v(gamma, chi)`` of the
+message, velocity ``v_hat = v``. Assumed bound: a neighbour flies the same vehicle inside its
+envelope, so its acceleration is at most ``a_max`` (``bounds["accel"]`` of
+:func:`sampled_data_bounds`, the largest ``|a|`` the rate box allows). Then, since the message
+was sent, its position deviates from ``p_hat`` by at most ``a_max tau^2 / 2`` and its velocity
+from ``v_hat`` by at most ``a_max tau``. The keep-out is widened exactly as the sampled-data
+margin above treats the hold (there the relative path bends by ``a_rel dt^2 / 2`` and the
+velocity error ``a_rel dt`` acts over the barrier's decay time ``1 / (2k)``), with the hold
+replaced by the age and the relative acceleration by the neighbour's own::
+
+    radius(tau) = sep_radius + max(1, s) a_max tau (tau + 1/k) / 2
+                = sep_radius + max(1, s) (a_max tau^2 / 2  +  a_max tau / (2k))
+                                           position error    velocity error for the cone
+
+in the ball's coordinates ``(x, y, s h)`` (``max(1, s)`` bounds how a true displacement grows
+under the vertical scaling; ``s`` = ``vertical_scale``, ``k`` = ``separation_gain``). At the
+defaults (``a_max`` about 13 m/s^2, ``k`` = 1/s) one second of age widens the keep-out by
+about 13 m. The bound covers a neighbour that manoeuvres within its envelope; it does not cover
+sensor noise in the broadcast state itself (unbounded in the fault model) nor a message
+older than the stale bound (the simulator then removes the edge). The urgency used for the row
+cap, the rows, the same-position check and the fallback's nearest threat all use the
+dead-reckoned neighbour and its widened radius.
+
+Responsibility from the link. A separation row of UAV ``i`` for ``j`` takes the share
+``w = 1/2`` only when both UAVs act on the pair this step: ``j`` is cooperative, the reverse
+edge exists (``mutual``), and ``j``'s own row for ``i`` survived ``j``'s row cap. Otherwise
+``w = 1`` (a one-way link, a dropped reverse message, a reverse row left out by ``j``'s cap,
+or a non-cooperative ``j``). The filter builds all UAVs' rows in one kernel call: it first
+chooses every UAV's rows, then writes them, so the last condition is read from ``j``'s chosen
+rows of the same step. This stands for what each UAV would announce in its broadcast (the
+neighbours it keeps rows for); it is idealised as known without delay, while the states
+themselves are the delayed messages. Rows with ``w = 1`` to a cooperative neighbour are
+counted per UAV (``one_way_rows``).
+
 Infeasibility is never silent: every soft row carries a slack with an exact (linear) plus a
 quadratic penalty (the envelope's slack ``envelope_priority`` times dearer than separation's);
 a row that no command in the rate box can satisfy is capped at the best the box can do and
@@ -46,15 +85,33 @@ reported; a solver failure, a UAV below 1 m/s or a neighbour at the same positio
 fallback manoeuvre (maximum-bank turn away from the nearest threat and a climb or descent,
 inside the envelope). Every call returns a :class:`fieldctl.simulator.FilterStepReport`:
 ``intervened`` (the weighted acceleration changed by more than ``intervention_tol``),
-``infeasible`` (the hard QP had no solution: slack above 0.01 m/s^2, a capped or uncontrollable
-violated row, or the fallback), ``fallback``, ``slack`` (the largest constraint deficit of the
-returned command, m/s^2), ``solve_time_s`` (the wall time of that UAV's own QP: update and
-solve), ``status`` (the solver's status text, ``", slack ..."`` when infeasible,
-``"fallback: <reason>"``), ``active_barriers`` (rows tight at the solution, and ``thrust``,
-``bank``, ``load_factor`` for a bound of the rate box) and ``violated_barriers`` (enforced rows
-whose barrier value is negative or whose condition the command does not meet). A non-finite
-state or reference of a filtered UAV raises :class:`FilterInputError`; the filter never
-returns a non-finite command.
+``infeasible`` (real infeasibility, see below), ``inaccurate`` (a deficit that was only the
+solver's inaccuracy), ``fallback``, ``barrier_relaxed`` (a possible barrier violation, see
+below), ``slack`` (the largest constraint deficit of the returned command, m/s^2),
+``solve_time_s`` (the wall time of that UAV's own QP: update and solve), ``rows_dropped`` (the
+sensed neighbours left out by the row cap), ``one_way_rows`` (rows taken with responsibility 1
+to a cooperative neighbour), ``status`` (the solver's status text, ``", slack ..."`` when
+infeasible or inaccurate, ``"fallback: <reason>"``), ``active_barriers`` (rows tight at the
+solution, and ``thrust``, ``bank``, ``load_factor`` for a bound of the rate box) and
+``violated_barriers`` (enforced rows whose barrier value is negative or whose condition the
+command does not meet). A non-finite state or reference of a filtered UAV, or a neighbour graph
+without heard messages, raises :class:`FilterInputError`; the filter never returns a
+non-finite command.
+
+Slack judged. A command that misses a row by more than ``SLACK_TOL`` (0.01 m/s^2) is either a
+real infeasibility or the solver's inaccuracy (OSQP stops at a tolerance relative to ``|q|``,
+about 1 m/s^2 at the defaults, and may return "solved inaccurate"). Such a UAV's QP is
+re-solved exactly by the dual active set of :func:`safety_filter.kernels.solve_batch` (skipped
+where the bank's own answer is exact, the batched filter's): if the exact optimum needs no
+slack above ``SLACK_TOL`` the QP was feasible and the step is ``inaccurate``, not
+``infeasible`` (the command flown stays the solver's). The same judge runs on a UAV whose QP
+failed (the fallback is flown either way). So ``infeasible`` means: the exact optimum needs
+slack, a row was capped at what the rate box can reach or has no control authority while
+violated, or no QP answer could be used (a fallback for a reason other than a solver failure
+the exact re-solve overturns). ``barrier_relaxed`` marks the UAV-steps where the command flown
+misses a separation, obstacle or geofence row by more than ``SLACK_TOL``, has such a row
+capped or uncontrollable, or is the fallback, whatever the cause: the steps that may violate a
+barrier, counted beside LoS (``filter_barrier_relaxed`` in the metrics).
 """
 
 from __future__ import annotations
@@ -258,11 +315,13 @@ class CBFSafetyFilter:
                       env.climb_rate_max - self.margin_vrate, env.descent_rate_max - self.margin_vrate,
                       env.h_min + self.margin_alt, env.h_max - self.margin_alt)
         look_ahead = 0.0 if cfg.look_ahead is None else float(cfg.look_ahead)
+        # a neighbour's deviation from its dead-reckoned message, in the ball's coordinates (x, y, s h)
+        self.age_accel = max(1.0, self.vertical_scale) * a_max
         self._row_params = np.array([*env_bounds, self.pull_up, self.push_over, cfg.envelope_gain,
                                      cfg.separation_gain, self.vertical_scale, self.sep_radius, self.sep_offset,
-                                     look_ahead, SPEED_FLOOR])
+                                     look_ahead, SPEED_FLOOR, self.age_accel])
         self._tols = np.array([cfg.intervention_tol, SLACK_TOL, ACTIVE_TOL])
-        self._none, self._no_command = np.zeros(0, np.intp), np.zeros((0, 3))
+        self._none, self._no_command, self._no_codes = np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0, np.int64)
         nb = self.layout.n_barrier
         # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
         shapes = {"st": (n, 6), "frames": (n, 8), "gain": (n, nb, 3), "b": (n, nb), "relax": (n, nb),
@@ -339,6 +398,27 @@ class CBFSafetyFilter:
         return bar.turning_wall(dist - margin, normal, np.tile(vo, (m, 1)), fr_i,
                                 np.full(m, min(self.turn_accel, self.push_over)), horizontal=False, hold=self.dt)
 
+    @staticmethod
+    def _messages(graph, n_edges: int):
+        """The graph's per-edge messages as the kernels take them: ``heard`` (E, 6), ``age`` (E,), ``mutual`` (E,).
+
+        The filter reads a neighbour only as heard: a graph without messages is an error, not a
+        licence to read the true states. A graph without ``mutual`` is taken as all one-way.
+        """
+        heard = getattr(graph, "heard", None)
+        if heard is None:
+            raise FilterInputError("safety filter: the view's neighbour graph carries no heard messages "
+                                   "(heard, age); build it with NeighbourGraph.from_states or with_messages")
+        heard = np.ascontiguousarray(heard, np.float64)
+        age = getattr(graph, "age", None)
+        age = np.zeros(n_edges) if age is None else np.ascontiguousarray(age, np.float64)
+        mutual = getattr(graph, "mutual", None)
+        mutual = np.zeros(n_edges, bool) if mutual is None else np.ascontiguousarray(mutual, bool)
+        if heard.shape != (n_edges, 6) or age.shape != (n_edges,) or mutual.shape != (n_edges,):
+            raise FilterInputError(f"safety filter: the neighbour graph's messages must be heard ({n_edges}, 6), age "
+                                   f"and mutual ({n_edges},); got {heard.shape}, {age.shape} and {mutual.shape}")
+        return heard, age, mutual
+
     # ------------------------------------------------------------------------------------
     def filter(self, view, u_ref: np.ndarray):
         """Filter the virtual controls ``u_ref`` (N, 3) of one step; returns ``(u, FilterStepReport)``.
@@ -357,6 +437,7 @@ class CBFSafetyFilter:
         active = np.asarray(view.active, bool)
         graph = view.neighbours
         src, dst = np.asarray(graph.src, np.intp), np.asarray(graph.dst, np.intp)
+        heard, age, mutual = self._messages(graph, len(src))
         ws = self._work
         nb = lay.n_barrier
         st, finite, filtered, frames = ws["st"], ws["finite"], ws["filtered"], ws["frames"]
@@ -365,17 +446,21 @@ class CBFSafetyFilter:
         # what the report and self.last hand out is fresh each step (a few blocks: an allocation
         # costs about as much as the rows of a UAV); the rest is reused scratch
         real_nb, bool_nb, real_n3, bool_n = (np.empty((3, n, nb)), np.empty((3, n, nb), bool), np.empty((3, n, 3)),
-                                             np.empty((3, n), bool))
+                                             np.empty((5, n), bool))
         value, b_hat, deficit = real_nb
         used, tight, violated = bool_nb
         z_ref, u, z = real_n3
-        force_fb, infeasible, intervened = bool_n
+        force_fb, infeasible, intervened, relaxed, suspect = bool_n
         ids = np.empty((n, nb), np.intp)
-        kept, scaled = np.empty(len(src), bool), np.empty(len(src))
+        rows_dropped, one_way = np.empty((2, n), np.intp)
+        n_edges = len(src)
+        kept, row = np.empty((2, n_edges), bool)
+        scaled, radius = np.empty((2, n_edges))
+        neighbour = np.empty((n_edges, 6))
         bad_state, bad_ref, dropped, m, n_fb = kern.envelope_and_separation_rows(
-            state, u_ref, active, self.cooperative, src, dst, self._row_params, lay.n_sep, st, finite, filtered,
-            frames, value, gain, b, used, ids, relax, fb_code, fb_arg, force_fb, solve_all, kept, scaled,
-            np.empty(len(src), np.intp))
+            state, u_ref, active, self.cooperative, src, dst, heard, age, mutual, self._row_params, lay.n_sep, st,
+            finite, filtered, frames, value, gain, b, used, ids, relax, fb_code, fb_arg, force_fb, solve_all, kept,
+            scaled, np.empty(n_edges, np.intp), neighbour, radius, row, rows_dropped, one_way)
         if bad_state >= 0:
             raise FilterInputError(f"safety filter: UAV {bad_state} has a non-finite state {state[bad_state].tolist()} "
                                    f"at t = {view.t:.2f} s; the filter cannot act on it")
@@ -383,7 +468,7 @@ class CBFSafetyFilter:
             raise FilterInputError(f"safety filter: the reference command of UAV {bad_ref} is non-finite "
                                    f"{u_ref[bad_ref].tolist()} at t = {view.t:.2f} s")
         lo, hi = self.vehicle.rate_bounds(st)
-        self._edges = (src, dst, scaled, kept)
+        self._edges = (src, dst, scaled, kept, neighbour)
         fr = bar.frame(st) if (self.obstacles or self.geofence is not None) else None
 
         # obstacle rows: the nearest sensed obstacles
@@ -448,6 +533,7 @@ class CBFSafetyFilter:
         box_tight = np.empty((n, 3), bool)
         reasons = {}
         speed = st[:, V]
+        exact_codes = getattr(self.bank, "exact_codes", self._no_codes)
         for _ in range(2):  # twice only when a QP failed: its UAV then flies the fallback
             fb = np.flatnonzero(force_fb) if n_fb else self._none
             for i in fb.tolist():
@@ -466,7 +552,7 @@ class CBFSafetyFilter:
                 x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref, z_lo, z_hi, lo, hi,
                 scale, b_req, b_qp, keep_row, capped, uncontrollable, used, value, relax, filtered, force_fb,
                 self._tols, ok, solve_time, codes, u, z, slack, infeasible, intervened, tight, violated, box_tight,
-                deficit, nonfinite)
+                deficit, nonfinite, exact_codes, lay.n_env, suspect, relaxed)
             if not failed:
                 break
             force_fb[solve_idx[~ok]] = True
@@ -477,10 +563,16 @@ class CBFSafetyFilter:
             for i in bad.tolist():
                 reasons[i] = "non-finite solution"
             force_fb[bad] = True
+            relaxed[bad] = True
+        inaccurate = self._judge(suspect, infeasible, z_ref)
         # the last step's rows, for diagnosis: barrier values, neighbour/obstacle ids, normalised
-        # bounds and deficits (m/s^2), the weighted accelerations, and the neighbours left out
+        # bounds and deficits (m/s^2), the weighted accelerations, the neighbours left out, and per
+        # edge the dead-reckoned neighbour (position, velocity), its widened keep-out radius, its
+        # scaled distance, whether it was used and whether it got a row
         self.last = {"value": value, "used": used, "ids": ids, "b": b_hat, "deficit": deficit, "z": z,
-                     "z_ref": z_ref, "dropped_neighbours": int(dropped), "solved": m}
+                     "z_ref": z_ref, "dropped_neighbours": int(dropped), "solved": m,
+                     "edges": {"src": src, "dst": dst, "kept": kept, "row": row, "neighbour": neighbour,
+                               "radius": radius, "scaled": scaled}}
         texts = self.bank.status_text
         # the texts are made when read, perhaps steps later: keep this step's masks, not the scratch
         filtered_now, active_now = filtered.copy(), active.copy()
@@ -489,15 +581,44 @@ class CBFSafetyFilter:
             if not filtered_now[i]:
                 return "not filtered (non-cooperative)" if active_now[i] else "inactive"
             if force_fb[i]:
-                return f"fallback: {reasons[i]}"
+                why = "; the exact re-solve meets every row (solver inaccuracy)" if inaccurate[i] else ""
+                return f"fallback: {reasons[i]}{why}"
             text = texts(codes[i])
+            if inaccurate[i]:
+                return text + f", slack {slack[i]:.3g} m/s^2 (solver inaccuracy: the exact re-solve meets every row)"
             return text + f", slack {slack[i]:.3g} m/s^2" if infeasible[i] else text
 
         report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered_now,
                                   slack=slack, solve_time_s=solve_time, status=LazyTexts(n, status_of),
                                   active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
-                                  violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)))
+                                  violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)),
+                                  inaccurate=inaccurate, barrier_relaxed=relaxed, rows_dropped=rows_dropped,
+                                  one_way_rows=one_way)
         return u, report
+
+    def _judge(self, suspect, infeasible, z_ref):
+        """Slack judged: real infeasibility apart from solver inaccuracy (see the module docstring).
+
+        ``suspect`` (from :func:`safety_filter.kernels.settle`) marks the UAVs whose infeasible
+        verdict rests on the solver alone: a failed solve, or a slack above ``SLACK_TOL`` from a
+        solution that is not exact, with no capped or uncontrollable row. Their QPs are re-solved
+        exactly (:func:`safety_filter.kernels.solve_batch`); where the exact optimum needs no slack
+        above ``SLACK_TOL`` the hard QP was feasible: ``infeasible`` is cleared (in place) and
+        ``inaccurate`` set (the command flown stays the solver's, or the fallback). Returns
+        ``inaccurate`` (N,) bool.
+        """
+        inaccurate = np.zeros(len(suspect), bool)
+        idx = np.flatnonzero(suspect)
+        if len(idx):
+            ws, cfg, lay = self._work, self.config, self.layout
+            lower, upper = lay.bounds(ws["z_lo"][idx], ws["z_hi"][idx], ws["b_qp"][idx])
+            q = lay.linear_cost(z_ref[idx], cfg.slack_linear, cfg.envelope_priority)
+            x, status = kern.solve_batch(np.ascontiguousarray(ws["rows_z"][idx]), lower, upper, q,
+                                         cfg.slack_quadratic, lay.n_env, 100)
+            fine = (status == 1) & np.isfinite(x).all(axis=1) & (np.maximum(x[:, 3], x[:, 4]) <= SLACK_TOL)
+            inaccurate[idx[fine]] = True
+            infeasible[idx[fine]] = False
+        return inaccurate
 
     def last_qps(self):
         """The QPs the last :meth:`filter` call solved, as :class:`QPLayout` writes them (not equilibrated).
@@ -535,11 +656,11 @@ class CBFSafetyFilter:
     def _fallback(self, idx: np.ndarray, st, lo, hi) -> np.ndarray:
         """The fallback manoeuvre for UAVs ``idx``: maximum-bank turn away, climb or descend.
 
-        The nearest threat is the nearest sensed neighbour (spheroidal distance) or obstacle
-        (signed distance). The turn is away from its bearing, and to the right when it is dead
-        ahead, behind or coincident (the consistent right-hand rule); the vertical sense is away
-        from the threat, and for a tie the lower-numbered UAV climbs (so a coincident pair splits),
-        reversed near the altitude floor or ceiling. The flight-path angle is driven towards 90 %
+        The nearest threat is the nearest sensed neighbour (spheroidal distance to its heard state,
+        dead-reckoned) or obstacle (signed distance). The turn is away from its bearing, and to
+        the right when it is dead ahead, behind or coincident (the consistent right-hand rule);
+        the vertical sense is away from the threat, and for a tie the lower-numbered UAV climbs (so
+        a coincident pair splits), reversed near the altitude floor or ceiling. The flight-path angle is driven towards 90 %
         of the climb or descent limit and the speed towards mid-band, everything clipped to the
         rate box, so the command is flyable and keeps the envelope. Below the speed floor the
         box of eq. 1 is degenerate (the induced drag grows as 1/V^2), so the box at ``v_min`` is
@@ -547,8 +668,9 @@ class CBFSafetyFilter:
         """
         env = self.envelope
         out = np.empty((len(idx), 3))
-        src, dst, scaled, kept = getattr(self, "_edges", (np.zeros(0, int),) * 3 + (np.zeros(0, bool),))
-        src, dst, scaled = src[kept], dst[kept], scaled[kept]
+        src, dst, scaled, kept, neighbour = getattr(self, "_edges", (np.zeros(0, int),) * 3 + (np.zeros(0, bool),
+                                                                                              np.zeros((0, 6))))
+        src, dst, scaled, neighbour = src[kept], dst[kept], scaled[kept], neighbour[kept]
         # below the speed floor eq. 1's box is degenerate (induced drag ~ 1/V^2): use the box at v_min
         slow = st[idx, V] < SPEED_FLOOR
         if slow.any():
@@ -565,7 +687,7 @@ class CBFSafetyFilter:
             if len(mine):
                 e = mine[np.argmin(scaled[mine])]
                 best = scaled[e]
-                rel = st[dst[e], :3] - st[i, :3]
+                rel = neighbour[e, :3] - st[i, :3]   # the neighbour as heard, dead-reckoned
                 tie = 1.0 if i < dst[e] else -1.0
             od = getattr(self, "_obstacle_distances", None)
             if od is not None and od.shape[1]:

@@ -10,7 +10,8 @@ compiled loop over the UAVs (or the sensing edges), so the overhead scales with 
   envelope barriers of :mod:`safety_filter.barriers` for one UAV; the functions there are
   their array forms (one implementation of each barrier);
 * :func:`envelope_and_separation_rows` writes the envelope rows and the separation rows of every
-  filtered UAV (the most urgent ``n_sep`` sensed neighbours, in neighbour order);
+  filtered UAV (the most urgent ``n_sep`` sensed neighbours, in neighbour order, each read from
+  its edge's heard message, dead-reckoned by its age, with the responsibility its link gives);
 * :func:`qp_rows` takes the rows to the QP's weighted coordinates, normalises them, phases in the
   look-ahead, caps what the rate box cannot reach, and writes the OSQP data of the UAVs to solve;
 * :func:`equilibrate` applies the fixed scaling under which OSQP solves them;
@@ -150,32 +151,48 @@ def frames(st, out):
 
 
 ROW_PARAMS = ("v_min", "v_max", "climb", "descent", "floor", "ceiling", "pull_up", "push_over", "envelope_gain",
-              "separation_gain", "vertical_scale", "sep_radius", "sep_offset", "look_ahead", "speed_floor")
+              "separation_gain", "vertical_scale", "sep_radius", "sep_offset", "look_ahead", "speed_floor",
+              "age_accel")
 """Order of the scalars in the ``params`` argument of :func:`envelope_and_separation_rows`."""
 
 
 @njit(**_JIT)
-def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, params, n_sep,
+def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, heard, age, mutual, params, n_sep,
                                  st, finite, filtered, fr, value, gain, b, used, ids, relax, fb_code, fb_arg,
-                                 force_fb, solve, kept, scaled, order):
+                                 force_fb, solve, kept, scaled, order, nb, radius, row, rows_dropped, one_way):
     """Envelope and separation rows of every UAV, and the reasons for a forced fallback.
+
+    A neighbour is read only from its edge's message (``heard``, ``age``), never from ``state``:
+    it is dead-reckoned at constant velocity to ``p + v age`` and its keep-out ball is widened
+    by ``age_accel * age * (age + 1/k) / 2`` (the bound of :mod:`safety_filter.filter`'s
+    docstring). Responsibility is taken from the link: a row shares 1/2 only when the neighbour
+    is cooperative, ``mutual`` says it hears this UAV, and its own row for this UAV survived its
+    row cap (looked up among the neighbour's chosen rows of this same call); otherwise 1.
 
     Parameters
     ----------
     state : (N, 6)
-        The states as the filter received them.
+        The UAVs' own states as the filter received them (row ``i`` is read for UAV ``i`` only).
     u_ref : (N, 3)
         The reference commands (only checked here).
     active, cooperative : (N,) bool
     src, dst : (E,) int
         The sensing edges (``src`` senses ``dst``).
-    params : (15,)
+    heard : (E, 6)
+        The state of ``dst[e]`` as last heard by ``src[e]``.
+    age : (E,)
+        Seconds since that message was sent.
+    mutual : (E,) bool
+        The reverse edge ``dst[e] -> src[e]`` exists this step.
+    params : (16,)
         In :data:`ROW_PARAMS` order: the envelope rows' bounds with their sampled-data margins
         (``v_min + m_V, v_max - m_V, climb - m_w, descent - m_w, h_min + m_h, h_max - m_h``), the
         guaranteed pull-up and push-over of the braking distances, the class-K gains ``k`` of the
         envelope and separation conditions, the separation ellipsoid as a ball in ``(x, y, s h)``
         (``s``, radius) with the right-hand-rule offset, the conflict look-ahead [s] (``<= 0``:
-        none) and the speed below which a UAV flies the fallback.
+        none), the speed below which a UAV flies the fallback, and the acceleration bound
+        [m/s^2] of a neighbour in the ball's coordinates (``max(1, s) a_max``) that widens the
+        ball with the message's age.
     n_sep : int
         Separation rows per UAV.
 
@@ -200,10 +217,19 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     solve : (N,)
         In its first M entries, the filtered UAVs whose QP is to be solved.
     kept, scaled : (E,)
-        Whether an edge was used (filtered source, active and finite neighbour) and its scaled
-        distance ``|(dx, dy, s dh)|``.
+        Whether an edge was used (filtered source, active neighbour with a finite message) and
+        the scaled distance ``|(dx, dy, s dh)|`` to the dead-reckoned neighbour.
     order : (E,)
         Scratch.
+    nb : (E, 6)
+        The dead-reckoned neighbour of a kept edge: position ``p + v age`` and velocity ``v``.
+    radius : (E,)
+        The keep-out ball's radius of a kept edge, widened with its message's age.
+    row : (E,)
+        Whether a kept edge got a separation row (it survived its source's row cap).
+    rows_dropped, one_way : (N,) int
+        Per UAV: kept edges left out by the row cap; rows to a cooperative neighbour that has no
+        row for this UAV this step (responsibility 1 instead of 1/2).
 
     Returns
     -------
@@ -211,7 +237,7 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
         The first filtered UAV with a non-finite state, or reference command; -1 for none (the
         caller raises: the other outputs are then not to be used).
     dropped : int
-        Kept edges beyond ``n_sep`` per UAV (the least urgent, left out).
+        Kept edges beyond ``n_sep`` per UAV (the least urgent, left out), summed over the UAVs.
     m, n_fb : int
         The number of QPs to solve, and of UAVs flying the fallback.
     """
@@ -237,6 +263,7 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     n_env = 6
     pull_up, push_over, k_env, k_sep = params[6], params[7], params[8], params[9]
     vscale, sep_radius, sep_offset, look_ahead = params[10], params[11], params[12], params[13]
+    age_accel = params[15]
     value[:] = np.inf
     gain[:] = 0.0
     b[:] = -np.inf
@@ -257,18 +284,41 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     # edges grouped by source (stable counting sort)
     n_edges = src.shape[0]
     count = np.zeros(n + 1, np.int64)
+    inv_k = 1.0 / k_sep
+    trig_at = np.full((n, 2), np.nan)     # the (gamma, chi) whose cos and sin are in trig, per neighbour
+    trig = np.empty((n, 4))
     for e in range(n_edges):
         i, j = src[e], dst[e]
         kept[e] = False
+        row[e] = False
         scaled[e] = 0.0
         if filtered[i] and active[j]:
-            if not finite[j]:
+            tau = age[e]
+            ok = math.isfinite(tau)
+            for c in range(6):
+                ok = ok and math.isfinite(heard[e, c])
+            if not ok:
                 if fb_code[i] == 0:
                     fb_code[i], fb_arg[i] = 1, j
                 continue
+            tau = max(tau, 0.0)
             kept[e] = True
             count[i + 1] += 1
-            dx, dy, dz = st[j, 0] - st[i, 0], st[j, 1] - st[i, 1], vscale * (st[j, 2] - st[i, 2])
+            # dead reckoning of the message at constant velocity: p + v age. Most edges to j carry
+            # the same broadcast: its trigonometry is kept per neighbour and reused (same inputs,
+            # same bits), which saves most of this loop's cost
+            g_e, c_e = heard[e, GAMMA], heard[e, CHI]
+            if g_e != trig_at[j, 0] or c_e != trig_at[j, 1]:
+                trig_at[j, 0], trig_at[j, 1] = g_e, c_e
+                trig[j, 0], trig[j, 1] = math.cos(g_e), math.sin(g_e)
+                trig[j, 2], trig[j, 3] = math.cos(c_e), math.sin(c_e)
+            vj = heard[e, V]
+            vh = vj * trig[j, 0]
+            vx, vy, vz = vh * trig[j, 2], vh * trig[j, 3], vj * trig[j, 1]
+            nb[e, 0], nb[e, 1], nb[e, 2] = heard[e, 0] + vx * tau, heard[e, 1] + vy * tau, heard[e, 2] + vz * tau
+            nb[e, 3], nb[e, 4], nb[e, 5] = vx, vy, vz
+            radius[e] = sep_radius + 0.5 * age_accel * tau * (tau + inv_k)
+            dx, dy, dz = nb[e, 0] - st[i, 0], nb[e, 1] - st[i, 1], vscale * (nb[e, 2] - st[i, 2])
             scaled[e] = math.sqrt(dx * dx + dy * dy + dz * dz)
     for e in range(n_edges):
         if kept[e] and scaled[e] < 1e-6 and fb_code[src[e]] == 0:
@@ -286,24 +336,28 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
     chosen = np.empty(max_k, np.int64)
 
     dropped = 0
+    rows_dropped[:] = 0
+    one_way[:] = 0
+    slot_edge = np.empty((n, n_sep), np.int64)   # the chosen edge of every row, in slot order
+    slot_urgency = np.empty((n, n_sep))
+    n_rows = np.zeros(n, np.int64)
     for i in range(n):
         lo, hi = count[i], count[i + 1]
         k = hi - lo
         if k == 0:
             continue
-        v, cg, sg, cc, sc = fr[i, 0], fr[i, 1], fr[i, 2], fr[i, 3], fr[i, 4]
         for a in range(k):
             e = order[lo + a]
-            j = dst[e]
-            d0, d1, d2 = st[j, 0] - st[i, 0], st[j, 1] - st[i, 1], st[j, 2] - st[i, 2]
-            dv0, dv1, dv2 = fr[j, 5] - fr[i, 5], fr[j, 6] - fr[i, 6], fr[j, 7] - fr[i, 7]
+            d0, d1, d2 = nb[e, 0] - st[i, 0], nb[e, 1] - st[i, 1], nb[e, 2] - st[i, 2]
+            dv0, dv1, dv2 = nb[e, 3] - fr[i, 5], nb[e, 4] - fr[i, 6], nb[e, 5] - fr[i, 7]
             dist = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-9)
             closing = -(d0 * dv0 + d1 * dv1 + d2 * dv2) / dist
             # time to reach the keep-out at the current closing speed (at least 1 m/s)
-            urgency[a] = (scaled[e] - sep_radius) / max(closing, 1.0)
+            urgency[a] = (scaled[e] - radius[e]) / max(closing, 1.0)
         if k > n_sep:
             pick = np.argsort(urgency[:k], kind="mergesort")[:n_sep]
             dropped += k - n_sep
+            rows_dropped[i] = k - n_sep
             m = n_sep
             for a in range(m):
                 chosen[a] = pick[a]
@@ -321,22 +375,44 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
                 chosen[bb + 1] = chosen[bb]
                 bb -= 1
             chosen[bb + 1] = c
+        n_rows[i] = m
+        for slot in range(m):
+            e = order[lo + chosen[slot]]
+            slot_edge[i, slot] = e
+            slot_urgency[i, slot] = urgency[chosen[slot]]
+            row[e] = True
+
+    # the rows, once every UAV's rows are chosen (the responsibility reads the neighbour's choice)
+    for i in range(n):
+        m = n_rows[i]
+        if m == 0:
+            continue
+        v, cg, sg, cc, sc = fr[i, 0], fr[i, 1], fr[i, 2], fr[i, 3], fr[i, 4]
         # the UAV's frame: e_v, e_chi, e_gamma
         ev0, ev1, ev2 = cg * cc, cg * sc, sg
         ec0, ec1 = -sc, cc
         eg0, eg1, eg2 = -sg * cc, -sg * sc, cg
         for slot in range(m):
-            e = order[lo + chosen[slot]]
+            e = slot_edge[i, slot]
             j = dst[e]
-            d0, d1 = st[j, 0] - st[i, 0], st[j, 1] - st[i, 1]
-            d2 = vscale * (st[j, 2] - st[i, 2])
-            dv0, dv1 = fr[j, 5] - fr[i, 5], fr[j, 6] - fr[i, 6]
-            dv2 = vscale * (fr[j, 7] - fr[i, 7])
-            h, drift, s0, s1, s2, _ = cone_row(d0, d1, d2, dv0, dv1, dv2, sep_radius, sep_offset, 0.05)
+            # responsibility from the link: 1/2 only if j hears i and kept its row for i this step
+            both = False
+            if cooperative[j] and mutual[e]:
+                for a in range(n_rows[j]):          # j's rows (at most n_sep): is one of them for i?
+                    if dst[slot_edge[j, a]] == i:
+                        both = True
+                        break
+            if cooperative[j] and not both:
+                one_way[i] += 1
+            share = 0.5 if both else 1.0
+            d0, d1 = nb[e, 0] - st[i, 0], nb[e, 1] - st[i, 1]
+            d2 = vscale * (nb[e, 2] - st[i, 2])
+            dv0, dv1 = nb[e, 3] - fr[i, 5], nb[e, 4] - fr[i, 6]
+            dv2 = vscale * (nb[e, 5] - fr[i, 7])
+            h, drift, s0, s1, s2, _ = cone_row(d0, d1, d2, dv0, dv1, dv2, radius[e], sep_offset, 0.05)
             # the relative velocity's rate is -S a_i: the sensitivity to the UAV's own acceleration
             c0, c1, c2 = -s0, -s1, -vscale * s2
             col = n_env + slot
-            share = 0.5 if cooperative[j] else 1.0
             value[i, col] = h
             gain[i, col, 0] = c0 * ev0 + c1 * ev1 + c2 * ev2
             gain[i, col, 1] = v * cg * (c0 * ec0 + c1 * ec1)
@@ -345,7 +421,7 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, pa
             used[i, col] = True
             ids[i, col] = j
             if look_ahead > 0.0:
-                relax[i, col] = min(max((urgency[chosen[slot]] - look_ahead) / look_ahead, 0.0), 1.0)
+                relax[i, col] = min(max((slot_urgency[i, slot] - look_ahead) / look_ahead, 0.0), 1.0)
     m, n_fb = 0, 0
     for i in range(n):
         force_fb[i] = filtered[i] and (st[i, V] < params[14] or fb_code[i] > 0)
@@ -678,7 +754,8 @@ def solve_batch(rows_z, lower, upper, q, slack_quadratic, n_env, max_iter):
 @njit(**_JIT)
 def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_lo, z_hi, lo, hi, scale, b_req,
            b_qp, keep_row, capped, uncontrollable, used, value, relax, filtered, force_fb, tols,
-           ok, solve_time, codes, u, z, slack, infeasible, intervened, tight, violated, box_tight, deficit, nonfinite):
+           ok, solve_time, codes, u, z, slack, infeasible, intervened, tight, violated, box_tight, deficit, nonfinite,
+           exact_codes, n_env, suspect, relaxed):
     """From the QP solutions (and the fallback commands) to the commands and the report's figures.
 
     ``x`` (M, 5), ``status`` and ``times`` are the solutions, the solver's codes and the solve
@@ -688,14 +765,21 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
     the first call found failed (the returned count). A solution is clipped into the box; where
     the reference already meets every row it is the exact optimum and is returned instead of the
     solver's approximation of it. ``tols`` are the intervention, slack and activity tolerances.
+    ``exact_codes`` are the status codes whose solution is the exact optimum (may be empty) and
+    ``n_env`` the number of envelope rows (the rows after them are the keep-out rows:
+    separation, obstacles, geofence).
 
     Writes (every entry)
     --------------------
     ``ok`` (M,); ``solve_time`` and the solver's ``codes`` per UAV (N,; 0 where not solved);
     ``u``, ``z`` (N, 3); the slack (the largest deficit of a row, or the slack variable,
     m/s^2), the ``infeasible`` and ``intervened`` flags; the rows ``tight`` at the command and
-    ``violated`` (N, R); the box bounds ``box_tight`` (N, 3); the rows' ``deficit`` (N, R); and
-    whether a command came out non-finite (N,).
+    ``violated`` (N, R); the box bounds ``box_tight`` (N, 3); the rows' ``deficit`` (N, R);
+    whether a command came out non-finite (N,); ``suspect`` (N,): an ``infeasible`` UAV whose
+    verdict rests on the solver alone (slack above the tolerance from a solution that is not
+    exact, or a failed solve; no capped or uncontrollable row, no other reason for the
+    fallback), for the filter's exact re-solve to judge; and ``relaxed`` (N,): a keep-out row
+    missed by more than the slack tolerance, capped or uncontrollable, or the fallback flown.
 
     Returns
     -------
@@ -711,6 +795,7 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
     solve_time[:] = 0.0
     codes[:] = 0
     failed = 0
+    solved = np.zeros(n, np.int8)    # 0 not solved, 1 exact, 2 usable but not exact, 3 not usable
     for k in range(solve.shape[0]):
         i = solve[k]
         solve_time[i] = times[k]
@@ -721,6 +806,10 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
         for c in range(5):
             good = good and math.isfinite(x[k, c])
         ok[k] = good
+        exact = False
+        for c in exact_codes:
+            exact = exact or status[k] == c
+        solved[i] = 3 if not good else (1 if exact else 2)
         if not good:
             failed += 0 if force_fb[i] else 1
             continue
@@ -748,17 +837,26 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
     box_tight[:] = False
     deficit[:] = -np.inf
     nonfinite[:] = False
+    relaxed[:] = False
     for i in range(n):
+        suspect[i] = False
         if not filtered[i]:
             continue
         worst = -np.inf if nr else 0.0
-        hard = force_fb[i] or uncontrollable[i].any()
+        hard_rows = uncontrollable[i].any()
+        hard = force_fb[i] or hard_rows
+        keep_out = force_fb[i]
         for r in range(nr):
             lhs = rows_z[i, r, 0] * z[i, 0] + rows_z[i, r, 1] * z[i, 1] + rows_z[i, r, 2] * z[i, 2]
             if keep_row[i, r]:
                 deficit[i, r] = b_req[i, r] - lhs
                 worst = max(worst, deficit[i, r])
                 hard = hard or capped[i, r]
+                hard_rows = hard_rows or capped[i, r]
+                if r >= n_env:
+                    keep_out = keep_out or capped[i, r] or deficit[i, r] > slack_tol
+            if r >= n_env:
+                keep_out = keep_out or uncontrollable[i, r]
             if math.isfinite(b_qp[i, r]) and not force_fb[i]:
                 tight[i, r] = abs(b_qp[i, r] - lhs) <= active_tol * max(1.0, abs(b_qp[i, r]))
             violated[i, r] = ((used[i, r] and value[i, r] < 0.0 and relax[i, r] == 0.0)
@@ -766,6 +864,10 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
         s = max(max(worst, 0.0), slack_var[i])
         slack[i] = s if math.isfinite(s) else 0.0
         infeasible[i] = slack[i] > slack_tol or hard
+        relaxed[i] = keep_out
+        # a failed solve, or a slack that only an inexact solution vouches for: the exact re-solve decides
+        suspect[i] = not hard_rows and (solved[i] == 3 or (solved[i] == 2 and not force_fb[i]
+                                                            and slack[i] > slack_tol))
         dz = 0.0
         for c in range(3):
             dz += (z[i, c] - z_ref[i, c]) ** 2

@@ -30,6 +30,7 @@ def test_run_writes_the_contract_files(tmp_path):
     assert metrics["los_pairs"] == 0 and metrics["arrived_fraction"] == 1.0
     scen = json.loads((out / "scenario.json").read_text())
     assert scen["protection_radius"] == 3.0 and scen["seed"] == 1 and scen["field"]["preset"] == "liquid"
+    assert scen["cruise_speed"] == 12.0 and [u["cruise_speed"] for u in scen["uavs"]] == [12.0] * 8
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert tuple(header) == TRAJECTORY_COLUMNS
     col = read_trajectory_csv(out / "trajectory.csv")
@@ -78,3 +79,172 @@ def test_out_must_be_a_directory(tmp_path):
     f.write_text("x")
     r = cli("run", "paper-exp1", "--out", str(f))
     assert r.returncode == 2 and "exists and is not a directory" in r.stderr
+
+
+BUILDING = """
+name = "through-a-building"
+description = "one UAV flying straight through a tall cylinder"
+destination_radius = 15.0
+
+[simulation]
+dt = 0.05
+t_max = 20.0
+
+[[obstacles]]
+type = "cylinder"
+center = [100.0, 0.0]
+radius = 10.0
+height = 100.0
+
+[[uavs]]
+position = [0.0, 0.0, 50.0]
+heading_deg = 0.0
+speed = 15.0
+destination = [200.0, 0.0, 50.0]
+"""
+
+
+def test_run_into_a_building_fails_the_verdict_and_still_exits_0(tmp_path, capsys):
+    scen = tmp_path / "building.toml"
+    scen.write_text(BUILDING)
+    # none flies straight through the cylinder: a valid measurement of a failed run
+    assert main(["run", str(scen), "--method", "none", "--out", str(tmp_path / "run")]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    depth = -metrics["min_obstacle_clearance_m"]
+    assert depth > 5.0
+    assert line.startswith(f"through-a-building / none / seed 0: failed (obstacle entered {depth:.2f} m deep); ")
+    assert f"obstacle clearance {-depth:.2f} m" in line
+    assert "min separation n/a," in line and "n/a m" not in line  # one UAV: no separation, and no unit
+
+
+def test_summary_line_gives_the_verdict_for_each_criterion():
+    from fieldctl.cli import summary_line
+
+    nan = float("nan")
+    ok = {"error": None, "arrived_fraction": 1.0, "time_to_destination_s": 49.2, "min_separation_m": 3.4,
+          "los_pairs": 0, "envelope_violations": 0, "min_obstacle_clearance_m": 12.0,
+          "min_manned_clearance_m": nan, "filter_barrier_relaxed": 0, "wall_time_s": 3.21}
+    assert summary_line("s", "m", 0, ok) == (
+        "s / m / seed 0: success; arrived 1.00, time to destination 49.2 s, min separation 3.40 m, LoS pairs 0, "
+        "envelope violations 0, obstacle clearance 12.00 m, manned clearance n/a, barriers relaxed 0, wall 3.21 s")
+    cases = [
+        ({"los_pairs": 6}, "failed (LoS pairs 6)"),
+        ({"arrived_fraction": 0.875}, "failed (arrived 0.88)"),
+        ({"envelope_violations": 3}, "failed (envelope violations 3)"),
+        ({"min_obstacle_clearance_m": -14.6}, "failed (obstacle entered 14.60 m deep)"),
+        ({"min_obstacle_clearance_m": -2.0, "min_manned_clearance_m": -2.0},
+         "failed (obstacle entered 2.00 m deep; manned zone entered 2.00 m deep)"),
+        ({"filter_barrier_relaxed": 4}, "failed (barriers relaxed at 4 UAV-steps)"),
+        ({"los_pairs": 2, "envelope_violations": 1}, "failed (LoS pairs 2; envelope violations 1)"),
+        ({"error": "simulation: boom", "los_pairs": nan, "arrived_fraction": nan}, "failed (run error)"),
+    ]
+    for changes, expected in cases:
+        assert summary_line("s", "m", 0, ok | changes).startswith(f"s / m / seed 0: {expected}; "), changes
+    without = {k: v for k, v in ok.items() if k != "filter_barrier_relaxed"}  # a metrics.json before that key
+    assert summary_line("s", "m", 0, without) == summary_line("s", "m", 0, ok)
+    undefined = summary_line("s", "m", 0, ok | {"min_separation_m": nan, "time_to_destination_s": nan})
+    assert "min separation n/a," in undefined and "time to destination n/a," in undefined
+
+
+def test_run_help_says_a_failed_verdict_still_exits_0():
+    r = cli("run", "--help")
+    assert r.returncode == 0
+    text = " ".join(r.stdout.split())
+    assert "0 for a run that completed, also when it fails the criteria" in text
+
+
+TINY_PAIR = """
+name = "tiny-pair"
+description = "two UAVs head-on"
+destination_radius = 15.0
+
+[simulation]
+dt = 0.1
+t_max = 4.0
+
+[[uavs]]
+position = [30.0, 0.0, 100.0]
+heading_deg = 180.0
+speed = 15.0
+destination = [-30.0, 0.0, 100.0]
+
+[[uavs]]
+position = [-30.0, 0.0, 100.0]
+heading_deg = 0.0
+speed = 15.0
+destination = [30.0, 0.0, 100.0]
+"""
+
+
+def test_compare_announces_reuse_and_force_recomputes(tmp_path, capsys):
+    scen = tmp_path / "pair.toml"
+    scen.write_text(TINY_PAIR)
+    out = tmp_path / "sweep"
+    args = ["compare", "--scenarios", str(scen), "--methods", "none", "--seeds", "1", "--workers", "1",
+            "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    assert "reusing" not in capsys.readouterr().err
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert err.count("reusing 1 of 1 runs stored by the same code") == 1 and "--force" in err
+    assert main(args + ["--force"]) == 0
+    assert "recomputing 1 stored runs (--force)" in capsys.readouterr().err
+    assert main(args + ["--rerun-errors"]) == 0  # nothing ended in error: reused
+    assert "reusing 1 of 1 runs" in capsys.readouterr().err
+
+
+def test_encounters_reuse_notice_rerun_errors_force_and_rejected_draws(tmp_path, capsys, monkeypatch):
+    from comparisons import encounters as enc_mod
+    from comparisons.store import read_csv
+
+    out = tmp_path / "study"
+    args = ["encounters", "--n", "2", "--method", "mvp", "--seed", "5", "--workers", "1", "--out", str(out),
+            "--no-progress"]
+    real = enc_mod.fly_encounters
+
+    def failing(encs, shifts, method, *rest):  # mvp's solver fails on every encounter
+        if method == "mvp":
+            return [enc_mod._error_metrics("solver failed (test)") for _ in encs], "alone"
+        return real(encs, shifts, method, *rest)
+
+    monkeypatch.setattr(enc_mod, "fly_encounters", failing)
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    assert "reusing" not in captured.err
+    summary = json.loads((out / "summary.json").read_text())
+    rej = summary["rejected_draws"]
+    line = [l for l in captured.out.splitlines() if "rejected draws" in l]
+    assert line == [f"  rejected draws {rej['total']} of {rej['draws']} (start_in_zone_margin "
+                    f"{rej['by_reason']['start_in_zone_margin']}, start_within_sensing_range "
+                    f"{rej['by_reason']['start_within_sensing_range']})"]
+    monkeypatch.setattr(enc_mod, "fly_encounters", real)
+
+    assert main(args) == 0  # the error rows are results of the same code: reused
+    err = capsys.readouterr().err
+    assert ("reusing 6 of 6 rows stored by the same code" in err and "2 of them ended in error (--rerun-errors "
+            "recomputes those)" in err and "--force recomputes every row" in err), err
+    _, rows = read_csv(out / "encounters.csv")
+    assert [r["mvp.error"] for r in rows] == ["solver failed (test)"] * 2
+
+    assert main(args + ["--rerun-errors"]) == 0
+    err = capsys.readouterr().err
+    assert "reusing 4 of 6 rows" in err and "recomputing 2 stored rows that ended in error (--rerun-errors)" in err
+    _, rows = read_csv(out / "encounters.csv")
+    assert not any(isinstance(r["mvp.error"], str) for r in rows)  # empty cells: no error
+    assert json.loads((out / "summary.json").read_text())["methods"]["mvp"]["errors"] == 0
+
+    assert main(args + ["--force"]) == 0
+    err = capsys.readouterr().err
+    assert "recomputing 6 stored rows (--force)" in err and "reusing" not in err
+    from comparisons.store import ResultStore
+
+    with ResultStore(out / enc_mod.STORE_NAME) as store:
+        assert store.count() == 6  # recomputed rows replace those of the same code
+
+
+def test_encounters_help_documents_force_and_rerun_errors(capsys):
+    with pytest.raises(SystemExit):
+        main(["encounters", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--force" in text and "--rerun-errors" in text and "code fingerprint" in text

@@ -6,7 +6,6 @@ No field: this isolates what the filter alone does. Filter options come from the
 
 from __future__ import annotations
 
-from fieldctl.guidance import cruise_speed
 from . import register
 from .field_cbf import filter_config, make_filter
 from .none import StraightToGoal
@@ -14,6 +13,6 @@ from .none import StraightToGoal
 
 @register("cbf", "go-to-goal command through the CBF-QP safety filter (no field)")
 def build(scenario, seed: int = 0):
-    controller = StraightToGoal(cruise_speed(scenario))
+    controller = StraightToGoal(scenario.cruise_speeds())
     controller.name = "cbf"
     return controller, make_filter(filter_config(scenario))

@@ -7,8 +7,10 @@ the return to the route; REFERENCES.md, "BlueSky"), re-implemented on edge array
 small fixed-wing UAVs.
 
 Each detection cycle, for every sensed pair in conflict (:func:`comparisons.conflicts.detect_conflicts`
-on the simulator's sensing edges, with the ownship's own state estimate ``view.state`` and the
-intruder's state as heard, ``view.others``; nothing else):
+on the simulator's sensing edges, with the ownship's own state estimate, its row of
+``view.state``, and the intruder's state as heard on the edge, ``view.neighbours.heard``, used as
+received, without dead reckoning by the message's age, as BlueSky uses its surveillance picture;
+nothing else):
 
 * miss vector at the closest point of approach ``m = d + dv t_cpa`` (intruder relative to the
   ownship), horizontal length ``m_h``; the ownship moves against it;
@@ -90,7 +92,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.guidance import goal_velocity
 from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.scenario import ScenarioError
 from fieldctl.vehicle import CHI, wrap_angle, velocity_vectors
@@ -398,8 +400,8 @@ class MVPController:
     Parameters
     ----------
     options : MVPOptions
-    speed : float
-        Cruise speed of the goal command [m/s].
+    speed : float or ndarray (N,)
+        Cruise speed of the goal command [m/s], per UAV (:meth:`Scenario.cruise_speeds`).
     radius, height : float
         The protection zone (r_pr, h_pr) [m].
     limits : tuple
@@ -460,7 +462,7 @@ class MVPController:
         opt = self.options
         n = len(pos)
         g = view.neighbours
-        heard = view.others
+        heard = g.heard  # (E, 6): what src heard of dst, as received
         cs = detect_conflicts(pos, vel, g.src, g.dst, self.radius, self.height, opt.lookahead,
                               heard_positions=heard[:, :3], heard_velocities=velocity_vectors(heard))
         conf = cs.select(cs.conflict)
@@ -521,7 +523,7 @@ class MVPController:
         # BlueSky tests d . dv > 0; >= also releases a pair with no relative motion outside the zone
         past_cpa = np.einsum("ij,ij->i", cs.rel_pos[idx], cs.rel_vel[idx]) >= 0.0
         hor_los = cs.dist[idx] < self.radius
-        track_diff = np.abs(wrap_angle(view.state[cs.src[idx], CHI] - heard[cs.dst[idx], CHI]))
+        track_diff = np.abs(wrap_angle(view.state[cs.src[idx], CHI] - heard[idx, CHI]))
         bouncing = (track_diff < BOUNCE_TRACK_DIFF) & (cs.dist[idx] < self.radius * opt.resolution_margin)
         keep = ~past_cpa | hor_los | bouncing
         self._reso_keys = reso[keep]
@@ -531,6 +533,6 @@ class MVPController:
 @register("mvp", "state-based conflict detection and Modified Voltage Potential resolution (BlueSky)")
 def build(scenario, seed: int = 0):
     options = MVPOptions.from_scenario(scenario)
-    ctrl = MVPController(options, cruise_speed(scenario), scenario.protection_radius, scenario.protection_height,
+    ctrl = MVPController(options, scenario.cruise_speeds(), scenario.protection_radius, scenario.protection_height,
                          envelope_limits(scenario))
     return ctrl, None

@@ -55,6 +55,13 @@ IPOPT runs quiet (``print_level 0``, ``print_time False``, ``sb yes``) with a CP
 failure) is used only when its last iterate satisfies every constraint within ``feasibility_tol``;
 otherwise the plan carries the error and the tracker falls back (see
 :class:`~comparisons.planning.PlanTracker`).
+
+What it assumes it knows: a perfect global picture. It plans, at each re-plan, from every UAV's
+own state estimate gathered instantly, without loss, latency or range limit
+(``view.global_state``, which the simulator fills because the tracker declares
+``centralized = True``), and from the whole scenario (every destination and obstacle, the
+manned aircraft's tracks). The link faults (drops, latency, comm range) do not reach it; sensor
+noise does, through the estimates.
 """
 
 from __future__ import annotations

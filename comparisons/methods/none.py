@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.guidance import goal_velocity
 
 from . import register
 
@@ -16,8 +16,8 @@ class StraightToGoal:
 
     name = "none"
 
-    def __init__(self, speed: float):
-        self.speed = speed
+    def __init__(self, speed):
+        self.speed = speed  # [m/s]: one for all, or (N,) per UAV (Scenario.cruise_speeds)
 
     def reset(self, scenario, rng) -> None:
         """Stateless."""
@@ -28,4 +28,4 @@ class StraightToGoal:
 
 @register("none", "straight to the destination, no resolution (the DEP reference)")
 def build(scenario, seed: int = 0):
-    return StraightToGoal(cruise_speed(scenario)), None
+    return StraightToGoal(scenario.cruise_speeds()), None

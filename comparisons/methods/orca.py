@@ -6,7 +6,8 @@ The velocity-obstacle baseline of DESIGN.md, after van den Berg, Guy, Lin and Ma
 REFERENCES.md, "ORCA"). Written from the algorithm, batched over UAVs.
 
 Per UAV i and each sensed neighbour j (the simulator's sensing edges, nearest first, at most
-``max_neighbours``; j's state as heard, ``view.others``), in the horizontal plane, with
+``max_neighbours``; j's state as i heard it, ``view.neighbours.heard``, used as received without
+dead reckoning by its age), in the horizontal plane, with
 ``p = p_j - p_i``, ``v = v_i - v_j`` and the combined radius ``R = radius_margin * r_pr``:
 
 * the velocity obstacle truncated at the time horizon tau is the cone from the origin tangent
@@ -83,7 +84,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.guidance import goal_velocity
 from fieldctl.scenario import ScenarioError
 from fieldctl.simulator import make_vehicle
 from fieldctl.vehicle import CHI, V, FixedWing, velocity_vectors
@@ -395,7 +396,7 @@ class ORCAController:
 
     def __init__(self, options: ORCAOptions, scenario):
         self.options = options
-        self.speed = cruise_speed(scenario)
+        self.speed = scenario.cruise_speeds()  # (N,) per UAV
         self.radius = options.radius_margin * scenario.protection_radius
         self.height = scenario.protection_height
         self.vehicle = make_vehicle(scenario)
@@ -434,27 +435,28 @@ class ORCAController:
     def neighbour_lines(self, view, vel):
         """The ORCA half-planes of the sensed neighbours that count: ``(src, slot, point, direction)``.
 
-        Own states come from ``view.state`` (and ``vel``, its velocities), the neighbours' from
-        ``view.others`` (as heard).
+        Own states come from the UAV's own row of ``view.state`` (and ``vel``, its velocities),
+        the neighbours' from the edges' messages, ``view.neighbours.heard``, as received (no dead
+        reckoning by their age, as RVO2 takes its neighbours' positions and velocities as observed).
         """
         opt = self.options
         state = view.state
-        heard = view.others
-        heard_vel = vel if heard is state else velocity_vectors(heard)
         g = view.neighbours
-        src, dst = g.src, g.dst
-        t_lo, t_hi = vertical_window(heard[dst, 2] - state[src, 2], heard_vel[dst, 2] - vel[src, 2], self.height)
+        src = g.src
+        heard = g.heard  # (E, 6): what src heard of dst
+        heard_vel = velocity_vectors(heard)
+        t_lo, t_hi = vertical_window(heard[:, 2] - state[src, 2], heard_vel[:, 2] - vel[src, 2], self.height)
         keep = (t_hi > 0.0) & (t_lo < opt.time_horizon)
-        src, dst = src[keep], dst[keep]
-        rel_pos = heard[dst, :2] - state[src, :2]
+        src, heard, heard_vel = src[keep], heard[keep], heard_vel[keep]
+        rel_pos = heard[:, :2] - state[src, :2]
         dist2 = _dot(rel_pos, rel_pos)
         order = np.lexsort((dist2, src))  # nearest first, as RVO2 orders its neighbours
-        src, dst, rel_pos = src[order], dst[order], rel_pos[order]
+        src, rel_pos, heard_vel = src[order], rel_pos[order], heard_vel[order]
         first = np.searchsorted(src, src, side="left")
         slot = np.arange(len(src)) - first
         near = slot < opt.max_neighbours
-        src, dst, rel_pos, slot = src[near], dst[near], rel_pos[near], slot[near]
-        point, direction = orca_lines(rel_pos, vel[src, :2] - heard_vel[dst, :2], vel[src, :2], self.radius,
+        src, rel_pos, slot, heard_vel = src[near], rel_pos[near], slot[near], heard_vel[near]
+        point, direction = orca_lines(rel_pos, vel[src, :2] - heard_vel[:, :2], vel[src, :2], self.radius,
                                       opt.time_horizon, view.dt, opt.responsibility)
         return src, slot, point, direction
 

@@ -1,8 +1,10 @@
 """``tcas``: pairwise climb/descend resolution advisories in the manner of TCAS II.
 
 The TCAS-like baseline of DESIGN.md, decentralized: each UAV tests the neighbours it hears (the
-simulator's sensing edges, their states as heard, ``view.others``), and the RA sense and threat
-it uses of a neighbour are what that neighbour broadcast (TCAS II's coordination message). The
+simulator's sensing edges, their states as heard, ``view.neighbours.heard``, used as received
+without dead reckoning by their age, as TCAS uses its surveillance replies), and the RA sense and
+threat it uses of a neighbour are what that neighbour broadcast at the previous step (TCAS II's
+coordination message; this message is modelled without latency or drops). The
 detection follows NASA's DAIDALUS implementation of the
 TCAS II resolution-advisory logic (nasa/daidalus: ``TCAS2D.horizontal_RA``, ``TCAS2D.tau_mod``,
 ``TCAS3D.vertical_RA`` and the ``TCASTable`` RA thresholds; REFERENCES.md, "TCAS II"). For an
@@ -75,7 +77,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from fieldctl.guidance import cruise_speed, goal_velocity
+from fieldctl.guidance import goal_velocity
 from fieldctl.scenario import ScenarioError
 from fieldctl.vehicle import velocity_vectors
 
@@ -228,8 +230,8 @@ class TCASController:
     Parameters
     ----------
     thresholds : TCASThresholds
-    speed : float
-        Cruise speed of the goal command [m/s].
+    speed : float or ndarray (N,)
+        Cruise speed of the goal command [m/s], per UAV (:meth:`Scenario.cruise_speeds`).
     climb_rate, descent_rate : float
         RA vertical rates [m/s] (already capped by the envelope).
     hmd_filter : bool
@@ -265,8 +267,8 @@ class TCASController:
         """
         th = self.thresholds
         state = view.state
-        heard = view.others
         g = view.neighbours
+        heard = g.heard  # (E, 6): what src heard of dst, as received
         cs = detect_conflicts(state[:, :3], velocity_vectors(state), g.src, g.dst, th.hmd, th.zthr, th.tau,
                               heard_positions=heard[:, :3], heard_velocities=velocity_vectors(heard))
         s, v, r = cs.rel_pos, cs.rel_vel, cs.dist
@@ -328,7 +330,7 @@ class TCASController:
             # senses, the lower index keeps its sense and the other complements it
             keep = ((s_own != 0) & (self.threat[own] == intr)
                     & ~(mutual & (s_int == s_own) & (own > intr)))
-            sense = self._geometric_sense(cs, e, state[own, 2], view.others[intr, 2])
+            sense = self._geometric_sense(cs, e, state[own, 2], view.neighbours.heard[e, 2])
             sense = np.where(s_int != 0, -s_int, sense)
             t = np.maximum(cs.t_cpa[e], 0.0)
             blocked_dn = state[own, 2] - self.descent_rate * t < self.h_min + self.floor_margin
@@ -365,5 +367,5 @@ def build(scenario, seed: int = 0):
     else:
         h_min, h_max = scenario.envelope.h_min, scenario.envelope.h_max
     margin = scenario.protection_height if opt.floor_margin is None else float(opt.floor_margin)
-    ctrl = TCASController(th, cruise_speed(scenario), climb, descent, opt.hmd_filter, h_min, h_max, margin)
+    ctrl = TCASController(th, scenario.cruise_speeds(), climb, descent, opt.hmd_filter, h_min, h_max, margin)
     return ctrl, None

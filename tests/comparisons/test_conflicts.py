@@ -174,13 +174,16 @@ def test_cpa_is_the_minimum_of_the_projected_distance(d, dv):
 def test_heard_states_replace_the_intruders():
     # the ownship reads itself from positions, the intruder from what it heard
     pos, vel = crossing()
-    heard_pos = pos.copy()
-    heard_vel = vel.copy()
-    heard_pos[1] = [40.0, -60.0, 100.0]  # an older report: 10 m further south
+    heard_pos = pos[[1]].copy()  # one row per pair: what 0 heard of 1
+    heard_vel = vel[[1]].copy()
+    heard_pos[0] = [40.0, -60.0, 100.0]  # an older report: 10 m further south
     cs = detect_conflicts(pos, vel, [0], [1], 10.0, 3.0, 10.0, heard_positions=heard_pos, heard_velocities=heard_vel)
     # d = (40, -60), dv = (-10, 10): t_cpa = 1000 / 200 = 5 s, d(5) = (-10, -10), d_cpa = 14.14 m
     assert cs.t_cpa[0] == pytest.approx(5.0)
     assert cs.d_cpa[0] == pytest.approx(math.sqrt(200.0))
     assert not cs.conflict[0]
     with pytest.raises(ValueError, match="heard_positions"):
-        detect_conflicts(pos, vel, [0], [1], 10.0, 3.0, 10.0, heard_positions=np.zeros((3, 3)))
+        detect_conflicts(pos, vel, [0], [1], 10.0, 3.0, 10.0, heard_positions=np.zeros((3, 3)),
+                         heard_velocities=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="give both"):
+        detect_conflicts(pos, vel, [0], [1], 10.0, 3.0, 10.0, heard_positions=heard_pos)

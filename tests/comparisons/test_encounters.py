@@ -15,8 +15,9 @@ from comparisons.encounters import (GEOMETRY, METHOD_KEYS, Encounter, EncounterE
                                     wilson_interval)
 from comparisons.methods import UnknownMethodError
 from comparisons.metrics import compute_metrics
+from comparisons import runner as runner_mod
 from comparisons.runner import fly
-from comparisons.store import ResultStore, read_csv
+from comparisons.store import NO_FINGERPRINT, ResultStore, read_csv
 
 MODEL = EncounterModel()
 SHORT = EncounterModel(t_cpa_range=(15.0, 20.0), after_cpa_s=12.0, destination_after_s=8.0)
@@ -149,6 +150,121 @@ def test_escape_search_on_clear_cases():
     assert escape_search([parallel], zero[:1], TEMPLATE, MODEL, seed=0, from_start=True) == [""]
 
 
+def _grazing_head_on(miss, index=0, t_cpa=20.05):
+    """Level head-on pair at 16 m/s with horizontal miss ``miss``; the CPA at 20.05 s, mid-step."""
+    h = 200.0
+    return hand_encounter([[0.0, -0.5 * miss, h], [0.0, 0.5 * miss, h]], [[16.0, 0.0, 0.0], [-16.0, 0.0, 0.0]],
+                          t_cpa, index)
+
+
+def test_escape_search_judges_its_manoeuvres_in_continuous_time():
+    # Flying straight on with a 2.8 m miss: the closing speed is 32 m/s, so the steps at 20.0 and
+    # 20.1 s are 1.6 m before and after the CPA along track, sqrt(2.8^2 + 1.6^2) = 3.2249 m apart:
+    # both outside r_pr = 3 m. A check at the steps would take "straight" for an escape; between
+    # the steps the pair passes 2.8 m apart, in LoS for 2 sqrt(9 - 2.8^2) / 32 = 0.067 s.
+    graze = _grazing_head_on(2.8)
+    assert math.hypot(2.8, 1.6) > 3.0
+    straight = [("straight", np.zeros((2, 2)))]
+    zero = [np.zeros((2, 3))]
+    assert enc_mod._witness([graze], zero, [straight], TEMPLATE, MODEL, from_start=False) == [""]
+    assert enc_mod._witness([graze], zero, [straight], TEMPLATE, MODEL, from_start=True) == [""]
+    # the control: a 3.1 m miss never enters the zone, and flying straight is an escape
+    clear = _grazing_head_on(3.1, index=1)
+    assert enc_mod._witness([clear], zero, [straight], TEMPLATE, MODEL, from_start=False) == ["straight"]
+
+
+def test_none_and_a_method_are_judged_by_the_same_continuous_function():
+    # The grazing head-on pass with its CPA between two steps. With a 1 m sensing range no method
+    # hears the other UAV, so mvp flies the go-to-goal command exactly as none does: the same
+    # track must give the same figures, from the stand-alone and from the chunked flight alike,
+    # and they must be the continuous ones (2.8 m, LoS), not the steps' (3.22 m, no LoS).
+    blind = replace(TEMPLATE, field_params=replace(TEMPLATE.field_params, sensing_range=1.0))
+    encs = [_grazing_head_on(2.8, 0), _grazing_head_on(2.8, 1)]
+    zero = [np.zeros((2, 3))] * 2  # level tracks at cruise speed: flown exactly straight, no calibration
+    los_time = 2.0 * math.sqrt(9.0 - 2.8**2) / 32.0
+    figures = {}
+    for method in ("none", "mvp"):
+        log, err, _ = fly(encounter_scenario(encs[0], blind, MODEL, zero[0]), method, 0)
+        assert err is None and log.error is None
+        rel = log.states[:, 1, :2] - log.states[:, 0, :2]
+        assert np.hypot(rel[:, 0], rel[:, 1]).min() == pytest.approx(math.hypot(2.8, 1.6), abs=1e-6)
+        m = encounter_metrics(log)
+        assert m["los"] and m["los_pairs"] == 1
+        assert m["min_separation_m"] == pytest.approx(2.8, abs=1e-6)
+        assert m["los_time_s"] == pytest.approx(los_time, abs=1e-6)
+        assert m["intrusion_severity_max"] == pytest.approx((3.0 - 2.8) / 3.0, abs=1e-6)
+        ref = compute_metrics(log)  # the simulator's own monitor agrees
+        for k in ("min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s", "intrusion_severity_max"):
+            assert m[k] == pytest.approx(ref[k], abs=1e-9), (method, k)
+        figures[method] = m
+        batch, how = fly_encounters(encs, zero, method, 0, blind, MODEL)
+        assert how == "batch"
+        for k in ("los", "los_pairs", "min_separation_m", "min_scaled_separation", "los_time_s"):
+            assert batch[0][k] == pytest.approx(m[k], abs=1e-9), (method, k)
+    for k in ("los", "los_pairs", "min_separation_m", "min_scaled_separation", "los_time_s", "intrusion_severity_max"):
+        assert figures["mvp"][k] == pytest.approx(figures["none"][k], abs=1e-9), k
+
+
+# ---- rejected draws ------------------------------------------------------------------------------
+
+def test_start_rejection_by_hand():
+    h = 200.0
+    # parallel tracks 1 m apart: in LoS from t = 0
+    assert enc_mod.start_rejection(np.array([[0.0, 0.0, h], [0.0, 1.0, h]]), np.array([[16.0, 0, 0]] * 2), 20.0,
+                                   TEMPLATE, MODEL) == "start_in_zone_margin"
+    # 5 m apart horizontally, 5 m vertically: outside the zone (3 m, 3 m) but within the 3 m margin
+    assert enc_mod.start_rejection(np.array([[0.0, 0.0, h], [0.0, 5.0, h + 5.0]]),
+                                   np.array([[16.0, 0, 0]] * 2), 20.0, TEMPLATE, MODEL) == "start_in_zone_margin"
+    # 7 m apart: clear of the margin, but within the 80 m sensing range from t = 0
+    assert enc_mod.start_rejection(np.array([[0.0, 0.0, h], [0.0, 7.0, h]]), np.array([[16.0, 0, 0]] * 2), 20.0,
+                                   TEMPLATE, MODEL) == "start_within_sensing_range"
+    head_on = np.array([[16.0, 0.0, 0.0], [-16.0, 0.0, 0.0]])
+    cpa = np.array([[0.0, 0.0, h], [0.0, 0.0, h]])
+    # head-on, 2 s to CPA: 64 m apart at t = 0, the time from first sensing to CPA is 80 / 32 = 2.5 s
+    assert enc_mod.start_rejection(cpa, head_on, 2.0, TEMPLATE, MODEL) == "start_within_sensing_range"
+    # 2.6 s to CPA: 83.2 m apart, first sensed at t = 0.1 s
+    assert enc_mod.start_rejection(cpa, head_on, 2.6, TEMPLATE, MODEL) is None
+    assert enc_mod.start_rejection(cpa, head_on, 20.0, TEMPLATE, MODEL) is None
+    # a margin of 0: 5 m / 5 m is then accepted on that count (still within sensing range)
+    assert enc_mod.start_rejection(np.array([[0.0, 0.0, h], [0.0, 5.0, h + 5.0]]), np.array([[16.0, 0, 0]] * 2),
+                                   20.0, TEMPLATE, replace(MODEL, start_margin_factor=0.0)) == \
+        "start_within_sensing_range"
+
+
+def test_sampler_never_returns_a_rejected_draw_and_counts_the_rejections():
+    r_pr, h_pr = TEMPLATE.protection_radius, TEMPLATE.protection_height
+    reach = TEMPLATE.field_params.sensing_range
+    context = enc_mod.context_digest(MODEL, TEMPLATE)
+    encs = [sample_encounter(MODEL, TEMPLATE, 4, i, context) for i in range(1500)]
+    for e in encs:
+        start = e.position_cpa - e.velocity * e.t_cpa
+        i, j = np.triu_indices(e.count, 1)
+        d = start[j] - start[i]
+        assert not np.any((np.hypot(d[:, 0], d[:, 1]) < 2 * r_pr) & (np.abs(d[:, 2]) < 2 * h_pr)), e.index
+        assert np.all(np.linalg.norm(d, axis=1) > reach), e.index
+        assert set(e.rejected) <= set(enc_mod.REJECTION_REASONS)
+    rej = enc_mod.rejection_summary(encs, MODEL, TEMPLATE)
+    assert rej["total"] == sum(sum(e.rejected.values()) for e in encs)
+    assert rej["draws"] == len(encs) + rej["total"]
+    assert rej["encounters_redrawn"] == sum(1 for e in encs if e.rejected)
+    # near-parallel pairs and groups are drawn often enough that both reasons occur here
+    assert rej["by_reason"]["start_in_zone_margin"] > 0 and rej["by_reason"]["start_within_sensing_range"] > 0
+    assert rej["zone_margin_m"] == [3.0, 3.0] and rej["sensing_range_m"] == 80.0
+    # a redraw keeps the kind, so the multi share holds: binomial(1500, 0.2), sd 15.5, bounds 4.5 sd
+    assert abs(sum(e.kind == "multi" for e in encs) - 300) <= 70
+    # deterministic: the same seed and index give the same encounter and the same rejections
+    redrawn = [e for e in encs if e.rejected][:5]
+    assert redrawn
+    for e in redrawn:
+        again = sample_encounter(MODEL, TEMPLATE, 4, e.index, context)
+        np.testing.assert_array_equal(again.position_cpa, e.position_cpa)
+        np.testing.assert_array_equal(again.velocity, e.velocity)
+        assert again.rejected == e.rejected and again.digest == e.digest
+    # a model that admits nothing is refused, not looped on
+    with pytest.raises(EncounterError, match="no draw of 5"):
+        sample_encounter(replace(MODEL, start_margin_factor=1e6, max_draws=5), TEMPLATE, 4, 0)
+
+
 # ---- batching ------------------------------------------------------------------------------------
 
 def test_chunked_flights_reproduce_stand_alone_runs_and_metrics():
@@ -168,7 +284,8 @@ def test_chunked_flights_reproduce_stand_alone_runs_and_metrics():
                     assert math.isnan(b[k]), (method, e.index, k)
                 else:
                     assert b[k] == pytest.approx(alone[k], abs=1e-7), (method, e.index, k)
-            # the vectorized separation figures agree with comparisons.metrics
+            # the continuous-time separation figures (segment_approach over the encounter's pairs and
+            # steps) agree with comparisons.metrics, i.e. with the simulator's monitor of the run
             ref = compute_metrics(log)
             for k in ("min_separation_m", "min_scaled_separation", "los_pairs", "los_time_s",
                       "intrusion_severity_max", "arrived_fraction", "envelope_violations"):
@@ -254,10 +371,10 @@ def test_study_resumes_after_a_kill_without_losing_or_repeating_rows(tmp_path, m
     inserted = []
 
     class KilledStore(ResultStore):
-        def insert(self, record):
+        def insert(self, record, replace=False):
             if len(inserted) == 14:  # 10 geometry rows, then 4 runs: killed mid-way through a chunk
                 raise KeyboardInterrupt
-            new = super().insert(record)
+            new = super().insert(record, replace)
             inserted.append((record.key, new))
             return new
 
@@ -269,8 +386,8 @@ def test_study_resumes_after_a_kill_without_losing_or_repeating_rows(tmp_path, m
     resumed = []
 
     class CountingStore(ResultStore):
-        def insert(self, record):
-            new = super().insert(record)
+        def insert(self, record, replace=False):
+            new = super().insert(record, replace)
             resumed.append((record.key, new))
             return new
 
@@ -296,6 +413,47 @@ def test_study_resumes_after_a_kill_without_losing_or_repeating_rows(tmp_path, m
         for k in ("none.los", "mvp.los", "mvp.min_scaled_separation", "resolvable"):
             assert a[k] == pytest.approx(b[k], nan_ok=True)
     assert fresh["methods"]["mvp"]["los"] == summary["methods"]["mvp"]["los"]
+
+
+def test_a_changed_fingerprint_recomputes_a_resumed_study_and_says_what_changed(tmp_path, monkeypatch, capsys):
+    model = replace(SHORT, chunk_size=4)
+    first = run_study(3, ["mvp"], 5, tmp_path, workers=1, progress=False, model=model)
+    assert "reusing" not in capsys.readouterr().err
+    real = runner_mod.fingerprint
+
+    def edited(scenario, method):  # as if comparisons/methods/mvp.py had been edited since
+        fp, parts = real(scenario, method)
+        if method != "mvp":
+            return fp, parts
+        return "edited" + fp[6:], dict(parts, sources=dict(parts["sources"], **{"comparisons.methods.mvp": "x"}))
+
+    monkeypatch.setattr(runner_mod, "fingerprint", edited)
+    summary = run_study(3, ["mvp"], 5, tmp_path, workers=1, progress=False, model=model)
+    err = capsys.readouterr().err
+    assert "reusing 6 of 9 rows stored by the same code" in err  # geometry and none: the same code
+    assert "3 stored rows were computed by other code (changed: comparisons.methods.mvp): recomputed" in err
+    assert summary["fingerprints"]["mvp"] != first["fingerprints"]["mvp"]
+    assert summary["fingerprints"]["none"] == first["fingerprints"]["none"]
+    with ResultStore(tmp_path / enc_mod.STORE_NAME) as store:
+        rows = store.records()
+    assert len(rows) == 12  # the rows of the old code are kept in the store, not used
+    assert {r.fingerprint for r in rows if r.method == "mvp"} == {first["fingerprints"]["mvp"],
+                                                                  summary["fingerprints"]["mvp"]}
+    run_study(3, ["mvp"], 5, tmp_path, workers=1, progress=False, model=model)
+    assert "reusing 9 of 9 rows" in capsys.readouterr().err
+
+    # rows stored without a fingerprint (by the study before fingerprints, or migrated from a
+    # schema-1 store) are never reused
+    old = tmp_path / "old"
+    with ResultStore(old / enc_mod.STORE_NAME) as dst:
+        for r in rows:
+            if r.fingerprint == summary["fingerprints"][r.method]:
+                dst.insert(replace(r, fingerprint=NO_FINGERPRINT))
+    run_study(3, ["mvp"], 5, old, workers=1, progress=False, model=model)
+    err = capsys.readouterr().err
+    assert "reusing" not in err and "9 stored rows have no fingerprint" in err and "recomputed" in err
+    with ResultStore(old / enc_mod.STORE_NAME) as store:
+        assert store.count() == 18
 
 
 def test_tiny_study_end_to_end_writes_every_file(tmp_path):
@@ -324,6 +482,14 @@ def test_tiny_study_end_to_end_writes_every_file(tmp_path):
             assert bool(r["none.los"]) == (r["horizontal_miss_m"] < 3.0 and abs(r["vertical_miss_m"]) < 3.0)
     md = (out / "summary.md").read_text()
     assert "| none |" in md and "| mvp |" in md and "risk ratio" in md
+    # the sampler's rejected draws, per reason, in the summary, the markdown and the table
+    model = EncounterModel()
+    context = enc_mod.context_digest(model, encounter_template(model.dt))
+    encs = [sample_encounter(model, encounter_template(model.dt), 7, i, context) for i in range(20)]
+    rej = on_disk["rejected_draws"]
+    assert rej == enc_mod.rejection_summary(encs, model, encounter_template(model.dt))
+    assert rej["total"] == sum(rej["by_reason"].values()) == sum(int(r["rejected_draws"]) for r in rows)
+    assert "Rejected draws" in md and "not resolvable by any manoeuvre of the tested family" in md.lower()
 
 
 def test_bad_arguments_are_refused_before_anything_is_written(tmp_path):

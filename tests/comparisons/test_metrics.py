@@ -84,8 +84,10 @@ def test_min_scaled_separation_is_spheroidal_over_r_pr():
 def test_los_pairs_time_and_severity():
     log = separation_log()
     assert M.los_pairs(log) == 2
-    # UAV0-1 in LoS at t = 1 and 2 (weights 1 s each); UAV3-4 at t = 0 (weight 0), 1, 2, 3.
-    assert M.los_time(log) == pytest.approx(5.0)
+    # In continuous time (positions linear between the samples): UAV1 goes 10 -> 2 -> 1 -> 5 m from
+    # UAV0, inside 3 m for the last 1/8 of the first second, all of the second, the first half of
+    # the third: 1.625 s; UAV3-4 are in LoS throughout, 3 s.
+    assert M.los_time(log) == pytest.approx(1.625 + 3.0)
     assert sorted(M.intrusion_severities(log)) == pytest.approx([0.2, 2.0 / 3.0])
     assert M.intrusion_severity_max(log) == pytest.approx(2.0 / 3.0)
     assert M.intrusion_severity_mean(log) == pytest.approx((0.2 + 2.0 / 3.0) / 2.0)
@@ -94,7 +96,9 @@ def test_los_pairs_time_and_severity():
 def test_no_los_gives_zero_severity_and_far_min_separation_is_exact():
     # 100 m apart: beyond the 2 r_pr start radius, found by the widening search.
     log = make_log(scenario(2), [0.0, 1.0], [[(0, 0, 100), (100, 0, 100)], [(0, 0, 100), (0, 120, 100)]])
-    assert M.min_separation(log) == pytest.approx(100.0)
+    # in continuous time UAV1 moves along the chord (100, 0) -> (0, 120), whose distance from
+    # UAV0 is 100 * 120 / hypot(100, 120) at its foot
+    assert M.min_separation(log) == pytest.approx(12000.0 / math.hypot(100.0, 120.0))
     assert M.los_pairs(log) == 0 and M.los_time(log) == 0.0
     assert M.intrusion_severity_max(log) == 0.0 and M.intrusion_severity_mean(log) == 0.0
 
@@ -112,39 +116,48 @@ def test_inactive_uavs_take_no_part():
     assert M.min_separation(log) == pytest.approx(50.0)
 
 
-def _brute(log):
+def _brute(log, sub=400):
+    """Every pair at ``sub`` points of every segment between samples (positions linear between)."""
     sc = log.scenario
     s = log.states
     best, best_scaled, los, los_t = np.inf, np.inf, set(), 0.0
-    w = M.time_weights(log.t)
-    for k in range(len(log.t)):
+    frac = (np.arange(sub) + 0.5) / sub
+    for k in range(max(len(log.t) - 1, 1)):
+        k1 = min(k + 1, len(log.t) - 1)
+        dt = log.t[k1] - log.t[k]
         for i, j in itertools.combinations(range(s.shape[1]), 2):
-            dxy = math.hypot(*(s[k, i, :2] - s[k, j, :2]))
-            dh = abs(s[k, i, 2] - s[k, j, 2])
-            best_scaled = min(best_scaled, math.hypot(dxy, dh * sc.protection_radius / sc.protection_height))
-            if dh < sc.protection_height:
-                best = min(best, dxy)
-                if dxy < sc.protection_radius:
+            d0, d1 = s[k, j, :3] - s[k, i, :3], s[k1, j, :3] - s[k1, i, :3]
+            d = d0[None, :] + frac[:, None] * (d1 - d0)[None, :]
+            dxy, dh = np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
+            best_scaled = min(best_scaled, float(np.min(np.hypot(dxy, dh * sc.protection_radius / sc.protection_height))))
+            co = dh < sc.protection_height
+            if co.any():
+                best = min(best, float(dxy[co].min()))
+                inside = co & (dxy < sc.protection_radius)
+                if inside.any():
                     los.add((i, j))
-                    los_t += w[k]
+                    los_t += dt * inside.mean()
     return best, best_scaled / sc.protection_radius, len(los), los_t
 
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(2, 9), st.integers(1, 4), st.integers(0, 10_000), st.floats(1.0, 4.0))
 def test_kd_tree_pair_scan_matches_all_pairs(n, k, seed, h_pr):
+    """The k-d tree search in continuous time against every pair at 400 points of every segment."""
     rng = np.random.default_rng(seed)
     pos = rng.uniform([-15, -15, 95], [15, 15, 105], size=(k, n, 3))
     log = make_log(scenario(n, r_pr=3.0, h_pr=h_pr), np.arange(k) * 0.5, pos)
     best, best_scaled, n_los, los_t = _brute(log)
     scan = M.scan_pairs(log)
+    # the exact minimum is at most the sampled one, and within the sampling's resolution of it
+    resolution = 30.0 / 400
     if math.isfinite(best):
-        assert scan.min_separation == pytest.approx(best)
+        assert best - resolution <= scan.min_separation_m <= best + 1e-9
     else:
-        assert math.isnan(scan.min_separation)
-    assert scan.min_scaled == pytest.approx(best_scaled)
-    assert M.los_pairs(log, scan) == n_los
-    assert M.los_time(log, scan) == pytest.approx(los_t)
+        assert math.isnan(scan.min_separation_m)
+    assert best_scaled - resolution <= scan.min_scaled_separation <= best_scaled + 1e-9
+    assert M.los_pairs(log, scan) >= n_los
+    assert M.los_time(log, scan) == pytest.approx(los_t, abs=0.5 * k * 2.0 / 400 * n * n + 1e-9)
 
 
 # --------------------------------------------------------------------------------------------
@@ -299,14 +312,40 @@ def test_envelope_violations_per_limit():
     ev = M.envelope_violations(log)
     assert (ev["V_count"], ev["V_time_s"], ev["V_excess"]) == (2, 2.0, pytest.approx(2.0))
     assert (ev["h_count"], ev["h_excess"]) == (2, pytest.approx(50.0))
-    assert (ev["phi_count"], ev["phi_excess"]) == (1, pytest.approx(0.1))
-    assert (ev["n_count"], ev["n_excess"]) == (1, pytest.approx(0.5))
-    assert (ev["T_count"], ev["T_time_s"], ev["T_excess"]) == (2, 2.0, pytest.approx(1.0))
     assert (ev["climb_rate_count"], ev["climb_rate_excess"]) == (1, pytest.approx(20 * 0.2 - 3.0))
     assert (ev["descent_rate_count"], ev["descent_rate_excess"]) == (1, pytest.approx(20 * 0.25 - 3.0))
-    assert ev["total"] == 2 + 2 + 1 + 1 + 2 + 1 + 1
+    # the logged controls are the flown ones, clipped by the vehicle: no flown bank, load-factor or
+    # thrust limit (the out-of-range controls of this hand-made log are not counted)
+    assert not any(k.startswith(("phi_", "n_", "T_")) for k in ev)
+    assert ev["total"] == 2 + 2 + 1 + 1
     m = M.compute_metrics(log)
     assert m["envelope_violations"] == ev["total"] and m["envelope_V_excess"] == pytest.approx(2.0)
+    # without the simulator's tally the saturations were not measured
+    assert all(math.isnan(m[f"envelope_{lim}_{part}"]) for lim in M.SATURATION_LIMITS
+               for part in ("saturated_count", "saturated_time_s", "demand_excess"))
+    assert math.isnan(m["envelope_saturations"]) and math.isnan(m["envelope_autopilot_saturations"])
+
+
+def test_envelope_keys_are_the_flown_limits_and_the_saturations():
+    env_keys = {k for k in M.METRIC_KEYS if k.startswith("envelope_")}
+    flown = {f"envelope_{lim}_{p}" for lim in ("V", "climb_rate", "descent_rate", "h") for p in ("count", "time_s", "excess")}
+    sat = {f"envelope_{lim}_{p}" for lim in ("phi", "n", "T", "roll_rate")
+           for p in ("saturated_count", "saturated_time_s", "demand_excess")}
+    assert env_keys == flown | sat | {"envelope_violations", "envelope_saturations", "envelope_autopilot_saturations"}
+
+
+def test_envelope_saturations_read_the_simulator_tally():
+    sc = scenario(1)
+    tally = {"count": {"phi": 3, "n": 2, "T": 0, "roll_rate": 4}, "time_s": {"phi": 0.15, "n": 0.1, "T": 0.0, "roll_rate": 0.2},
+             "demand_excess": {"phi": 0.5, "n": 0.7, "T": 0.0, "roll_rate": 2.0}, "any_count": 5,
+             "autopilot": {"any_count": 7, "count": {}, "demand_excess": {}}}
+    log = make_log(sc, [0.0, 1.0], [[(0, 0, 100)]] * 2, extra={"saturation": tally})
+    m = M.compute_metrics(log)
+    assert (m["envelope_phi_saturated_count"], m["envelope_phi_saturated_time_s"], m["envelope_phi_demand_excess"]) == (3, 0.15, 0.5)
+    assert (m["envelope_roll_rate_saturated_count"], m["envelope_roll_rate_demand_excess"]) == (4, 2.0)
+    assert m["envelope_T_saturated_count"] == 0 and m["envelope_saturations"] == 5
+    assert m["envelope_autopilot_saturations"] == 7
+    assert m["envelope_violations"] == 0  # saturations are reported beside the flown violations, not in them
 
 
 def test_envelope_rounding_is_not_a_violation_and_initial_row_has_no_control():
@@ -325,7 +364,62 @@ def test_particle_has_only_speed_and_altitude_limits():
     states[:, 0, 3] = [sc.particle.speed_max + 1.0, 1.0]
     ev = M.envelope_violations(make_log(sc, [0.0, 1.0], states=states))
     assert ev["V_count"] == 1 and ev["V_excess"] == pytest.approx(1.0)
-    assert ev["phi_count"] == 0 and math.isnan(ev["phi_excess"])
+    assert ev["climb_rate_count"] == 0 and math.isnan(ev["climb_rate_excess"])
+    sat = M.envelope_saturations(make_log(sc, [0.0, 1.0], states=states))
+    assert sat["phi_saturated_count"] == 0 and math.isnan(sat["phi_demand_excess"]) and sat["total"] == 0
+
+
+class _Onward:
+    """Commands each UAV's current velocity; UAV 4 is commanded the opposite heading."""
+
+    name = "onward"
+
+    def reset(self, scenario, rng):
+        pass
+
+    def command(self, view):
+        from fieldctl.vehicle import velocity_vectors
+
+        v = velocity_vectors(view.state)
+        v[4, :2] *= -1.0
+        return v
+
+
+class _Abuse:
+    """A deliberately aggressive filter: full thrust (UAV 0), a 90 deg/s turn reversed every
+    0.5 s (UAV 1), full pull-up (UAV 2), full push-over near the floor (UAV 3); UAV 4 as piloted."""
+
+    def reset(self, scenario, vehicle):
+        self.t = 0.0
+
+    def filter(self, view, u_ref):
+        from fieldctl.simulator import FilterStepReport
+
+        u = u_ref.copy()
+        u[0, 0] = 20.0
+        u[1, 1] = math.radians(90.0) * (1.0 if int(view.t / 0.5) % 2 == 0 else -1.0)
+        u[2, 2] = 1.0
+        u[3, 2] = -1.0
+        z = np.zeros(len(u))
+        return u, FilterStepReport(intervened=z > 0, infeasible=z > 0, fallback=z > 0, slack=z, solve_time_s=z + 1e-6)
+
+
+def test_every_envelope_key_can_fail():
+    """An aggressive filter and controller drive every envelope_* key of METRIC_KEYS above 0."""
+    from fieldctl.scenario import scenario_from_dict
+    from fieldctl.simulator import simulate
+
+    uavs = [{"position": [0.0, 300.0 * k, 8.0 if k == 3 else 100.0], "speed": 24.0 if k == 0 else 16.0}
+            for k in range(5)]
+    sc = scenario_from_dict({"name": "abuse", "destination": {"center": [5000.0, 0.0, 100.0]}, "uavs": uavs,
+                             "envelope": {"roll_rate_max_deg": 60.0},
+                             "jitter": {"position_std": 0.0, "heading_std_deg": 0.0},
+                             "simulation": {"dt": 0.05, "t_max": 3.0}})
+    m = M.compute_metrics(simulate(sc, _Onward(), _Abuse()))
+    keys = [k for k in M.METRIC_KEYS if k.startswith("envelope_")]
+    assert len(keys) == 27
+    zero = [k for k in keys if not m[k] > 0]
+    assert not zero, zero
 
 
 # --------------------------------------------------------------------------------------------
@@ -344,6 +438,27 @@ def test_filter_figures():
     assert M.filter_slack_max(log) == pytest.approx(0.3)
     assert M.filter_solve_us(log, 50) == pytest.approx(35.0)
     assert M.filter_solve_us(log, 99) == pytest.approx(59.5)
+
+
+def test_filter_judged_slack_and_row_counts():
+    sc = scenario(2)
+    rep = {"intervened": np.ones((3, 2), bool), "slack": np.zeros((3, 2)), "solve_time_s": np.full((3, 2), 1e-5),
+           "infeasible": np.array([[0, 1], [0, 0], [0, 0]], bool),
+           "inaccurate": np.array([[1, 0], [1, 0], [0, 0]], bool),
+           "fallback": np.array([[0, 0], [0, 0], [0, 1]], bool),
+           "barrier_relaxed": np.array([[0, 1], [0, 0], [0, 1]], bool),
+           "rows_dropped": np.array([[3, 0], [2, 1], [0, 0]]),
+           "one_way_rows": np.array([[1, 1], [0, 1], [0, 0]])}
+    log = make_log(sc, [0, 1, 2, 3], [[(0, 0, 100), (50, 0, 100)]] * 4, reports=rep)
+    m = M.compute_metrics(log)
+    assert (m["filter_infeasible"], m["filter_inaccurate"], m["filter_barrier_relaxed"]) == (1, 2, 2)
+    assert (m["filter_rows_dropped"], m["filter_one_way_rows"]) == (6, 3)
+    assert M.filter_sum(log, "rows_dropped") == 6
+    for key in ("filter_inaccurate", "filter_barrier_relaxed", "filter_rows_dropped", "filter_one_way_rows"):
+        assert key in M.METRIC_KEYS
+    # a UAV lost after step 1 takes part no more: its later entries are left out
+    log.removal_time = np.array([np.nan, sc.simulation.dt])
+    assert M.filter_sum(log, "rows_dropped") == 5 and M.filter_sum(log, "one_way_rows") == 2
 
 
 def test_no_filter_gives_zero_counts_and_nan_solve_times():
@@ -438,13 +553,14 @@ def test_lost_uav_counts_until_its_removal_only():
     states = np.zeros((4, 2, 6))
     states[:, :, 2] = 100.0
     states[:, :, 3] = 15.0
-    states[:, 1, 0] = [50.0, 2.0, 1.0, 1.0]  # lost at t = 2: its frozen rows sit 1 m from UAV0
+    states[:, 1, 0] = [50.0, 2.0, 2.0, 1.0]  # lost at t = 2: its later rows (1 m from UAV0) do not count
     states[2:, 1, 3] = 30.0  # and break the speed limit, which no longer counts
     log = make_log(sc, [0.0, 1.0, 2.0, 3.0], states=states, active=[True, False], arrival=[3.0, NAN])
     log.removal_time = np.array([np.nan, 2.0])
     assert M.flying(log).tolist() == [[True, True], [True, True], [True, False], [True, False]]
     assert M.min_separation(log) == pytest.approx(2.0)
-    assert M.los_pairs(log) == 1 and M.los_time(log) == pytest.approx(1.0)
+    # inside 3 m for the last 1/48 of the first second (50 -> 2 m), then the whole second one
+    assert M.los_pairs(log) == 1 and M.los_time(log) == pytest.approx(1.0 + 1.0 / 48.0)
     assert M.envelope_violations(log)["V_count"] == 0
     assert M.arrived_fraction(log) == 1.0 and M.time_to_destination(log) == 3.0
     log.controller_time_s = np.array([2e-3, 2e-3, 2e-3])  # steps at t = 0, 0.05, 0.1 s: both fly

@@ -78,6 +78,42 @@ def test_verify_parallel_tracks_and_vertical_separation():
     assert lookup[(0, 1)] == pytest.approx(5.0)
 
 
+def test_verify_judges_the_pieces_with_segment_approach(monkeypatch):
+    # One knot interval, UAV 1 climbing past UAV 0: relative position from (2, 0, 0) to (2, 0, 10)
+    # over 1 s. Horizontally 2 m throughout; |dh| < 3 for the first 0.3 s only, so the pair is in
+    # LoS, closest 2 m, and the vertical overlap ends inside the first half of the interval.
+    # UAV 2 passes over UAV 0, descending from 10 m to 4 m above it: (10, 1, 10) -> (-10, 1, 4),
+    # never within 3 m vertically (inf). The pieces are the 8 straight sub-pieces of the interval.
+    import comparisons.planning as planning
+    from fieldctl.separation import segment_approach
+
+    calls = []
+
+    def counting(d0, d1, r_pr, h_pr):
+        calls.append(len(d0))
+        return segment_approach(d0, d1, r_pr, h_pr)
+
+    monkeypatch.setattr(planning, "segment_approach", counting)
+    pos = [[[0.0, 0.0, 100.0], [2.0, 0.0, 100.0], [10.0, 1.0, 110.0]],
+           [[0.0, 0.0, 100.0], [2.0, 0.0, 110.0], [-10.0, 1.0, 104.0]]]
+    check = verify_plan_separation(linear_plan([0.0, 1.0], pos), 3.0, 3.0)
+    assert calls == [8 * 3]  # one vectorized call: 8 pieces x 3 pairs
+    lookup = {tuple(p): d for p, d in zip(check.pairs.tolist(), check.pair_min_separation_m)}
+    assert lookup[(0, 1)] == pytest.approx(2.0)
+    assert lookup[(0, 2)] == math.inf
+    # pair (1, 2): relative (8, 1, 10) -> (-12, 1, -6); |dh| < 3 for s in (7/16, 13/16), where x
+    # runs from -0.75 to -8.25: the closest is at s = 7/16, sqrt(0.75^2 + 1) = 1.25 m
+    assert lookup[(1, 2)] == pytest.approx(1.25)
+    assert check.violating_pairs.tolist() == [[0, 1], [1, 2]]
+    # LoS of (0, 1) from t = 0; of (1, 2) from s = 7/16 = 0.4375, in the piece starting at 0.375
+    assert check.violation_times.tolist() == [0.0, 0.375]
+    # the same figures as segment_approach on the whole straight segment, by hand
+    whole = segment_approach(np.array([[2.0, 0.0, 0.0], [-8.0, -1.0, -10.0]]),
+                             np.array([[2.0, 0.0, 10.0], [12.0, -1.0, 6.0]]), 3.0, 3.0)
+    assert whole.min_horizontal.tolist() == pytest.approx([2.0, 1.25])
+    assert whole.los_fraction[0] == pytest.approx(0.3)
+
+
 def test_hermite_plan_is_checked_on_its_curve_not_its_chords():
     # UAV 0 leaves the origin at +10 m/s and is back at t = 1 s at -10 m/s: its Hermite curve is
     # x(tau) = 10 (tau - tau^2), out to 2.5 m at tau = 0.5. UAV 1 sits at x = 3.5 m.

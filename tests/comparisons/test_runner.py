@@ -363,3 +363,165 @@ def test_sweep_killed_at_random_moments_resumes_to_the_same_results(serial_sweep
     assert len(keys) == total and len(set(keys)) == total
     assert deterministic(path) == deterministic(serial_sweep / "results.csv")
     assert not list(out.glob(".*.tmp"))  # no torn temporary file left behind
+
+
+# --------------------------------------------------------------------------------------------
+# fingerprints: a resumed sweep never mixes code
+def test_fingerprint_covers_the_method_the_simulator_the_metrics_versions_and_options(tiny):
+    sc = runner.load_scenario(tiny)
+    fp_cbf, parts = runner.fingerprint(sc, "field+cbf")
+    sources = parts["sources"]
+    assert parts["method_module"] == "comparisons.methods.field_cbf"
+    for module in ("comparisons.methods.field_cbf", "comparisons.methods.field", "comparisons.methods",
+                   "fieldctl.simulator", "fieldctl.vehicle", "comparisons.metrics", "fieldctl.field",
+                   "safety_filter.filter", "safety_filter.batched"):
+        assert module in sources, module
+    assert all(len(h) == 16 for h in sources.values())
+    none_sources = runner.fingerprint(sc, "none")[1]["sources"]
+    assert "comparisons.methods.none" in none_sources and not any(m.startswith("safety_filter") for m in none_sources)
+    assert "comparisons.runner" not in sources and "comparisons.store" not in sources
+    assert parts["versions"]["fieldctl"] and parts["versions"]["osqp"] and parts["options"] is None
+    assert runner.fingerprint(sc, "field+cbf")[0] == fp_cbf  # a function of the code, not of the call
+    # the method's options are in the fingerprint, and the whole scenario (every [methods.*]
+    # table) in the key through its digest
+    tuned = dataclasses.replace(sc, methods={"field+cbf": {"gamma": 2.0}})
+    assert runner.fingerprint(tuned, "field+cbf")[0] != fp_cbf
+    assert runner.fingerprint(tuned, "field+cbf")[1]["options"] == {"gamma": 2.0}
+    assert runner.fingerprint(tuned, "none")[0] == runner.fingerprint(sc, "none")[0]
+    assert tuned.digest() != sc.digest()
+    assert dataclasses.replace(sc, methods={"cbf": {"gamma": 2.0}}).digest() != sc.digest()
+
+
+def _edited(monkeypatch, module):
+    """Make ``module``'s source hash differ, as an edit of its file would."""
+    real = runner._module_hash
+    monkeypatch.setattr(runner, "_module_hash",
+                        lambda name, path: ("edited" + real(name, path))[:16] if name == module else real(name, path))
+
+
+def _counting(monkeypatch):
+    ran = []
+    real = runner.execute_task
+    monkeypatch.setattr(runner, "execute_task", lambda task: ran.append(task.key[2:]) or real(task))
+    return ran
+
+
+def test_changed_fingerprint_recomputes_on_resume_and_reuse_is_announced(tiny, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "resume"
+    runner.run_sweep([tiny], ["none", "field"], 1, out, workers=1, progress=False)
+    first = (out / "results.csv").read_text()
+    capsys.readouterr()
+    ran = _counting(monkeypatch)
+    runner.run_sweep([tiny], ["none", "field"], 1, out, workers=1, progress=False)
+    err = capsys.readouterr().err
+    assert ran == [] and err.count("\n") == 1
+    assert "reusing 2 of 2 runs stored by the same code" in err and "--force" in err
+    assert (out / "results.csv").read_text() == first  # the stored numbers, exactly
+
+    _edited(monkeypatch, "comparisons.methods.field")  # the field method's source changed
+    runner.run_sweep([tiny], ["none", "field"], 1, out, workers=1, progress=False)
+    err = capsys.readouterr().err
+    assert ran == [("field", 0)]  # only the edited method's row
+    assert "reusing 1 of 2 runs" in err
+    assert "1 stored runs were computed by other code (changed: comparisons.methods.field): recomputed" in err
+    with ResultStore(out / "results.sqlite") as store:
+        rows = store.records()
+    assert len(rows) == 3  # the old field row is kept, the export is the new one's
+    assert len({r.fingerprint for r in rows if r.method == "field"}) == 2
+    _, exported = read_csv(out / "results.csv")
+    assert [r["method"] for r in exported] == ["none", "field"] and math.isfinite(exported[1]["dep"])
+
+    _edited(monkeypatch, "fieldctl.simulator")  # the simulator changed: every method's rows
+    ran.clear()
+    runner.run_sweep([tiny], ["none", "field"], 1, out, workers=1, progress=False)
+    assert sorted(ran) == [("field", 0), ("none", 0)]
+    # the field edit stays (monkeypatches stack); against the closest stored version of each run
+    # (the edited field's row, the none row) only the simulator changed
+    assert "2 stored runs were computed by other code (changed: fieldctl.simulator): recomputed" in \
+        capsys.readouterr().err
+
+
+def test_force_and_rerun_errors(tiny, throwaway, tmp_path, monkeypatch, capsys):
+    fail_run = throwaway("test-fail-resume", lambda sc, seed=0: (Exploding(cruise_speed(sc)), None))
+    out = tmp_path / "flags"
+    runner.run_sweep([tiny], ["none", fail_run], 1, out, workers=1, progress=False)
+    capsys.readouterr()
+    ran = _counting(monkeypatch)
+    runner.run_sweep([tiny], ["none", fail_run], 1, out, workers=1, progress=False)
+    assert ran == []  # an error row is a result: reused, and said so
+    assert "reusing 2 of 2 runs stored by the same code (scenario, method, seed and fingerprint match); " \
+           "1 of them ended in error (--rerun-errors recomputes those)" in capsys.readouterr().err
+    runner.run_sweep([tiny], ["none", fail_run], 1, out, workers=1, progress=False, rerun_errors=True)
+    assert ran == [(fail_run, 0)]
+    err = capsys.readouterr().err
+    assert "recomputing 1 stored runs that ended in error (--rerun-errors)" in err and "reusing 1 of 2" in err
+    ran.clear()
+    runner.run_sweep([tiny], ["none", fail_run], 1, out, workers=1, progress=False, force=True)
+    assert sorted(ran) == [("none", 0), (fail_run, 0)]
+    assert "recomputing 2 stored runs (--force)" in capsys.readouterr().err
+    assert count_rows(out / "results.sqlite") == 2  # recomputed rows replace their own, not add
+
+
+def test_worker_running_other_code_is_stored_under_its_own_fingerprint(tiny, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(runner, "_own_fingerprint", lambda task: ("0123456789abcdef", {"sources": {}}))
+    out = tmp_path / "other-code"
+    runner.run_sweep([tiny], ["none"], 1, out, workers=1, progress=False)
+    assert "1 runs were computed by code whose fingerprint differs from this process's" in capsys.readouterr().err
+    with ResultStore(out / "results.sqlite") as store:
+        (rec,) = store.records()
+    assert rec.fingerprint == "0123456789abcdef"
+    assert [r["method"] for r in read_csv(out / "results.csv")[1]] == ["none"]
+    monkeypatch.undo()
+    ran = _counting(monkeypatch)
+    runner.run_sweep([tiny], ["none"], 1, out, workers=1, progress=False)
+    assert ran == [("none", 0)]  # not this process's code: recomputed
+
+
+SCHEMA_1 = """
+CREATE TABLE runs (scenario TEXT NOT NULL, scenario_digest TEXT NOT NULL, method TEXT NOT NULL,
+    seed INTEGER NOT NULL, error TEXT, metrics TEXT NOT NULL, fieldctl_version TEXT, numpy_version TEXT,
+    scipy_version TEXT, casadi_version TEXT, osqp_version TEXT, python_version TEXT, host TEXT,
+    finished_at TEXT NOT NULL, versions TEXT, PRIMARY KEY (scenario, scenario_digest, method, seed));
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+INSERT INTO meta VALUES ('schema_version', '1');
+"""
+
+
+def test_schema_1_store_is_migrated_and_its_rows_are_stale(tiny, tmp_path, monkeypatch, capsys):
+    sc = runner.load_scenario(tiny)
+    out = tmp_path / "old"
+    out.mkdir()
+    conn = sqlite3.connect(out / "results.sqlite")
+    conn.executescript(SCHEMA_1)
+    with conn:  # a row an older fieldctl computed, with numbers this code would not give
+        conn.execute("INSERT INTO runs VALUES (?, ?, 'none', 0, NULL, ?, '0.0.1', NULL, NULL, NULL, NULL, NULL, "
+                     "'old-host', '2026-01-01T00:00:00+00:00', NULL)",
+                     (sc.name, sc.digest(), json.dumps({"los_pairs": 99, "error": None})))
+    conn.close()
+    ran = _counting(monkeypatch)
+    runner.run_sweep([tiny], ["none"], 1, out, workers=1, progress=False)
+    err = capsys.readouterr().err
+    assert ran == [("none", 0)]
+    assert "migrated from store schema 1; its 1 stored runs have no fingerprint and are never reused" in err
+    assert "1 stored runs have no fingerprint (stored before fingerprints, schema 1): treated as stale" in err
+    assert "reusing" not in err
+    (row,) = read_csv(out / "results.csv")[1]
+    assert row["los_pairs"] == 6
+    with ResultStore(out / "results.sqlite") as store:
+        assert store.migrated_rows == 0  # migrated once
+        recs = {r.fingerprint: r for r in store.records()}
+    assert set(recs) == {"", runner.fingerprint(sc, "none")[0]}
+    assert recs[""].metrics["los_pairs"] == 99 and recs[""].provenance["host"] == "old-host"  # kept, as history
+
+
+def test_store_keys_rows_by_fingerprint(tmp_path):
+    a = RunRecord("s", "d", "m", 0, {"x": 1.0, "error": None}, {}, "aaaa")
+    b = RunRecord("s", "d", "m", 0, {"x": 2.0, "error": "boom"}, {"fingerprint_parts": {"sources": {}}}, "bbbb")
+    with ResultStore(tmp_path / "x.sqlite") as store:
+        assert store.insert(a) and store.insert(b) and not store.insert(a)
+        assert store.done_keys() == {("s", "d", "m", 0)}
+        assert store.stored_fingerprints() == {("s", "d", "m", 0): {"aaaa": (None, None),
+                                                                     "bbbb": ("boom", {"sources": {}})}}
+        assert store.insert(dataclasses.replace(a, metrics={"x": 3.0, "error": None}), replace=True)
+        got = {r.store_key: r.metrics["x"] for r in store.records()}
+    assert got == {("s", "d", "m", 0, "aaaa"): 3.0, ("s", "d", "m", 0, "bbbb"): 2.0}

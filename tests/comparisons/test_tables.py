@@ -116,3 +116,44 @@ def test_plot_survives_equal_values_whose_mean_rounds_outside_them(tmp_path):
     rows = [{"scenario": "s", "method": "m", "time_to_destination_s": v} for _ in range(3)]
     path = _plot(rows, "time_to_destination_s", "t", tmp_path / "t.png", False, {})
     assert path.stat().st_size > 1000
+
+
+def test_failed_criteria_names_each_criterion_with_its_value():
+    ok = row("a", 0, 1.0, min_obstacle_clearance_m=2.5, min_manned_clearance_m=float("nan"))
+    assert tables.failed_criteria(ok) == [] and tables.is_success(ok)
+    cases = [
+        (dict(los_pairs=6), ["LoS pairs 6"]),
+        (dict(arrived_fraction=0.875), ["arrived 0.88"]),
+        (dict(arrived_fraction=0.9996), ["arrived 0.9996"]),  # never rounded up to 1.00
+        (dict(envelope_violations=2), ["envelope violations 2"]),
+        (dict(min_obstacle_clearance_m=-14.6), ["obstacle entered 14.60 m deep"]),
+        # a manned zone is an obstacle too: entering it fails both
+        (dict(min_obstacle_clearance_m=-1.2, min_manned_clearance_m=-1.2),
+         ["obstacle entered 1.20 m deep", "manned zone entered 1.20 m deep"]),
+        (dict(filter_barrier_relaxed=5), ["barriers relaxed at 5 UAV-steps"]),
+        (dict(error="timeout: over", los_pairs=float("nan"), arrived_fraction=float("nan")), ["run error"]),
+        (dict(los_pairs=float("nan")), ["LoS pairs n/a"]),
+        (dict(los_pairs=1, arrived_fraction=0.5, filter_barrier_relaxed=3),
+         ["LoS pairs 1", "arrived 0.50", "barriers relaxed at 3 UAV-steps"]),
+    ]
+    for changes, expected in cases:
+        assert tables.failed_criteria(dict(ok, **changes)) == expected, changes
+        assert not tables.is_success(dict(ok, **changes))
+    # the relaxed-barrier count: missing, NaN or empty (a method without a filter) is 0
+    for absent in ({}, {"filter_barrier_relaxed": float("nan")}, {"filter_barrier_relaxed": ""}):
+        base = {k: v for k, v in ok.items() if k != "filter_barrier_relaxed"}
+        assert tables.is_success(base | absent)
+    # text cells read back from a CSV count the same
+    assert tables.failed_criteria(dict(ok, los_pairs="2", min_obstacle_clearance_m="")) == ["LoS pairs 2"]
+
+
+def test_table_headers_say_what_success_requires(sweep_dir):
+    tables.write_tables(sweep_dir)
+    md = (sweep_dir / "table.md").read_text()
+    tex = (sweep_dir / "table.tex").read_text()
+    assert "Success requires: " + tables.SUCCESS_REQUIRES in md
+    assert "Success requires: " + tables.tex_escape(tables.SUCCESS_REQUIRES) in tex
+    for text in (md, tex):
+        assert "0 LoS pairs (separation judged in continuous time" in text and "0 relaxed barriers" in text
+        assert "manned aircraft" in text
+    assert " LoS pairs | barriers relaxed |" in md  # the relaxed barriers beside LoS

@@ -95,7 +95,7 @@ def view_of(scenario, state, t=0.0):
     dest, rad = scenario.destinations()
     n = len(state)
     return SwarmView(t=t, dt=scenario.simulation.dt, state=state,
-                     neighbours=NeighbourGraph.build(state[:, :3], scenario.field_params.sensing_range),
+                     neighbours=NeighbourGraph.from_states(state, scenario.field_params.sensing_range),
                      obstacles=(), destinations=dest, destination_radius=rad, arrived=np.zeros(n, bool),
                      active=np.ones(n, bool), scenario=scenario)
 

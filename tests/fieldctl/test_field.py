@@ -109,7 +109,7 @@ def test_command_direction_and_speed():
     from types import SimpleNamespace
 
     state = np.array([[0.0, 0.0, 50.0, 12.0, 0.0, 0.0]])
-    view = SimpleNamespace(state=state, others=state, neighbours=NeighbourGraph.build(state[:, :3], 60.0), obstacles=(),
+    view = SimpleNamespace(state=state, neighbours=NeighbourGraph.from_states(state, 60.0), obstacles=(),
                            destinations=np.array([[1000.0, 0.0, 50.0]]), arrived=np.zeros(1, bool), t=0.0)
     v = c.command(view)
     np.testing.assert_allclose(v, [[12.0, 0.0, 0.0]])  # F = P along the velocity: cruise speed
@@ -165,7 +165,8 @@ def test_heard_positions_are_used_for_neighbours():
     c = controller(pair_force_cap=None)
     own = np.array([[0.0, 0.0, 100.0], [12.0, 0.0, 100.0]])
     heard = own + [[0.0, 0.0, 0.0], [-6.0, 0.0, 0.0]]  # UAV 1's broadcast is 6 m behind its position
-    f = c.neighbour_forces(own, NeighbourGraph.build(own, 60.0), heard)
+    broadcast = np.column_stack((heard, np.tile([15.0, 0.0, 0.0], (2, 1))))
+    f = c.neighbour_forces(own, NeighbourGraph.build(own, 60.0).with_messages(broadcast, 0.4))
     np.testing.assert_allclose(f[0], [0.0, 0.0, 0.0], atol=1e-12)  # UAV 0 hears it at r_cr
 
 

@@ -80,6 +80,17 @@ def test_seeded_jitter_is_reproducible():
     (lambda d: d["uavs"][0].update(position=[0.0, 0.0]), "uavs[0].position", "list of 3 numbers"),
     (lambda d: d.update(envelope={"bank_max_deg": 30.0, "n_max": 1.1}), "envelope.n_max", "1/cos(bank_max)"),
     (lambda d: d.update(envelope={"bank_max_deg": True}), "envelope.bank_max_deg", "must be a number"),
+    (lambda d: d["uavs"][1].update(cruise_speed=26.0), "uavs[1].cruise_speed",
+     "must lie in the speed band [envelope.v_min, envelope.v_max] = [10.0, 25.0] m/s, got 26.0"),
+    (lambda d: d["uavs"][0].update(cruise_speed=9.5), "uavs[0].cruise_speed", "[10.0, 25.0] m/s, got 9.5"),
+    (lambda d: d["uavs"][0].update(cruise_speed="fast"), "uavs[0].cruise_speed", "must be a number"),
+    (lambda d: d.update(cruise_speed=30.0), "cruise_speed", "[10.0, 25.0] m/s, got 30.0"),
+    (lambda d: d.update(field={"cruise_speed": 8.0}), "field.cruise_speed", "[10.0, 25.0] m/s, got 8.0"),
+    (lambda d: d.update(cruise_speed=14.0, field={"cruise_speed": 12.0}), "cruise_speed",
+     "given twice"),
+    (lambda d: d.update(vehicle="particle", particle={"speed_max": 20.0}, uavs=[
+        {"position": [0.0, 0.0, 50.0], "cruise_speed": 21.0}]), "uavs[0].cruise_speed",
+     "[0, particle.speed_max] = [0.0, 20.0] m/s, got 21.0"),
 ])
 def test_bad_input_names_field_and_range(mutate, field, allowed):
     doc = base_doc()
@@ -196,3 +207,42 @@ def test_every_field_parameter_is_validated():
 
     special = {"preset", "side_rule", "max_neighbours"}
     assert {f.name for f in dataclasses.fields(FieldParams)} - special == set(FIELD_NUMBER_BOUNDS)
+
+
+def test_cruise_speed_per_uav_with_a_scenario_wide_default():
+    doc = base_doc()
+    doc["cruise_speed"] = 14.0
+    doc["uavs"][1]["cruise_speed"] = 20.0
+    sc = scenario_from_dict(doc)
+    np.testing.assert_array_equal(sc.cruise_speeds(), [14.0, 20.0])
+    assert sc.default_cruise_speed() == 14.0 and sc.field_params.cruise_speed == 14.0  # the field's copy
+    # no default given: 40 % up the speed band, for both vehicles
+    assert scenario_from_dict(base_doc()).cruise_speeds().tolist() == [16.0, 16.0]
+    particle = dict(base_doc(), vehicle="particle", particle={"speed_max": 20.0},
+                    uavs=[{"position": [0.0, 0.0, 50.0]}, {"position": [0.0, 20.0, 50.0], "cruise_speed": 0.0}])
+    assert scenario_from_dict(particle).cruise_speeds().tolist() == [8.0, 0.0]
+    # the older place of the default, [field] cruise_speed, still sets it for every method
+    legacy = dict(base_doc(), field={"cruise_speed": 13.0})
+    assert scenario_from_dict(legacy).cruise_speeds().tolist() == [13.0, 13.0]
+
+
+def test_builtin_cruise_speeds():
+    for name in BUILTIN_FILES + ("swarms-headon", "swarms-90"):
+        assert set(load_scenario(name).cruise_speeds()) == {12.0}, name
+    for name in ("circle-8", "circle-16", "traffic-20"):
+        assert set(load_scenario(name).cruise_speeds()) == {16.0}, name
+
+
+def test_scenario_json_records_the_effective_cruise_speeds():
+    import json
+
+    doc = base_doc()
+    doc["uavs"][0]["cruise_speed"] = 21.0
+    d = json.loads(json.dumps(scenario_from_dict(doc).to_dict(seed=0)))
+    assert d["cruise_speed"] == 16.0  # the default, filled in
+    assert [u["cruise_speed"] for u in d["uavs"]] == [21.0, 16.0]  # each UAV's effective value
+    assert d["field"]["cruise_speed"] == 16.0  # no null anywhere
+    paper = load_scenario("paper-exp1").to_dict()
+    assert paper["cruise_speed"] == 12.0 and {u["cruise_speed"] for u in paper["uavs"]} == {12.0}
+    circle = load_scenario("circle-8").to_dict()
+    assert circle["cruise_speed"] == 16.0 and circle["field"]["cruise_speed"] == 16.0

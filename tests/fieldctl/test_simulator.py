@@ -173,8 +173,14 @@ def test_dropped_messages_thin_the_links():
     dropped = Spy()
     simulate(with_faults(drop_probability=0.3), dropped)
     n_full = sum(len(v.neighbours.src) for v in full.views)
-    n_drop = sum(len(v.neighbours.src) for v in dropped.views)
-    assert n_drop / n_full == pytest.approx(0.7, abs=0.05)
+    # 70 % of the messages get through fresh; the others are carried from the last report
+    fresh = sum(np.count_nonzero(v.neighbours.age == 0.0) for v in dropped.views)
+    assert fresh / n_full == pytest.approx(0.7, abs=0.05)
+    assert sum(len(v.neighbours.src) for v in dropped.views) / n_full > 0.98
+    # with no staleness allowed a dropped neighbour is absent for the step
+    thin = Spy()
+    simulate(with_faults(drop_probability=0.3, stale_after_s=0.0), thin)
+    assert sum(len(v.neighbours.src) for v in thin.views) / n_full == pytest.approx(0.7, abs=0.05)
     none = Spy()
     simulate(with_faults(drop_probability=1.0), none)
     assert sum(len(v.neighbours.src) for v in none.views) == 0
@@ -186,9 +192,13 @@ def test_latency_delays_what_neighbours_hear():
     log = simulate(sc, spy)
     lag = round(0.5 / sc.simulation.dt)
     k = 12
-    # at step k the neighbours' broadcast is the state of step k - lag; own states are current
-    np.testing.assert_allclose(spy.views[k].others, log.states[k - lag])
+    # at step k each link hears the state of step k - lag, 0.5 s old; own states are current
+    g = spy.views[k].neighbours
+    assert len(g.src) > 0
+    np.testing.assert_allclose(g.heard, log.states[k - lag][g.dst])
+    np.testing.assert_allclose(g.age, 0.5)
     np.testing.assert_allclose(spy.views[k].state, log.states[k])
+    assert spy.views[k].global_state is None  # a decentralized controller gets no global picture
 
 
 def test_sensor_noise_perturbs_the_estimates_only():

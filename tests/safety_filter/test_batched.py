@@ -53,7 +53,7 @@ def random_view(sc, veh, rng):
     st[:, H] += rng.uniform(-4.0, 4.0, n)
     dest, rad = sc.destinations()
     active = np.ones(n, bool)
-    graph = NeighbourGraph.build(st[:, :3], sc.field_params.sensing_range, active)
+    graph = NeighbourGraph.from_states(st, sc.field_params.sensing_range, active)
     view = SwarmView(t=0.0, dt=sc.simulation.dt, state=st, neighbours=graph, obstacles=sc.obstacles,
                      destinations=dest, destination_radius=rad, arrived=np.zeros(n, bool), active=active, scenario=sc)
     lo, hi = veh.rate_bounds(st)

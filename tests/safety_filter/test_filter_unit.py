@@ -35,7 +35,8 @@ def view_of(sc, state, t=0.0, active=None):
     n = len(state)
     active = np.ones(n, bool) if active is None else active
     dest, rad = sc.destinations()
-    graph = NeighbourGraph.build(np.nan_to_num(state[:, :3], nan=1e9), sc.field_params.sensing_range, active)
+    graph = NeighbourGraph.build(np.nan_to_num(state[:, :3], nan=1e9), sc.field_params.sensing_range,
+                                 active).with_messages(state)
     return SwarmView(t=t, dt=sc.simulation.dt, state=state, neighbours=graph, obstacles=sc.obstacles,
                      destinations=dest, destination_radius=rad, arrived=np.zeros(n, bool), active=active, scenario=sc)
 
