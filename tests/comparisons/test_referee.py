@@ -66,6 +66,9 @@ def test_referee_never_sees_less_than_the_file_shows(tmp_path, scenario, method)
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("scenario", [s if s == "circle-8" else pytest.param(s, marks=pytest.mark.long)
+                                      for s in SCENARIOS])
 @pytest.mark.parametrize("method", PLANNERS)
-def test_referee_on_the_planners(tmp_path, method):
-    referee_case(tmp_path, "circle-8", method)
+def test_referee_on_the_planners(tmp_path, scenario, method):
+    """circle-8 in the suite; every scenario with ``-m long`` (minutes of solver time)."""
+    referee_case(tmp_path, scenario, method)
