@@ -1,4 +1,4 @@
-"""Simulator step time against the number of UAVs, and the fitted scaling exponent (issue 6).
+"""Simulator step time against the number of UAVs, and the fitted scaling exponent.
 
 Random traffic at constant density (``traffic-N``: one UAV per hectare, so each UAV senses about
 the same number of neighbours at any N), flown for a fixed number of steps with the method given.

@@ -1,6 +1,6 @@
 """Simulator speed: ``paper-exp1`` end to end with the field, simulated seconds per wall second.
 
-Target (issue 2): at least 300x faster than real time on one core. Prints the median and the
+Target: at least 300x faster than real time on one core. Prints the median and the
 spread over repeated runs (the machine is shared: quote the median), and the per-step cost.
 ``--stages`` adds, in extra runs after the timed ones, the median cost per step of each stage
 (each stage's function wrapped in a timer, so these runs are slower than the timed ones; a stage

@@ -12,8 +12,9 @@ Scale. Our vehicle is a small fixed-wing UAV, so the encounter is at UAV scale, 
 given the same SI numbers in its units: speed V = 16 m/s (our default cruise speed, 40 % up the
 10-25 m/s band) as calibrated airspeed in kts (so that the true airspeed at 100 m is V),
 protection zone r_pr = h_pr = 3 m (our defaults) as ``ZONER`` in NM and ``ZONEDH`` in ft,
-look-ahead 10 s (``DTLOOK``; our ``mvp`` baseline's default, REFERENCES.md's 300 s being for
-airliners), horizontal resolution factor 1.05 (``RFACH``). BlueSky flies the DJI Matrice 600
+look-ahead 10 s (``DTLOOK``; our ``mvp`` baseline's default, BlueSky's default of 300 s being
+for airliners: docs/references.md, "BlueSky"), horizontal resolution factor 1.05 (``RFACH``).
+BlueSky flies the DJI Matrice 600
 (``M600``, OpenAP rotorcraft, |V| <= 18 m/s, the only OpenAP type that flies at 16 m/s: its
 fixed-wing types are airliners) with a 30 degree bank limit (``BANK``, our envelope's), and a
 waypoint at its antipode (``ADDWPT``) so that, as ours, it returns to its goal after resolving.
@@ -21,7 +22,8 @@ The vehicles differ (a rotorcraft may slow down to any speed, our fixed-wing not
 the encounter, not the airframe, is what is shared.
 
 BlueSky side: ``CDMETHOD CSTATEBASED`` (the symmetric compiled detector; the default one sees
-each conflict from one aircraft only in 1.1.1, DESIGN.md), ``RESO MVP``, ``DT dt``. Detection and
+each conflict from one aircraft only in 1.1.1: docs/references.md, "BlueSky"), ``RESO MVP``,
+``DT dt``. Detection and
 resolution run every ``--asas-dt`` s (default 1 s, BlueSky's default ``asas_dt``); the stack
 command ``DT ASAS <dt>`` does not reach the timer in 1.1.1 (the stack upper-cases the name and
 the timer is called ``asas``), so it is set through ``bluesky.core.simtime.setdt``. Every
@@ -143,7 +145,8 @@ def make_encounter(count: int, args) -> Encounter:
 def los_summary(xyz: np.ndarray, r: float, h: float) -> tuple[int, float]:
     """Unique pairs ever in LoS over a trajectory (K, N, 3), and the smallest separation / r.
 
-    LoS: horizontal distance < r and vertical distance < h (DESIGN.md). The separation is the
+    LoS: horizontal distance < r and vertical distance < h (docs/design.md, "The referee"). The
+    separation is the
     smallest horizontal distance of a pair closer than h vertically (looked for within r; 1 or
     more means none came inside).
     """

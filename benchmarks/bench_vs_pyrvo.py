@@ -1,6 +1,6 @@
 """Side by side with RVO2's ORCA (``pyrvo``): collision-avoidance cost per agent per step.
 
-RVO2's circle benchmark (REFERENCES.md, "ORCA"; snape/RVO2 ``examples/Circle.cpp``): N agents
+RVO2's circle benchmark (docs/references.md, "ORCA"; snape/RVO2 ``examples/Circle.cpp``): N agents
 evenly on a circle, each going to its antipode; time step 0.25 s, neighbour distance 15 m, at most
 10 neighbours, time horizon 10 s (and 10 s for obstacles), radius 1.5 m, maximum speed 2 m/s, the
 preferred velocity the goal direction capped at 1 m/s, the run over once every agent is within
@@ -36,7 +36,8 @@ printed. Per size N:
     within the neighbour distance): the wall time per UAV per step of the whole loop (sensing
     graph, controller, autopilot, filter, RK4, log) and the filter's share of it.
 
-Loss of separation (LoS), by DESIGN.md's definition (horizontal distance below the protection
+Loss of separation (LoS), by the definition of docs/design.md ("The referee"; horizontal distance
+below the protection
 radius; everyone is level): unique pairs ever closer than 3 m over pyrvo's whole run, and unique
 pairs closer than the protection radius during our flown window (c). The two are over different
 spans, so only each on its own is meaningful.

@@ -2,7 +2,7 @@
 
 Both UAVs of a pair are projected along straight lines at their current velocities, as BlueSky's
 state-based detector does it (``bluesky/traffic/asas/statebased.py`` in TUDelft-CNS-ATM/bluesky;
-REFERENCES.md, "BlueSky"). With the horizontal relative position ``d = p_dst - p_src`` and the
+docs/references.md, "BlueSky"). With the horizontal relative position ``d = p_dst - p_src`` and the
 relative velocity ``dv = v_dst - v_src`` of a pair (src is the ownship, dst the intruder):
 
 * time of the closest point of approach ``t_cpa = -(d . dv) / |dv|^2`` and the horizontal miss

@@ -1,4 +1,4 @@
-"""The encounter study: P(LoS) and the risk ratio of each method on random encounters (issue 5).
+"""The encounter study: P(LoS) and the risk ratio of each method on random encounters.
 
 ``fieldctl encounters --n N --method M[,M2] --seed S --out DIR`` calls :func:`run_encounters`,
 which samples ``N`` random encounters (pairs, and groups of 3-5 UAVs converging on one region),
@@ -104,7 +104,8 @@ Running
 Flying one 2-UAV encounter through :func:`comparisons.runner.run_one` costs ~0.5 s (the
 simulator's per-step overhead and the metrics' per-step k-d trees dominate), so 10,000 encounters
 x 4 methods would take hours on 2 cores. Every method that is not registered as centralized is
-decentralized (DESIGN.md): each UAV acts only on what it senses within the sensing range. The
+decentralized (docs/design.md, "What a method knows"): each UAV acts only on what it senses within
+the sensing range. The
 study therefore flies a chunk of ~200 encounters as one scenario, each encounter in its own cell
 of a square grid whose spacing exceeds twice the farthest a UAV can fly plus the sensing range,
 so no UAV ever senses another encounter's UAVs (checked after every flight: a breach re-flies the
@@ -116,7 +117,7 @@ planner would couple the cells) and chunks whose flight fails are flown one enco
 so an error is that encounter's own. Compute-time shares are the chunk's times apportioned by UAV
 count.
 
-Per-encounter figures (:func:`encounter_metrics`) follow DESIGN.md's definitions, in continuous
+Per-encounter figures (:func:`encounter_metrics`) follow docs/design.md ("Metrics"), in continuous
 time: LoS while the horizontal distance is below r_pr and the vertical below h_pr, closest
 approach (``min_separation_m``: the smallest horizontal distance while vertically within h_pr;
 ``min_scaled_separation``: the smallest spheroidal distance over r_pr), LoS time, intrusion
@@ -208,7 +209,8 @@ class EncounterError(ValueError):
 # model
 @dataclass(frozen=True)
 class EncounterModel:
-    """The encounter model and the study's numerical settings (defaults: the issue's design).
+    """The encounter model and the study's numerical settings (defaults: the design of
+    docs/design.md, "The encounter study").
 
     Attributes
     ----------
@@ -999,7 +1001,7 @@ def pair_track_approach(t: np.ndarray, positions: np.ndarray, r_pr: float, h_pr:
 
 
 def encounter_metrics(log: RunLog) -> dict:
-    """The figures of :data:`METHOD_KEYS` for one encounter's log (DESIGN.md definitions).
+    """The figures of :data:`METHOD_KEYS` for one encounter's log (docs/design.md, "Metrics").
 
     Separation in continuous time over every pair of the encounter (:func:`pair_track_approach`:
     :func:`fieldctl.separation.segment_approach` on every step of the log, the UAVs taking part
@@ -1096,7 +1098,7 @@ def study_fingerprint(template: Scenario, kind: str) -> tuple[str, dict]:
     parts = dict(parts)
     sources = dict(parts.get("sources") or {})
     if kind == GEOMETRY:
-        sources.update({name: _runner._module_hash(name, path)
+        sources.update({name: _runner.module_hash(name, path)
                         for name, path in sorted(_runner.source_modules(STUDY_MODULES).items())})
         parts.update(sources=dict(sorted(sources.items())), kind=GEOMETRY, runner_fingerprint=fp)
     else:
@@ -1539,72 +1541,6 @@ def run_encounters(n: int, methods: list[str], seed: int, out: Path, workers: in
                      rerun_errors=rerun_errors)
 
 
-def _plan_reuse(keys: list, prints: dict, stored: dict, force: bool, rerun_errors: bool,
-                where: Path) -> tuple[set, dict]:
-    """Which study rows to compute, and the stored rows reused for the others; announced on stderr.
-
-    Parameters
-    ----------
-    keys : list of tuple
-        The rows of this call (:attr:`RunRecord.key`: encounter name, digest, kind, seed).
-    prints : dict
-        Kind -> ``(fingerprint, parts)`` of this process (:func:`study_fingerprint`).
-    stored : dict
-        :meth:`ResultStore.stored_fingerprints` of the study's store.
-    force, rerun_errors : bool
-        As in :func:`run_encounters`.
-    where : Path
-        The store, named in the notices.
-
-    Returns
-    -------
-    tuple of (set, dict)
-        The keys to compute, and key -> :attr:`RunRecord.store_key` of each reused row.
-    """
-    pending, chosen = set(), {}
-    reused = reused_errors = forced = rerun = unprinted = other = 0
-    changed: set[str] = set()
-    for key in keys:
-        fp, parts = prints[key[2]]
-        rows = stored.get(key, {})
-        if fp != NO_FINGERPRINT and fp in rows:
-            failed = rows[fp][0] is not None
-            if force:
-                forced += 1
-            elif rerun_errors and failed:
-                rerun += 1
-            else:
-                reused += 1
-                reused_errors += failed
-                chosen[key] = (*key, fp)
-                continue
-        elif rows:
-            if set(rows) == {NO_FINGERPRINT}:
-                unprinted += 1
-            else:
-                other += 1  # what changed since the closest stored version of this row
-                changed.update(min((_runner.changed_parts(p, parts) for f, (_, p) in rows.items()
-                                    if f != NO_FINGERPRINT), key=len))
-        pending.add(key)
-    if reused:
-        errs = (f"; {reused_errors} of them ended in error (--rerun-errors recomputes those)"
-                if reused_errors else "")
-        _runner._notice(f"{where}: reusing {reused} of {len(keys)} rows stored by the same code (encounter, "
-                        f"kind, seed and fingerprint match){errs}; --force recomputes every row")
-    if other:
-        names = sorted(changed)
-        what = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
-        _runner._notice(f"{where}: {other} stored rows were computed by other code (changed: {what}): recomputed")
-    if unprinted:
-        _runner._notice(f"{where}: {unprinted} stored rows have no fingerprint (stored before fingerprints): "
-                        "treated as stale and recomputed")
-    if forced:
-        _runner._notice(f"{where}: recomputing {forced} stored rows (--force)")
-    if rerun:
-        _runner._notice(f"{where}: recomputing {rerun} stored rows that ended in error (--rerun-errors)")
-    return pending, chosen
-
-
 def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2, progress: bool = True,
               model: EncounterModel | None = None, template: Scenario | None = None, force: bool = False,
               rerun_errors: bool = False) -> dict:
@@ -1631,10 +1567,11 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
     store_path = out / STORE_NAME
     with ResultStore(store_path) as store:
         if store.migrated_rows:
-            _runner._notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored rows "
+            _runner.notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored rows "
                             "have no fingerprint and are never reused")
         keys = [(e.name, e.digest, k, seed) for k in (GEOMETRY, *methods) for e in encs]
-        pending, chosen = _plan_reuse(keys, prints, store.stored_fingerprints(), force, rerun_errors, store_path)
+        pending, chosen = _runner.plan_reuse(keys, lambda key: prints[key[2]], store.stored_fingerprints(), force,
+                                             rerun_errors, store_path, noun="rows", match="encounter, kind, seed")
         mismatched = []
 
         def insert(record: RunRecord) -> None:
@@ -1699,7 +1636,7 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
         runs_wall = time.perf_counter() - t_phase
         records = chosen_records()
         if mismatched:
-            _runner._notice(f"{store_path}: {len(mismatched)} rows were computed by code whose fingerprint differs "
+            _runner.notice(f"{store_path}: {len(mismatched)} rows were computed by code whose fingerprint differs "
                             "from this process's (a source file changed during the study, or a worker runs other "
                             "code); they are stored under the worker's fingerprint and used, and the next call "
                             "recomputes them")

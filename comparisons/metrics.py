@@ -1,14 +1,14 @@
-"""Metrics of one logged run, as DESIGN.md ("Metrics") defines them; one function per metric.
+"""Metrics of one logged run, as docs/design.md ("Metrics") defines them; one function per metric.
 
 Every function takes a :class:`fieldctl.simulator.RunLog` and returns a number;
 :func:`compute_metrics` gathers them under the flat keys of :data:`METRIC_KEYS` (the columns of
 ``results.csv`` and the keys of ``metrics.json``). The research metrics follow the air-traffic
-literature that BlueSky's conflict-resolution studies use (REFERENCES.md, "BlueSky"): IPR, DEP,
-intrusion severity, route efficiency and work; the swarm metrics follow SwarmLab / Vasarhelyi
-et al. (REFERENCES.md, "Swarm metrics").
+literature that BlueSky's conflict-resolution studies use
+(docs/references.md, "Research metrics"): IPR, DEP, intrusion severity, route efficiency and work;
+the swarm metrics follow SwarmLab / Vasarhelyi et al. (docs/references.md, "Swarm metrics").
 
-Conventions (the choices where DESIGN.md is silent)
----------------------------------------------------
+Conventions (the choices of this module; docs/design.md, "Metrics", summarises them)
+------------------------------------------------------------------------------------
 Undefined values
     A metric that has no value for a run (no pair ever co-altitude, nothing arrived, no
     obstacle, no filter solve, no reference run) is ``float('nan')`` in the dict, ``null`` in
@@ -186,7 +186,8 @@ def _glob(idx, local):
 
 
 def _scaled(points: np.ndarray, r_pr: float, h_pr: float) -> np.ndarray:
-    """Coordinates in which the protection zone is a sphere: h scaled by r_pr / h_pr (DESIGN.md)."""
+    """Coordinates in which the protection zone is a sphere: h scaled by r_pr / h_pr (the
+    spheroidal distance of docs/design.md, "The field")."""
     out = np.array(points[:, :3], float)
     out[:, 2] *= r_pr / h_pr
     return out
@@ -287,7 +288,7 @@ def scan_conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: f
                    scan: PairScan | None = None) -> ConflictScan:
     """The pairs in conflict over a run, and its conflict episodes.
 
-    State-based detection (REFERENCES.md, BlueSky ``statebased.py``) through
+    State-based detection (docs/references.md, "BlueSky": ``statebased.py``) through
     :func:`comparisons.conflicts.detect_conflicts`: at the first logged sample and then every
     ``interval_s`` of simulated time, every pair's straight-line projection is checked for
     entering the protection zone (horizontal r_pr and vertical h_pr) within ``lookahead_s``.
@@ -348,8 +349,8 @@ def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
 
 def conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
               scan: PairScan | None = None) -> int:
-    """Unique pairs ever in conflict (DESIGN.md: a pair whose linear projection enters the
-    protected zone within the look-ahead; :func:`scan_conflicts`)."""
+    """Unique pairs ever in conflict (docs/design.md, "Metrics": a pair whose linear projection
+    enters the protected zone within the look-ahead; :func:`scan_conflicts`)."""
     return int(len(conflict_pair_keys(log, lookahead_s, interval_s, scan)))
 
 
@@ -365,7 +366,8 @@ def ipr(n_conflicts: int, n_los: int) -> float:
 
 
 def dep(n_conflicts: int, n_conflicts_reference) -> float:
-    """Domino effect parameter ``conflicts / conflicts(none) - 1`` (REFERENCES.md, BlueSky).
+    """Domino effect parameter ``conflicts / conflicts(none) - 1``
+    (docs/references.md, "Research metrics").
 
     NaN without a reference, or when the reference had no conflict (0/0 or x/0 is undefined).
     """
@@ -477,7 +479,8 @@ def extra_distance_pct(log) -> float:
 # --------------------------------------------------------------------------------------------
 # work and control effort
 def work(log) -> float:
-    """Propulsive work ``sum over UAVs of integral T V dt`` [J] (REFERENCES.md, BlueSky metrics).
+    """Propulsive work ``sum over UAVs of integral T V dt`` [J]
+    (docs/references.md, "Research metrics").
 
     Thrust of row k is held over ``(t[k-1], t[k]]``; V over that interval is the mean of the
     end samples (trapezoid). NaN for the particle vehicle, which has no thrust.
@@ -717,7 +720,7 @@ def swarm_order(log, samples: np.ndarray | None = None) -> float:
     Neighbours are the UAVs within the scenario's sensing range (3-D distance, no neighbour
     cap); UAVs without a neighbour or at zero speed are left out of a sample's mean.
     Time-averaged over the steady phase (:func:`steady_samples`). NaN if no sample has a pair.
-    (REFERENCES.md, "Swarm metrics".)
+    (docs/references.md, "Swarm metrics".)
     """
     states = np.asarray(log.states)
     mask = flying(log)

@@ -1,6 +1,6 @@
 """Shared machinery of the centralized planners (``nlp``, ``milp``): plans, checks, tracking.
 
-The centralized baselines of DESIGN.md ("Baselines") plan joint trajectories for the whole swarm
+The centralized baselines (docs/design.md, "Baselines") plan joint trajectories for the whole swarm
 and a tracking controller flies them on the same vehicle model, through the same simulator
 protocol as every other method. This module holds what both planners share:
 
@@ -8,7 +8,7 @@ protocol as every other method. This module holds what both planners share:
   the solver's status, solve time, objective, MIP gap, error text), with its continuous-time
   interpolation (cubic Hermite for the collocation plan, linear for the Euler MILP plan);
 * :func:`verify_plan_separation`: a check of a plan that does NOT reuse the solver's constraints.
-  REFERENCES.md (MILP) warns that sampled separation constraints hold only at the samples; the
+  docs/references.md ("MILP"): sampled separation constraints hold only at the samples; the
   check therefore densifies the plan's own interpolation and computes, per pair and per linear
   piece, the exact closest approach inside the vertical window of the protection zone with
   :func:`fieldctl.separation.segment_approach`, the function that judges the flown runs;
@@ -230,8 +230,9 @@ def failed_plan(t: float, count: int, status: str, error: str, planned=None) -> 
 class SeparationCheck:
     """Result of :func:`verify_plan_separation`.
 
-    ``min_separation_m`` follows DESIGN.md's metric: the smallest horizontal distance between two
-    planned UAVs while their vertical distance is below h_pr (inf when never); ``min_scaled_m`` is
+    ``min_separation_m`` follows the metric of docs/design.md ("Metrics"): the smallest horizontal
+    distance between two planned UAVs while their vertical distance is below h_pr (inf when
+    never); ``min_scaled_m`` is
     the smallest spheroidal distance ``sqrt(dx^2 + dy^2 + (dh r_pr / h_pr)^2)``. ``pairs`` (P, 2)
     lists every planned pair (UAV indices) with its ``pair_min_separation_m`` (P,);
     ``violating_pairs`` (V, 2) are those in LoS somewhere on the plan (horizontal < r_pr while
@@ -487,7 +488,7 @@ def straight_line_plan(t0: float, state: np.ndarray, destinations: np.ndarray, d
     within the vertical-rate limits (gamma' within ``V gamma'`` bounds). Integrated by explicit
     Euler with ``substeps`` per knot interval. Far from conflicts it is what ``none`` flies, so
     deviating from it is the cost of resolution (Raghunathan et al. 2004 warm-start from such a
-    straight-line plan; REFERENCES.md, NLP).
+    straight-line plan; docs/references.md, "NLP").
     """
     n = len(state)
     planned = np.ones(n, bool) if planned is None else np.asarray(planned, bool)
@@ -966,7 +967,7 @@ class PlanTracker:
         return np.where(use[:, None], v_cmd, v_goal)
 
     def summary(self) -> dict:
-        """Flat planner figures for the run record (DESIGN.md: "for planners the solve time")."""
+        """Flat planner figures for the run record (solve times; docs/design.md, "Metrics")."""
         st = np.array(self.solve_times, float)
         gaps = np.array(self.gaps, float)
         seps = np.array(self.plan_min_separation, float)

@@ -255,7 +255,7 @@ def source_modules(roots) -> dict[str, str]:
 
 
 @functools.lru_cache(maxsize=None)
-def _module_hash(name: str, path: str) -> str:
+def module_hash(name: str, path: str) -> str:
     """SHA-256 (16 hex digits) of a module's source bytes, read once per process: the code a
     process runs is the code it imported, so an edit after the first read does not change what
     this process reports (a new process, a new sweep call in a new process, reads it afresh)."""
@@ -283,7 +283,7 @@ def fingerprint_parts(scenario: Scenario, method: str) -> dict:
     return {
         "versions": {p: _version(p) for p in FINGERPRINT_PACKAGES},
         "method_module": module,
-        "sources": {name: (_module_hash(name, path) if path else "unknown") for name, path in sorted(sources.items())},
+        "sources": {name: (module_hash(name, path) if path else "unknown") for name, path in sorted(sources.items())},
         "options": scenario.methods.get(method),
     }
 
@@ -414,7 +414,7 @@ def _run_dask(tasks: list[Task], scheduler: str, sink) -> None:
                 sink(_crash_record(futures[fut], _failure("dask", exc)))
 
 
-def _notice(text: str) -> None:
+def notice(text: str) -> None:
     """One line on stderr about what a sweep reuses or recomputes."""
     print(f"fieldctl: {text}", file=sys.stderr, flush=True)
 
@@ -446,6 +446,79 @@ def export_results(store: ResultStore, keys: list[tuple[str, str, str, int, str]
     rows = [{"scenario": r.scenario, "method": r.method, "seed": r.seed} | r.metrics
             for r in (chosen.get(k) for k in keys) if r is not None]
     return write_csv_atomic(path, ["scenario", "method", "seed", *METRIC_KEYS], rows)
+
+
+def plan_reuse(keys: list, print_of, stored: dict, force: bool, rerun_errors: bool, where: Path,
+               noun: str = "runs", match: str = "scenario, method, seed") -> tuple[set, dict]:
+    """Which stored rows a resumed sweep reuses and which it computes; announced on stderr.
+
+    A row is reused only when one stored under the same key has this process's fingerprint (the
+    same code), unless ``force`` (every row is recomputed) or ``rerun_errors`` (rows that ended
+    in an error are). Rows stored by other code, or without a fingerprint, are recomputed, and
+    the notice names the modules that changed since the closest stored version.
+
+    Parameters
+    ----------
+    keys : list of tuple
+        The rows of this call (:attr:`RunRecord.key`).
+    print_of : callable
+        ``key -> (fingerprint, parts)`` of the code in this process (:func:`fingerprint`).
+    stored : dict
+        :meth:`ResultStore.stored_fingerprints` of the store.
+    force, rerun_errors : bool
+        The command line's ``--force`` and ``--rerun-errors``.
+    where : Path
+        The store, named in the notices.
+    noun, match : str
+        What the rows are called and what their keys match on, for the notices.
+
+    Returns
+    -------
+    tuple of (set, dict)
+        The keys to compute, and key -> :attr:`RunRecord.store_key` of each reused row.
+    """
+    pending, chosen = set(), {}
+    reused = reused_errors = forced = rerun = unprinted = other = 0
+    changed: set[str] = set()
+    for key in keys:
+        fp, parts = print_of(key)
+        rows = stored.get(key, {})
+        if fp != NO_FINGERPRINT and fp in rows:
+            failed = rows[fp][0] is not None
+            if force:
+                forced += 1
+            elif rerun_errors and failed:
+                rerun += 1
+            else:
+                reused += 1
+                reused_errors += failed
+                chosen[key] = (*key, fp)
+                continue
+        elif rows:
+            if set(rows) == {NO_FINGERPRINT}:
+                unprinted += 1
+            else:
+                other += 1  # what changed since the closest stored version of this row
+                changed.update(min((changed_parts(p, parts) for f, (_, p) in rows.items() if f != NO_FINGERPRINT),
+                                   key=len))
+        pending.add(key)
+    if reused:
+        errs = (f"; {reused_errors} of them ended in error (--rerun-errors recomputes those)"
+                if reused_errors else "")
+        notice(f"{where}: reusing {reused} of {len(keys)} {noun} stored by the same code ({match} and "
+               f"fingerprint match){errs}; --force recomputes every {noun[:-1]}")
+    if other:
+        names = sorted(changed)
+        what = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+        notice(f"{where}: {other} stored {noun} were computed by other code (changed: {what}): recomputed")
+    if unprinted:
+        notice(f"{where}: {unprinted} stored {noun} have no fingerprint (stored before fingerprints, schema 1): "
+               "treated as stale and recomputed")
+    if forced:
+        notice(f"{where}: recomputing {forced} stored {noun} (--force)")
+    if rerun:
+        notice(f"{where}: recomputing {rerun} stored {noun} that ended in error (--rerun-errors)")
+    return pending, chosen
 
 
 def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, workers: int = 2,
@@ -525,49 +598,11 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     store_path = out / STORE_NAME
     with ResultStore(store_path) as store:
         if store.migrated_rows:
-            _notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored runs have no "
+            notice(f"{store_path}: migrated from store schema 1; its {store.migrated_rows} stored runs have no "
                     "fingerprint and are never reused")
-        stored = store.stored_fingerprints()
-        chosen: dict[tuple, tuple] = {}  # run key -> the row exported for it (store key)
-        pending, reused, reused_errors, forced, rerun, unprinted, other = [], 0, 0, 0, 0, 0, 0
-        changed: set[str] = set()
-        for t in tasks:
-            rows = stored.get(t.key, {})
-            if t.fingerprint in rows and t.fingerprint != NO_FINGERPRINT:
-                failed = rows[t.fingerprint][0] is not None
-                if force:
-                    forced += 1
-                elif rerun_errors and failed:
-                    rerun += 1
-                else:
-                    reused += 1
-                    reused_errors += failed
-                    chosen[t.key] = (*t.key, t.fingerprint)
-                    continue
-            elif rows:
-                if set(rows) == {NO_FINGERPRINT}:
-                    unprinted += 1
-                else:
-                    other += 1  # what changed since the closest stored version of this run
-                    changed.update(min((changed_parts(parts, prints[(t.digest, t.method)][1])
-                                        for fp, (_, parts) in rows.items() if fp != NO_FINGERPRINT), key=len))
-            pending.append(t)
-        if reused:
-            errs = (f"; {reused_errors} of them ended in error (--rerun-errors recomputes those)"
-                    if reused_errors else "")
-            _notice(f"{store_path}: reusing {reused} of {len(tasks)} runs stored by the same code (scenario, "
-                    f"method, seed and fingerprint match){errs}; --force recomputes every run")
-        if other:
-            names = sorted(changed)
-            what = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
-            _notice(f"{store_path}: {other} stored runs were computed by other code (changed: {what}): recomputed")
-        if unprinted:
-            _notice(f"{store_path}: {unprinted} stored runs have no fingerprint (stored before fingerprints, "
-                    "schema 1): treated as stale and recomputed")
-        if forced:
-            _notice(f"{store_path}: recomputing {forced} stored runs (--force)")
-        if rerun:
-            _notice(f"{store_path}: recomputing {rerun} stored runs that ended in error (--rerun-errors)")
+        todo, chosen = plan_reuse([t.key for t in tasks], lambda key: prints[(key[1], key[2])],
+                                  store.stored_fingerprints(), force, rerun_errors, store_path)
+        pending = [t for t in tasks if t.key in todo]
         expected = {t.key: t.fingerprint for t in pending}
         mismatched = []
         bar = None
@@ -597,7 +632,7 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
             if bar is not None:
                 bar.close()
         if mismatched:
-            _notice(f"{store_path}: {len(mismatched)} runs were computed by code whose fingerprint differs from "
+            notice(f"{store_path}: {len(mismatched)} runs were computed by code whose fingerprint differs from "
                     "this process's (a source file changed during the sweep, or a worker runs other code); they "
                     "are stored under the worker's fingerprint and exported, and the next call recomputes them")
         export_keys = [chosen[t.key] for t in tasks if t.method in methods and t.key in chosen]

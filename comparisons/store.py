@@ -1,6 +1,7 @@
 """The store of record of a sweep: one SQLite row per run, plus atomic exports.
 
-DESIGN.md ("Data contracts"): an embedded SQLite database (Python's own :mod:`sqlite3`) in the
+docs/design.md ("Data contracts", "Sweeps"): an embedded SQLite database (Python's own
+:mod:`sqlite3`) in the
 sweep's directory, one row per run committed in its own transaction, ``results.csv`` exported
 from it. A row is identified by (scenario name, scenario digest, method, seed, fingerprint): a
 changed scenario file gets a new digest and is run again; the fingerprint
@@ -15,7 +16,7 @@ Schema 2 added the fingerprint. A schema-1 store is migrated in place when opene
 the empty fingerprint, which no code has, so a sweep treats them as stale and recomputes them
 (:attr:`ResultStore.migrated_rows` says how many were migrated by this open).
 
-Each row carries its provenance (issue 5): the scenario digest (:meth:`Scenario.digest`), the
+Each row carries its provenance: the scenario digest (:meth:`Scenario.digest`), the
 method, the seed, the fieldctl version, the numpy, scipy, casadi (which bundles IPOPT, HiGHS and
 CBC) and osqp versions, a JSON record of the other numerical packages' versions, the Python
 version of the process that ran it, the host and the UTC time it finished. The store keeps each

@@ -3,7 +3,7 @@
 :func:`write_tables` writes ``table.md`` and ``table.tex``: per scenario and method, the mean and
 standard deviation over seeds of the main metrics, the success rate and the runtime as a shifted
 geometric mean normalised by the best method, with the machine, the versions and the date beside
-the table (qpbenchmark's conventions, REFERENCES.md "Benchmark tables"); and three comparison
+the table (qpbenchmark's conventions, docs/references.md, "Benchmark tables"); and three comparison
 plots (minimum separation, time to destination, compute time per UAV and step) as PNG files,
 drawn with matplotlib's Agg backend.
 

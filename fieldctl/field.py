@@ -1,4 +1,4 @@
-"""The paper's artificial potential/vortex field (eqs. 4-20), as DESIGN.md interprets it.
+"""The paper's potential/vortex field (eqs. 4-20), as docs/design.md ("The field") reads it.
 
 Per UAV i and each neighbour j it senses (the simulator's k-d tree graph), with r the spheroidal
 distance ``sqrt(dx^2 + dy^2 + (dh r_pr / h_pr)^2)`` and e_ij the unit vector from i towards j in
@@ -18,8 +18,9 @@ half the obstacle's influence range the rotation fades linearly to zero at the b
 addition, for a vehicle that cannot stop: see :meth:`FieldController.obstacle_forces`).
 
 The resultant force gives the heading and flight-path angle (eq. 19); the commanded speed is the
-cruise speed scaled by ``|F| / P`` (our reading of eq. 20 for a vehicle that cannot stop: a UAV
-pulled back by its neighbours slows towards V_min, one pulled forward speeds up towards V_max).
+cruise speed scaled by ``(F . v_hat) / P``, the resultant's part along the velocity (our reading
+of eq. 20 for a vehicle that cannot stop: a UAV pulled back by its neighbours slows towards
+V_min, one pulled forward speeds up towards V_max; see :meth:`FieldController.command`).
 A UAV that has reached its destination loiters round it (a fixed-wing cannot hover).
 
 Every sum runs over the sensing graph's edges, so the controller is strictly decentralized and

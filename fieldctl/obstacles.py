@@ -2,9 +2,9 @@
 
 Every obstacle answers one question, vectorized over points: the signed distance from each point
 to the obstacle's *boundary* (negative inside) and the outward unit normal there (the gradient of
-the signed distance). The field controller repels from the boundary, not the centre (DESIGN.md,
-"The field"); the safety filter's keep-out barrier and the metrics use the same function, so the
-three can never disagree about where an obstacle is.
+the signed distance). The field controller repels from the boundary, not the centre
+(docs/design.md, "The field"); the safety filter's keep-out barrier and the metrics use the same
+function, so the three can never disagree about where an obstacle is.
 
 A moving obstacle (a drifting bad-weather cell, another swarm's zone) translates with a constant
 ``velocity``; its geometry at time ``t`` is its geometry at 0 shifted by ``velocity * t``.

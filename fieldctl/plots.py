@@ -857,7 +857,8 @@ def plot_separation(log, ax=None) -> Figure:
     Up to :data:`MAX_PAIR_LINES` pairs every pair is a line: blue while the pair is within h_pr
     vertically (a distance below r_pr is then a loss of separation), light grey while it is
     vertically separated. The bold black line is the closest pair within h_pr vertically, whose
-    minimum is ``min_separation_m`` (DESIGN.md, "Metrics"). Beyond that, percentiles of each UAV's
+    minimum is ``min_separation_m`` (docs/design.md, "Metrics"). Beyond that, percentiles of each
+    UAV's
     nearest-neighbour distance (:func:`nearest_neighbour_distances`). The field's equilibrium
     distance ``r_cr (b/a)^(1/(beta-alpha))`` is dash-dotted when the preset attracts (a > 0).
     The vertical range covers the flight up to the last arrival (UAVs loitering in the

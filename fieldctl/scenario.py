@@ -707,7 +707,8 @@ def _path_geometry(sc: Scenario):
 def apply_variant(sc: Scenario, token: str) -> Scenario:
     """A fault or hazard variant of a scenario (the ``+VARIANT`` suffixes of a scenario name).
 
-    Variants (issue 5's fault list): ``loseK`` removes UAVs 0 .. K-1 at 25 %, 30 %, 35 % ... of the
+    Variants (the faults and hazards the paper leaves as future work): ``loseK`` removes UAVs
+    0 .. K-1 at 25 %, 30 %, 35 % ... of the
     nominal flight time (path length over cruise speed: for ``circle-N`` before the swarm meets
     in the centre, for the paper scenarios after the aggregation phase);
     ``dropP`` drops P % of neighbour messages; ``latencyS`` makes every message S s old;

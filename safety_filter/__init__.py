@@ -1,4 +1,4 @@
-"""safety_filter: the per-UAV CBF-QP safety filter (DESIGN.md, "The safety filter").
+"""safety_filter: the per-UAV CBF-QP safety filter (docs/design.md, "The safety filter").
 
 :class:`CBFSafetyFilter` follows the simulator's filter protocol (``reset(scenario, vehicle)``,
 ``filter(view, u_ref) -> (u, FilterStepReport)``) on the virtual controls u = (V', chi', gamma')

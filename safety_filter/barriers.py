@@ -231,8 +231,9 @@ def separation(d: np.ndarray, dv: np.ndarray, fr_i: Frame, vertical_scale: float
     -----
     Safe set: the neighbour's relative velocity points outside the collision cone of the
     ellipsoid, which contains the protection cylinder (horizontal ``< r_pr``, vertical
-    ``< h_pr``) of DESIGN.md; see :func:`collision_cone`. ``h(-p, -v) = h(p, v)``, so both UAVs
-    of a pair compute the same barrier and the responsibility split adds up (exactly with fresh
+    ``< h_pr``; docs/design.md, "The referee"); see :func:`collision_cone`. ``h(-p, -v) = h(p, v)``,
+    so both UAVs of a pair compute the same barrier and the responsibility split adds up
+    (exactly with fresh
     messages; with aged ones each side sees the other dead-reckoned, within the widened radius
     of :mod:`safety_filter.filter`, which is why the split needs a two-way link). The drift assumes
     the neighbour holds its velocity; the gain is the UAV's own share,
@@ -398,7 +399,7 @@ def loiter_keep_in(position: np.ndarray, fr_i: Frame, normals: np.ndarray, offse
     fixed, so ``dh/dt = 0`` along the backup: the set is keepable wherever the rate box holds
     the turn, including at the polygon's corners, where per-wall turning distances conflict. The
     maximum over the sides is imposed on the side of larger value (nonsmooth max-composition,
-    Glotfelter, Cortez and Egerstedt 2017), the minimum over walls as one row per wall. Rate:
+    Glotfelter, Cortés and Egerstedt 2017), the minimum over walls as one row per wall. Rate:
     ``n . v + s R_t' (n . e_chi) - s R_t chi' (n . e_h) - R_t'`` with ``e_h`` the horizontal
     heading and ``R_t' = 2 V_t (V' cos g - V sin g gamma') / a_n``.
     """

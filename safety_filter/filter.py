@@ -1,4 +1,4 @@
-"""The per-UAV CBF-QP safety filter (DESIGN.md, "The safety filter").
+"""The per-UAV CBF-QP safety filter (docs/design.md, "The safety filter").
 
 Each step, for every cooperative UAV separately, :class:`CBFSafetyFilter` solves
 
@@ -25,7 +25,7 @@ are enforced exactly by the rate box; the barriers are
   from its keep-out is phased in between ``T`` and ``2T`` (the rows are relaxed towards the
   bound the rate box implies), as conflict detection does with its look-ahead;
 * obstacles (the nearest ``max_obstacle_rows`` within the sensing range): the maximum of one
-  barrier per piece of the solid (Glotfelter, Cortez and Egerstedt 2017): a collision cone on a
+  barrier per piece of the solid (Glotfelter, Cortés and Egerstedt 2017): a collision cone on a
   sphere or on a cylinder's cross-section, a turning-distance wall on a prism's nearest side,
   and braking distances over the top and under the base; any other solid with a
   ``signed_distance`` gets the turning-distance wall of its tangent plane;
@@ -340,7 +340,7 @@ class CBFSafetyFilter:
         """Rows (value, drift, gain) of obstacle ``ob`` for UAVs ``idx``: the max-composition of its pieces.
 
         The keep-out of a solid whose safe side is the union of "beside", "above" and "below"
-        is the maximum of one barrier per piece (Glotfelter, Cortez and Egerstedt 2017,
+        is the maximum of one barrier per piece (Glotfelter, Cortés and Egerstedt 2017,
         nonsmooth barrier functions); the CBF condition is imposed on the piece of largest value,
         compared in metres (a cone value divided by the relative speed).
         """

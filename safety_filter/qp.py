@@ -17,7 +17,7 @@ hopeless row relaxes its group-mates by as much, which the filter limits by capp
 at what the rate box can reach). The linear term is an exact penalty: the slack is zero
 whenever the hard QP is feasible, for rho1 above the sum of the group's multipliers; the
 quadratic term keeps the problem strictly convex (the request of CBF-library users for an
-exact, linear slack penalty; see REFERENCES.md).
+exact, linear slack penalty; see docs/references.md, "Exact slack penalty").
 
 :class:`QPLayout` fixes the row order and the sparsity of ``A`` once, so each UAV's solver is
 set up once and then only updated in place: unused rows keep their place with zero coefficients

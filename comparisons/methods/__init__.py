@@ -2,7 +2,8 @@
 
 A method is a factory ``build(scenario, seed) -> (controller, safety_filter or None)``; the
 simulator is handed what it returns. Register with :func:`register`; the modules of this package
-register themselves when it is imported. Names are those of DESIGN.md's table.
+register themselves when it is imported. Names are those of the table in
+docs/design.md, "Baselines".
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class MethodSpec:
 
 REGISTRY: dict[str, MethodSpec] = {}
 
-# One module per method; the order is the order of DESIGN.md's table.
+# One module per method, in the order of the table in docs/design.md, "Baselines".
 METHOD_MODULES = ("none", "field", "field_cbf", "cbf", "mvp", "tcas", "orca", "nlp", "milp")
 
 

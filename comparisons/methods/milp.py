@@ -1,7 +1,8 @@
 """``milp``: centralized MILP planning in CasADi (Richards and How 2002), HiGHS or CBC.
 
 The MILP approach of the paper's section 2 (Richards and How 2002; Pallottino, Feron, Bicchi
-2002; REFERENCES.md, MILP): linear dynamics discretised by Euler, the speed and turn limits as
+2002; docs/references.md, "MILP"): linear dynamics discretised by Euler, the speed and turn
+limits as
 polygons, and the protected-zone disjunctions as Big-M constraints on binary variables, solved by
 a branch-and-bound MILP solver with a time limit, the best incumbent kept and the gap reported.
 
@@ -24,8 +25,8 @@ k = 0 ... K-1 on a grid of ``step`` seconds:
   bound ``g a_lo tan(phi_max)`` of :meth:`fieldctl.vehicle.FixedWing.rate_bounds`, scaled by
   ``envelope_fraction``: the turn rate is then at most ``a_max / V``, eq. 1's
   ``g n sin(phi) / V`` bound. Beyond the braking bound above, the longitudinal limits of the
-  fixed-wing are not in this double-integrator model (REFERENCES.md: flyability is the known
-  drawback of MILP plans); the tracker absorbs the rest.
+  fixed-wing are not in this double-integrator model (docs/references.md, "MILP": flyability
+  is the known drawback of MILP plans); the tracker absorbs the rest.
 * separation, per constrained pair and per segment [k, k+1] (Richards and How's four binaries,
   shared by both ends of the segment):
 
@@ -57,7 +58,8 @@ fixed terminal state, which a receding horizon cannot have.
 
 Solving: HiGHS (default) or CBC through ``casadi.Opti('conic')`` with
 ``set_domain(b, 'integer')``; HiGHS takes a linear objective when there are integers
-(REFERENCES.md). At the time limit ``solve()`` raises and the incumbent is read through
+(docs/references.md, "MILP"). At the time limit ``solve()`` raises and the incumbent is read
+through
 ``opti.debug``; it is used only if it is integral and satisfies every constraint (checked here,
 not taken from the solver's word), and the relative MIP gap is reported (HiGHS; CBC through
 CasADi does not report its bound, so its gap is NaN). CasADi's interface takes no MIP start, so

@@ -1,9 +1,9 @@
 """``mvp``: state-based conflict detection and Modified Voltage Potential resolution (BlueSky).
 
-The geometric baseline of DESIGN.md, after the open BlueSky air-traffic simulator
+The geometric baseline (docs/design.md, "Baselines"), after the open BlueSky air-traffic simulator
 (TUDelft-CNS-ATM/bluesky: ``bluesky/traffic/asas/statebased.py`` for the detection,
 ``bluesky/traffic/asas/mvp.py`` for the resolution, ``bluesky/traffic/asas/resolution.py`` for
-the return to the route; REFERENCES.md, "BlueSky"), re-implemented on edge arrays and scaled to
+the return to the route; docs/references.md, "BlueSky"), re-implemented on edge arrays and scaled to
 small fixed-wing UAVs.
 
 Each detection cycle, for every sensed pair in conflict (:func:`comparisons.conflicts.detect_conflicts`
@@ -17,7 +17,8 @@ nothing else):
 * head-on guard: when ``m_h`` is (almost) zero, ``m`` is replaced by a short vector perpendicular
   to the line of sight, on the side that makes **both** UAVs turn right (ICAO rules of the air
   for a head-on approach). BlueSky's guard (``dabsH <= 10 m``) puts it on the other side, so both
-  turn left; either is consistent, ours matches the safety filter's convention (DESIGN.md);
+  turn left; either is consistent, ours matches the safety filter's convention
+  (docs/design.md, "The safety filter");
 * horizontal change (full, for each UAV of the pair, as BlueSky does it):
   ``(R'/c - m_h) m / (|t_cpa| m_h)`` with the tangent correction
   ``c = cos(asin(R'/|d|) - asin(m_h/|d|))`` while the intruder is outside the resolution zone
@@ -54,7 +55,7 @@ the speeds are 10-25 m/s. The defaults of :class:`MVPOptions`:
 * ``detection_interval = 0`` (every simulation step, 0.05 s): BlueSky's 1 s cycle is 0.03 R of
   airliner travel, which at 15 m/s and R = 3 m corresponds to a few milliseconds, so the
   simulator's step is the nearest faithful rate;
-* ``resolution_margin = vertical_margin = 1.05`` (REFERENCES.md);
+* ``resolution_margin = vertical_margin = 1.05`` (BlueSky's factors; docs/references.md, "BlueSky");
 * ``min_solve_time``: BlueSky divides by ``|t_cpa|`` unguarded; we floor it at the step ``dt``;
 * ``resolution = "horizontal"``: BlueSky's default (``RMETHH``, heading and speed); ``"combined"``
   adds the vertical change (3-D MVP) and ``"vertical"`` keeps the current track and speed and

@@ -1,7 +1,8 @@
 """``nlp``: centralized optimal control by direct collocation in CasADi, solved with IPOPT.
 
 The approach of the paper's ref. 8 (Raghunathan, Gopal, Subramanian, Biegler, Samad 2004;
-REFERENCES.md, NLP): the joint optimal-control problem of all UAVs is turned into a finite NLP by
+docs/references.md, "NLP"): the joint optimal-control problem of all UAVs is turned into a finite
+NLP by
 collocation on finite elements, the protected-zone disjunctions are replaced by smooth
 squared-distance constraints, and an interior-point method (IPOPT) solves it, warm-started from
 the straight-line plan. Planned receding-horizon (the solve time grows quickly with N).
@@ -15,7 +16,8 @@ controls of bounded magnitude; :class:`~comparisons.planning.PlanningLimits`):
 
 with ``V`` in the planned speed band, ``V sin(gamma)`` within the climb/descent limits and ``h``
 within the altitude band; the control bounds are those of
-:meth:`fieldctl.vehicle.FixedWing.rate_bounds` (the turn bound g n sin(phi_max) / V of DESIGN.md),
+:meth:`fieldctl.vehicle.FixedWing.rate_bounds` (the turn bound g n sin(phi_max) / V;
+docs/design.md, "The vehicle"),
 scaled by ``envelope_fraction``. Trapezoidal collocation on a uniform grid of ``step`` seconds:
 ``s_{k+1} = s_k + step/2 (f_k + f_{k+1})``, controls piecewise linear.
 
@@ -47,8 +49,8 @@ Warm start: the straight-line plan (:func:`~comparisons.planning.straight_line_p
 constrained UAV offset to its right by ``r_k`` (ramped in over 2 s). At a symmetric encounter (the
 circle scenarios) the straight-line plan puts pairs on top of each other, where the gradient of a
 squared distance vanishes and IPOPT stalls; a consistent right-hand offset breaks the symmetry
-(the rule DESIGN.md asks of the filter for head-on cases). Headings are kept continuous (not
-wrapped), which the collocation equations need.
+(the rule the filter follows in head-on cases; docs/design.md, "The safety filter"). Headings
+are kept continuous (not wrapped), which the collocation equations need.
 
 IPOPT runs quiet (``print_level 0``, ``print_time False``, ``sb yes``) with a CPU-time limit
 ``max_cpu_time`` per solve. A solve that stops early (time or iteration limit, restoration

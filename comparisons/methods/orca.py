@@ -1,9 +1,9 @@
 """``orca``: optimal reciprocal collision avoidance, adapted to the fixed-wing envelope.
 
-The velocity-obstacle baseline of DESIGN.md, after van den Berg, Guy, Lin and Manocha,
-"Reciprocal n-body collision avoidance" (ISRR 2009), in the form of the RVO2 library
+The velocity-obstacle baseline (docs/design.md, "Baselines"), after van den Berg, Guy, Lin
+and Manocha, "Reciprocal n-body collision avoidance" (ISRR 2009), in the form of the RVO2 library
 (snape/RVO2, ``src/Agent.cpp``: ``computeNewVelocity``, ``linearProgram1``-``3``;
-REFERENCES.md, "ORCA"). Written from the algorithm, batched over UAVs.
+docs/references.md, "ORCA"). Written from the algorithm, batched over UAVs.
 
 Per UAV i and each sensed neighbour j (the simulator's sensing edges, nearest first, at most
 ``max_neighbours``; j's state as i heard it, ``view.neighbours.heard``, used as received without
@@ -15,8 +15,9 @@ dead reckoning by its age), in the horizontal plane, with
   ``v`` that brings it to the obstacle's boundary (onto the cut-off circle, or onto the left or
   right leg, whichever is nearest); inside the zone the cut-off is at the time step instead;
 * in an exact head-on (``p`` parallel to ``w``, up to a relative 1e-9) both agents project on
-  the right leg, so both turn right (DESIGN.md's consistent side rule; RVO2 does the same for an
-  exactly zero determinant, but floating-point noise then picks a side at random);
+  the right leg, so both turn right (the consistent side rule, docs/design.md, "The safety filter";
+  RVO2 does the same for an exactly zero determinant, but floating-point noise then picks a
+  side at random);
 * the ORCA half-plane of i is bounded by the line through ``v_i + responsibility * u`` (1/2 for
   reciprocal agents) perpendicular to ``u``, on the side away from the obstacle;
 * a 2-D linear program (RVO2's incremental ``linearProgram2``) finds the velocity closest to the

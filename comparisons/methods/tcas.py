@@ -1,13 +1,14 @@
 """``tcas``: pairwise climb/descend resolution advisories in the manner of TCAS II.
 
-The TCAS-like baseline of DESIGN.md, decentralized: each UAV tests the neighbours it hears (the
-simulator's sensing edges, their states as heard, ``view.neighbours.heard``, used as received
+The TCAS-like baseline (docs/design.md, "Baselines"), decentralized: each UAV tests the neighbours
+it hears (the simulator's sensing edges, their states as heard, ``view.neighbours.heard``, used
+as received
 without dead reckoning by their age, as TCAS uses its surveillance replies), and the RA sense and
 threat it uses of a neighbour are what that neighbour broadcast at the previous step (TCAS II's
 coordination message; this message is modelled without latency or drops). The
 detection follows NASA's DAIDALUS implementation of the
 TCAS II resolution-advisory logic (nasa/daidalus: ``TCAS2D.horizontal_RA``, ``TCAS2D.tau_mod``,
-``TCAS3D.vertical_RA`` and the ``TCASTable`` RA thresholds; REFERENCES.md, "TCAS II"). For an
+``TCAS3D.vertical_RA`` and the ``TCASTable`` RA thresholds; docs/references.md, "TCAS II"). For an
 ownship and one sensed intruder, with horizontal relative position ``s`` and velocity ``v``
 (either sign convention: only ``|s|`` and ``s . v`` enter), vertical separation ``sz`` and rate
 ``vz`` (ownship minus intruder):

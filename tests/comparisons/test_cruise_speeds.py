@@ -1,4 +1,4 @@
-"""Fair comparison (issue 11, point 7): every method flies each UAV at the scenario's cruise speed.
+"""Fair comparison: every method flies each UAV at the scenario's cruise speed.
 
 Two UAVs 1.5 km apart (no interaction: beyond every sensing range), parallel tracks to
 destinations far ahead, both starting at 16 m/s; UAV 0 is given a cruise speed of 12 m/s and

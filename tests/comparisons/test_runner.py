@@ -394,8 +394,8 @@ def test_fingerprint_covers_the_method_the_simulator_the_metrics_versions_and_op
 
 def _edited(monkeypatch, module):
     """Make ``module``'s source hash differ, as an edit of its file would."""
-    real = runner._module_hash
-    monkeypatch.setattr(runner, "_module_hash",
+    real = runner.module_hash
+    monkeypatch.setattr(runner, "module_hash",
                         lambda name, path: ("edited" + real(name, path))[:16] if name == module else real(name, path))
 
 
