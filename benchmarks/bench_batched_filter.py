@@ -8,8 +8,9 @@ filters, a :class:`safety_filter.CBFSafetyFilter` (per-UAV OSQP, the reference) 
 :class:`safety_filter.batched.BatchedCBFSafetyFilter`, in alternating order (A B on even steps,
 B A on odd ones, so neither always runs on a warm cache); the reference's command is the one
 flown, so both see identical views (OSQP warm-starts from its own previous solve on the same
-trajectory; the active-set pass needs no warm start). Reported per size (medians over the steps after the first ``--warmup``; the machine
-may be shared, and a median is less sensitive to preemption than a mean):
+trajectory; the active-set pass needs no warm start). Reported per size (medians over the steps
+after the first ``--warmup``; the machine may be shared, and a median is less sensitive to
+preemption than a mean):
 
 * ``osqp`` / ``batched``: the wall time of the whole ``filter()`` call per UAV per step [us]
   (barrier rows, QPs, fallback and report: the row building is common to both);
@@ -30,7 +31,8 @@ then differ by that much although both are "solved"; with ``--eps 1e-7`` they ag
 
 Runs on one core in one process. Usage::
 
-    python benchmarks/bench_batched_filter.py [--sizes 64,256,1024,4096] [--steps 30] [--warmup 3] [--eps 1e-3] [--max-iter 100]
+    python benchmarks/bench_batched_filter.py [--sizes 64,256,1024,4096] [--steps 30] [--warmup 3]
+        [--eps 1e-3] [--max-iter 100]
 """
 
 from __future__ import annotations
@@ -80,7 +82,8 @@ class SideBySide:
         self.k += 1
         du = np.abs(ua - ub).max(axis=1)
         w = int(np.argmax(du))
-        self.rows.append(dict(worst=(float(du[w]), self.k - 1, w, ra.status[w], rb.status[w]),t_ref=ta, t_bat=tb, qp_ref=float(ra.solve_time_s.sum()), qp_bat=float(rb.solve_time_s.sum()),
+        self.rows.append(dict(worst=(float(du[w]), self.k - 1, w, ra.status[w], rb.status[w]), t_ref=ta, t_bat=tb,
+                              qp_ref=float(ra.solve_time_s.sum()), qp_bat=float(rb.solve_time_s.sum()),
                               du=du, resolved=len(self.bat.last["batched_resolved"]),
                               fb_ref=int(ra.fallback.sum()), fb_bat=int(rb.fallback.sum())))
         return ua, ra

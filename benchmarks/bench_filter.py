@@ -83,7 +83,7 @@ def replay_bare(bank, count, records):
             t1 = clock()
             s.solve()
             t2 = clock()
-            s.solution.x
+            _ = s.solution.x  # reading the solution out is part of the timed call
             t3 = clock()
             t_full += t3 - t0
             t_solve += t2 - t1

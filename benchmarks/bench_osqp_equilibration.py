@@ -98,7 +98,7 @@ def main(argv=None):
     print(f"{'way':14} {'iterations p50/mean/p99':>24} {'time us p50/mean/p99':>22} "
           f"{'|dz| to exact p50/p99/max':>27} {'unfinished':>11}")
     unit = np.ones(5)
-    for rep in range(args.repeats):   # the two ways alternate, so that both see the same machine
+    for _ in range(args.repeats):   # the two ways alternate, so that both see the same machine
         for name, make, data, col in (("osqp scaling", osqp_own, raw, unit),
                                       ("fixed", lambda: bank.new_solver()._solver, fixed, bank.equilibration.col)):
             it, t, z, ok = replay([make() for _ in range(args.count)], data, col)

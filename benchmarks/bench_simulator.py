@@ -133,7 +133,7 @@ def main(argv=None) -> None:
     if args.t_max is not None:
         sc = sc.with_overrides(simulation=dataclasses.replace(sc.simulation, t_max=args.t_max))
     walls, cpus = [], []
-    for r in range(args.repeats):
+    for _ in range(args.repeats):
         controller, filt = build_method(args.method, sc, 0)
         w0, c0 = time.perf_counter(), time.process_time()
         log = simulate(sc, controller, filt, seed=0, method=args.method)
@@ -146,8 +146,10 @@ def main(argv=None) -> None:
     print("| figure | median | min | max |")
     print("|---|---|---|---|")
     print(f"| wall time per run [s] | {np.median(walls):.3f} | {walls.min():.3f} | {walls.max():.3f} |")
-    print(f"| x real time (wall) | {sim_s / np.median(walls):.0f} | {sim_s / walls.max():.0f} | {sim_s / walls.min():.0f} |")
-    print(f"| x real time (CPU time) | {sim_s / np.median(cpus):.0f} | {sim_s / cpus.max():.0f} | {sim_s / cpus.min():.0f} |")
+    print(f"| x real time (wall) | {sim_s / np.median(walls):.0f} | {sim_s / walls.max():.0f} | "
+          f"{sim_s / walls.min():.0f} |")
+    print(f"| x real time (CPU time) | {sim_s / np.median(cpus):.0f} | {sim_s / cpus.max():.0f} | "
+          f"{sim_s / cpus.min():.0f} |")
     print(f"| wall per step [us] | {np.median(walls) / log.steps * 1e6:.0f} | {walls.min() / log.steps * 1e6:.0f} | "
           f"{walls.max() / log.steps * 1e6:.0f} |")
     print(f"target: >= 300x real time; median {'meets' if sim_s / np.median(walls) >= 300 else 'misses'} it")

@@ -1669,7 +1669,8 @@ def run_study(n: int, methods: list[str], seed: int, out: Path, workers: int = 2
 
 
 __all__ = ["run_encounters", "run_study", "EncounterModel", "Encounter", "EncounterError", "encounter_template",
-           "sample_encounter", "context_digest", "back_project", "encounter_scenario", "batch_scenario", "split_log", "calibrate",
+           "sample_encounter", "context_digest", "back_project", "encounter_scenario", "batch_scenario", "split_log",
+           "calibrate",
            "escape_combos", "escape_search", "encounter_metrics", "fly_encounters", "wilson_interval",
            "katz_interval", "summarize", "encounter_table", "holdable_vertical_rates", "nominal_pair_geometry",
            "cell_spacing", "isolation_margin", "METHOD_KEYS", "GEOMETRY_COLUMNS", "start_rejection",

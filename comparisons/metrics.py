@@ -962,7 +962,8 @@ __all__ = [
     "conflict_pair_keys", "conflict_episodes", "scan_conflicts", "ConflictScan", "PLANNER_SUMMARY_DEFAULTS",
     "STRING_KEYS", "ipr", "dep", "arrived_fraction", "time_to_destination",
     "min_obstacle_clearance", "path_lengths", "path_efficiency", "extra_distance_pct", "work",
-    "control_effort", "envelope_excess", "envelope_violations", "envelope_saturations", "filter_count", "filter_sum", "filter_slack_max",
+    "control_effort", "envelope_excess", "envelope_violations", "envelope_saturations", "filter_count", "filter_sum",
+    "filter_slack_max",
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
     "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
 ]

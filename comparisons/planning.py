@@ -449,7 +449,8 @@ def planning_limits(vehicle: FixedWing, envelope_fraction: float = 0.75, speed_m
     ends and the altitude band by the autopilot's ``altitude_margin``.
     """
     if not isinstance(vehicle, FixedWing):
-        raise ValueError(f"the centralized planners plan for the fixed-wing vehicle, got {getattr(vehicle, 'name', vehicle)!r}")
+        raise ValueError("the centralized planners plan for the fixed-wing vehicle, "
+                         f"got {getattr(vehicle, 'name', vehicle)!r}")
     env = vehicle.envelope
     v_lo, v_hi = env.v_min + speed_margin, env.v_max - speed_margin
     if v_lo >= v_hi:
@@ -481,14 +482,15 @@ def straight_line_plan(t0: float, state: np.ndarray, destinations: np.ndarray, d
     """The go-to-goal plan from the current state: the straight-line warm start and reference.
 
     Each UAV flies the command of :func:`fieldctl.guidance.goal_velocity` (straight at its
-    destination at ``speed``, a scalar or one per UAV (N,); round the loiter circle once it has arrived, the arrival latched as
-    the rollout enters the zone), turned into heading, speed and climb rate and flown under the
-    planning envelope: heading rate ``clip(wrap(chi_goal - chi) / 1 s, +-turn bound)``, speed
-    ``V' + g sin(gamma)`` within the excess-thrust bounds with a 2 s time constant, climb rate
-    within the vertical-rate limits (gamma' within ``V gamma'`` bounds). Integrated by explicit
-    Euler with ``substeps`` per knot interval. Far from conflicts it is what ``none`` flies, so
-    deviating from it is the cost of resolution (Raghunathan et al. 2004 warm-start from such a
-    straight-line plan; docs/references.md, "NLP").
+    destination at ``speed``, a scalar or one per UAV (N,); round the loiter circle once it has
+    arrived, the arrival latched as the rollout enters the zone), turned into heading, speed and
+    climb rate and flown under the planning envelope: heading rate
+    ``clip(wrap(chi_goal - chi) / 1 s, +-turn bound)``, speed ``V' + g sin(gamma)`` within the
+    excess-thrust bounds with a 2 s time constant, climb rate within the vertical-rate limits
+    (gamma' within ``V gamma'`` bounds). Integrated by explicit Euler with ``substeps`` per knot
+    interval. Far from conflicts it is what ``none`` flies, so deviating from it is the cost of
+    resolution (Raghunathan et al. 2004 warm-start from such a straight-line plan;
+    docs/references.md, "NLP").
     """
     n = len(state)
     planned = np.ones(n, bool) if planned is None else np.asarray(planned, bool)

@@ -42,7 +42,7 @@ import numpy as np
 from fieldctl.scenario import Scenario, load_scenario
 from fieldctl.simulator import simulate
 
-from .methods import build_method, get_method
+from .methods import build_method, check_method_tables, get_method
 from .metrics import METRIC_KEYS, TIMING_KEYS, compute_metrics, dep, empty_metrics
 from .store import (NO_FINGERPRINT, STORE_NAME, ResultStore, RunRecord, _version, atomic_write_text, machine_info,
                     provenance, software_versions, write_csv_atomic)
@@ -147,7 +147,9 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     ----------
     scenario : Scenario or str
         A scenario, or a built-in name / TOML path for :func:`fieldctl.scenario.load_scenario`
-        (whose :class:`~fieldctl.scenario.ScenarioError` propagates: bad input, not a failed run).
+        (whose :class:`~fieldctl.scenario.ScenarioError` propagates: bad input, not a failed run;
+        so does that of a method table of no registered method,
+        :func:`comparisons.methods.check_method_tables`).
     method : str
         A registered method name (:class:`~comparisons.methods.UnknownMethodError` propagates).
     seed : int
@@ -169,6 +171,7 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     """
     sc = _resolve(scenario)
     get_method(method)
+    check_method_tables(sc)
     log, error, wall = fly(sc, method, seed, time_limit_s)
     if log is None:
         return None, empty_metrics(error, wall_time_s=wall)
@@ -582,6 +585,8 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
         get_method(m)
     methods = list(dict.fromkeys(methods))
     scs = [_resolve(s) for s in scenarios]
+    for sc in scs:  # a misspelled [methods.<name>] table is bad input: refused before anything is written
+        check_method_tables(sc)
     digests = [s.digest() for s in scs]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -52,19 +52,23 @@ STATUSES = ("ok", "over run limit", "over solve limit", "error", "skipped")
 
 
 def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit_s: float,
-                t_max_s: float | None = None) -> dict:
+                t_max_s: float | None = None, overrides: dict | None = None) -> dict:
     """Fly ``method`` on ``circle-n`` once and return its row of ``scaling.csv``.
 
     The centralized planners get the study's per-solve limit as their own solver limit (IPOPT's
     CPU time, HiGHS's time limit) and one solve round per plan, so that a solve that would take
     longer stops at the limit and shows as over it, instead of being cut short by the planner's
-    default limit and looking fast (the growth of paper Fig. 4 must show).
+    default limit and looking fast (the growth of paper Fig. 4 must show). ``overrides`` (TOML
+    tables, :meth:`fieldctl.scenario.Scenario.with_overrides`: the command line's ``--set``) are
+    applied last, over those limits and ``t_max_s``.
     """
     sc = circle_scenario(n)
     sc = dataclasses.replace(sc, methods={"milp": {"time_limit": float(solve_limit_s), "max_rounds": 1},
                                           "nlp": {"max_cpu_time": float(solve_limit_s), "max_rounds": 1}})
     if t_max_s is not None:
         sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=float(t_max_s)))
+    if overrides:
+        sc = sc.with_overrides(**overrides)
     log, error, wall = fly(sc, method, seed, time_limit_s)
     row = {c: float("nan") for c in COLUMNS}
     row.update(method=method, uav_count=n, seed=seed, error=error, wall_time_s=wall)
@@ -81,7 +85,8 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
                planner_solve_max_s=float(np.max(solves)) if solves else float("nan"), solve_max_s=solve_max,
                arrived_fraction=float(np.mean(np.isfinite(log.arrival_time))))
     if step.size:
-        row.update(step_ms_mean=float(step.mean() * 1e3), step_ms_p50=float(np.percentile(step, 50) * 1e3), step_ms_p99=float(np.percentile(step, 99) * 1e3),
+        row.update(step_ms_mean=float(step.mean() * 1e3), step_ms_p50=float(np.percentile(step, 50) * 1e3),
+                   step_ms_p99=float(np.percentile(step, 99) * 1e3),
                    step_ms_max=float(step.max() * 1e3), us_per_uav_step_p50=float(np.percentile(step, 50) / n * 1e6))
     if log.error is not None:
         row.update(status="error", error=log.error)
@@ -161,7 +166,7 @@ def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s:
 def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
                 time_limit_s: float = DEFAULT_TIME_LIMIT_S, workers: int = 1,
                 solve_limit_s: float = DEFAULT_SOLVE_LIMIT_S, t_max_s: float | None = None,
-                progress: bool = True) -> Path:
+                progress: bool = True, overrides: dict | None = None) -> Path:
     """Time each method against N on ``circle-N``; write ``scaling.csv`` and ``scaling.png``.
 
     Parameters
@@ -184,6 +189,9 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
         lets every pair meet near the centre).
     progress : bool
         A tqdm progress bar on stderr.
+    overrides : dict, optional
+        TOML tables applied to every ``circle-N`` last (:func:`scaling_run`; the command line's
+        ``--set``), e.g. ``{"simulation": {"t_max": 30.0}, "methods": {"cbf": {"eps_abs": 1e-6}}}``.
 
     Returns
     -------
@@ -204,6 +212,8 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
     for name, v in (("time_limit_s", time_limit_s), ("solve_limit_s", solve_limit_s)):
         if not (isinstance(v, (int, float)) and v > 0):
             raise ValueError(f"{name}: must be a number > 0, got {v!r}")
+    for n in sizes if overrides else ():  # a ScenarioError before anything is written
+        circle_scenario(n).with_overrides(**overrides)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "scaling.csv"
@@ -230,7 +240,7 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
         return stop is None
 
     def tasks(method, idx):
-        return [(method, sizes[idx], s, time_limit_s, solve_limit_s, t_max_s) for s in range(seeds)]
+        return [(method, sizes[idx], s, time_limit_s, solve_limit_s, t_max_s, overrides) for s in range(seeds)]
 
     try:
         if workers == 1:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -172,11 +173,11 @@ def summarize(rows: list[dict], time_limit_s: float | None) -> list[dict]:
         for r in rs:
             w = r.get("wall_time_s")
             failed = r.get("error") not in (None, "") or w is None or not math.isfinite(float(w))
-            walls.append(limit if failed else float(w))
-        s = {"scenario": sc, "method": m, "runs": len(rs),
-             "errors": sum(r.get("error") not in (None, "") for r in rs),
-             "success": sum(is_success(r) for r in rs) / len(rs),
-             "runtime_shgeom_s": shifted_geometric_mean(walls)}
+            walls.append(limit if failed or w is None else float(w))  # (w is None: for the type checker)
+        s: dict[str, Any] = {"scenario": sc, "method": m, "runs": len(rs),
+                             "errors": sum(r.get("error") not in (None, "") for r in rs),
+                             "success": sum(is_success(r) for r in rs) / len(rs),
+                             "runtime_shgeom_s": shifted_geometric_mean(walls)}
         for key, _, _ in MAIN_METRICS:
             s[key] = _mean_std([r.get(key) for r in rs])
         out.append(s)

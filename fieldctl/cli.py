@@ -2,13 +2,22 @@
 
 Sub-commands::
 
-    fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot] [--animate]
+    fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot [--animate]] [--set KEY=VALUE ...]
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
-                     [--time-limit S] [--rerun-errors] [--force]
+                     [--time-limit S] [--rerun-errors] [--force] [--set KEY=VALUE ...]
     fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
+                     [--set KEY=VALUE ...]
     fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W] [--rerun-errors] [--force]
+                        [--set KEY=VALUE ...]
     fieldctl scenarios
     fieldctl methods
+
+``--set KEY=VALUE`` (repeatable) changes one key of the scenario as its TOML file would
+(:func:`fieldctl.scenario.override_tables`, :meth:`fieldctl.scenario.Scenario.with_overrides`):
+``--set simulation.t_max=60 --set methods.cbf.solver=osqp``, built-in scenarios included; the
+encounter study takes the keys of its template scenario (:data:`ENCOUNTER_SET_KEYS`). An
+``--out`` folder is created and probed with a temporary file once every other argument is
+checked; one that cannot be created or written (or ``--out ''``) is a usage error.
 
 Every error a user can cause (an unknown scenario, method or option, a bad number) prints one
 line ``fieldctl: error: ...`` naming what was wrong and what is allowed, and exits with code 2,
@@ -22,10 +31,12 @@ success criteria it failed, those of the comparison tables: :func:`comparisons.t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 from pathlib import Path
 
-from .scenario import VARIANTS, ScenarioError, builtin_names, load_scenario
+from .scenario import VARIANTS, ScenarioError, builtin_names, load_scenario, override_tables
 
 
 class UsageError(ValueError):
@@ -52,10 +63,102 @@ def _int(text, what: str, lo: int, hi: int | None = None) -> int:
 
 
 def _out_dir(text: str) -> Path:
+    """The ``--out`` folder, created and checked writable, or :class:`UsageError` naming it and why.
+
+    Called once every other argument is checked, before any work: the folder (and any missing
+    parent) is created and a temporary file is written in it and removed. When that fails, the
+    folders it created are removed again, so a refused ``--out`` leaves nothing behind. An empty
+    ``--out`` is refused (it would write into the current folder, over its files).
+    """
+    if not text.strip():
+        raise UsageError(f"--out {text!r}: must name a folder (--out . for the current one)")
     path = Path(text)
     if path.exists() and not path.is_dir():
-        raise UsageError(f"--out: {text!r} exists and is not a directory")
+        raise UsageError(f"--out {text!r}: exists and is not a directory")
+    missing = [p for p in (path, *path.parents) if not p.exists()]
+    stage = "cannot create the folder"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        stage = "cannot write in the folder"
+        fd, probe = tempfile.mkstemp(prefix=".fieldctl-probe-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        for p in missing:  # deepest first: only the folders made here
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+        why = exc.strerror or type(exc).__name__
+        blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+        if blocking is not None:
+            why = f"{str(blocking)!r} is a file, not a folder"
+        raise UsageError(f"--out {text!r}: {stage}: {why}") from None
     return path
+
+
+SET_HELP = ("change one key of the scenario, as in its TOML file (repeatable): a dotted KEY into the scenario "
+            "schema and a TOML VALUE, a bare word being a string, e.g. --set simulation.t_max=60 "
+            "--set methods.cbf.solver=osqp --set faults.latency_s=0.5; checked like the file (a bad key or value "
+            "is a usage error naming the allowed ones), before anything runs")
+
+
+ENCOUNTER_SET_KEYS = ("simulation.dt, envelope.*, airframe.*, separation.*, field.*, faults.* but faults.losses, "
+                      "methods.*")
+"""The ``--set`` keys of ``fieldctl encounters`` (of the study's template scenario)."""
+
+
+def _encounter_overrides(tables: dict) -> dict:
+    """``tables`` if every key is one of :data:`ENCOUNTER_SET_KEYS`, else :class:`UsageError`."""
+    allowed = ("simulation", "envelope", "airframe", "separation", "field", "faults", "methods")
+    for key, value in tables.items():
+        if key not in allowed:
+            bad = key
+        elif key == "simulation" and isinstance(value, dict):
+            bad = next((f"simulation.{k}" for k in sorted(value) if k != "dt"), None)
+        elif key == "simulation":
+            bad = key
+        else:
+            bad = "faults.losses" if key == "faults" and isinstance(value, dict) and "losses" in value else None
+        if bad:
+            raise UsageError(f"{bad}: not a key of the encounter study, which draws each encounter's UAVs, start "
+                             f"and time limit; allowed: {ENCOUNTER_SET_KEYS}")
+    return tables
+
+
+def _overrides(args) -> dict:
+    """The ``--set`` options as nested TOML tables (:func:`fieldctl.scenario.override_tables`)."""
+    try:
+        return override_tables(args.set or [])
+    except ScenarioError as exc:
+        raise UsageError(f"--set {exc}") from None
+
+
+def _overridden(scenario, tables: dict, methods: list[str]):
+    """``scenario`` with the ``--set`` tables (:meth:`~fieldctl.scenario.Scenario.with_overrides`,
+    whose :class:`ScenarioError` is the usage error), its method options checked.
+
+    When ``--set`` touches ``methods.<name>``, ``<name>`` must be a registered method
+    (:func:`comparisons.methods.check_method_tables`, as for a scenario file's tables), and that
+    method and each of ``methods`` is built on the scenario, so that a bad option (an unknown
+    key, a value out of range) is a usage error naming it, before anything runs.
+    """
+    if not tables:
+        return scenario
+    scenario = scenario.with_overrides(**tables)
+    from comparisons.methods import check_method_tables, get_method
+
+    names = list(tables.get("methods", {}))
+    if names:
+        check_method_tables(scenario)
+    for name in dict.fromkeys([*methods, *names]) if names else ():
+        try:
+            get_method(name).build(scenario, 0)
+        except ValueError as exc:
+            raise UsageError(f"{scenario.name}: {exc}") from None
+        except Exception:  # noqa: BLE001 - not an option error: the run reports it as a failed build
+            pass
+    return scenario
 
 
 def _methods(names: list[str]) -> list[str]:
@@ -83,7 +186,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--seed", default="0", help="seed of the initial-state jitter (whole number >= 0)")
     r.add_argument("--plot", action="store_true", help="also write the figures (PNG)")
-    r.add_argument("--animate", action="store_true", help="with --plot, also write an animated GIF")
+    r.add_argument("--animate", action="store_true",
+                   help="with --plot, also write an animated GIF (--animate without --plot is a usage error)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help=SET_HELP)
 
     c = sub.add_parser("compare", help="run a grid of scenarios x methods x seeds and write the tables")
     c.add_argument("--scenarios", required=True)
@@ -100,6 +205,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="recompute every run, also those stored by the same code (by default a run stored in "
                         "--out under the same scenario, method, seed and code fingerprint is reused, and a run "
                         "stored by other code is recomputed; stderr says how many of each)")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help=SET_HELP + "; applies to every scenario of --scenarios (a changed scenario has another "
+                                   "digest: its runs are not those stored without the change)")
 
     s = sub.add_parser("scaling", help="time methods against the number of UAVs (circle-N)")
     s.add_argument("--methods", required=True)
@@ -108,6 +216,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", default="1")
     s.add_argument("--time-limit", default="120", help="per-run wall-time limit [s]; larger N is skipped past it")
     s.add_argument("--workers", default="1")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help=SET_HELP + "; applies to every circle-N, last (over the study's per-solve limits of the "
+                                   "planners)")
 
     e = sub.add_parser(
         "encounters", help="random pairwise and multi-UAV encounters: P(LoS) and risk ratio",
@@ -129,6 +240,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="recompute every row, also those stored by the same code (by default a row stored in "
                         "--out under the same encounter, method, seed and code fingerprint is reused, and a row "
                         "stored by other code is recomputed)")
+    e.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help=SET_HELP + "; applies to the study's template scenario (comparisons.encounters."
+                                   "encounter_template), whose keys there are " + ENCOUNTER_SET_KEYS + " (the "
+                                   "sampler draws each encounter's UAVs, start and time limit)")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("methods", help="list the registered methods")
@@ -136,19 +251,23 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cmd_run(args) -> int:
-    from comparisons.methods import get_method
+    from comparisons.methods import check_method_tables, get_method
     from comparisons.runner import run_one
 
     from .output import write_json, write_trajectory_csv
 
-    scenario = load_scenario(args.scenario)
+    if args.animate and not args.plot:
+        raise UsageError("--animate: needs --plot (the animation is written with the figures)")
+    tables = _overrides(args)
     spec = get_method(args.method)
+    scenario = _overridden(load_scenario(args.scenario), tables, [args.method])
+    check_method_tables(scenario)  # a [methods.fiedl] table is refused here, not silently ignored
     seed = _int(args.seed, "seed", 0, 2**31 - 1)
-    out = _out_dir(args.out)
     try:
         spec.build(scenario, seed)  # options are checked here, before anything is written
     except ValueError as exc:
         raise UsageError(f"method {args.method!r}: {exc}") from None
+    out = _out_dir(args.out)
     log, metrics = run_one(scenario, args.method, seed)
     out.mkdir(parents=True, exist_ok=True)
     if log is not None:
@@ -213,13 +332,16 @@ def _seconds(text, what: str) -> float:
 
 
 def _cmd_compare(args) -> int:
+    from comparisons.methods import check_method_tables
     from comparisons.runner import run_sweep
     from comparisons.tables import write_tables
 
-    scenarios = _csv_list(args.scenarios, "scenarios")
-    for s in scenarios:
-        load_scenario(s)
+    tables = _overrides(args)
+    names = _csv_list(args.scenarios, "scenarios")
     methods = _methods(_csv_list(args.methods, "methods"))
+    scenarios = [_overridden(load_scenario(s), tables, methods) for s in names]
+    for sc in scenarios:
+        check_method_tables(sc)
     seeds = _int(args.seeds, "seeds", 1, 10000)
     workers = _int(args.workers, "workers", 1, 512)
     limit = _seconds(args.time_limit, "time-limit")
@@ -235,30 +357,49 @@ def _cmd_compare(args) -> int:
 def _cmd_scaling(args) -> int:
     from comparisons.scaling import run_scaling
 
+    from .scenario import circle_scenario
+
+    tables = _overrides(args)
     methods = _methods(_csv_list(args.methods, "methods"))
     sizes = [_int(s, "sizes", 2, 100000) for s in _csv_list(args.sizes, "sizes")]
-    out = _out_dir(args.out)
     seeds = _int(args.seeds, "seeds", 1, 1000)
     limit = _seconds(args.time_limit, "time-limit")
     workers = _int(args.workers, "workers", 1, 512)
-    path = run_scaling(methods, sizes, out, seeds=seeds, time_limit_s=limit, workers=workers)
+    if tables:  # every size, the method options on the smallest
+        smallest, *larger = sorted(set(sizes))
+        _overridden(circle_scenario(smallest), tables, methods)
+        for n in larger:
+            circle_scenario(n).with_overrides(**tables)
+    out = _out_dir(args.out)
+    path = run_scaling(methods, sizes, out, seeds=seeds, time_limit_s=limit, workers=workers,
+                       overrides=tables or None)
     print(f"wrote {path}")
     return 0
 
 
 def _cmd_encounters(args) -> int:
-    from comparisons.encounters import run_encounters
+    from comparisons.encounters import EncounterModel, encounter_template, run_study
 
+    tables = _encounter_overrides(_overrides(args))
     n = _int(args.n, "n", 1, 10_000_000)
     methods = _methods(_csv_list(args.method, "method"))
     seed = _int(args.seed, "seed", 0, 2**31 - 1)
     workers = _int(args.workers, "workers", 1, 512)
+    model = template = None
+    if tables:
+        template = encounter_template(EncounterModel().dt)
+        if "envelope" in tables:  # the placeholder UAV at the middle of the new speed band
+            tables = tables | {"uavs": [{"position": list(template.uavs[0].position),
+                                         "destination": list(template.uavs[0].destination)}]}
+        template = _overridden(template, tables, methods)
+        model = EncounterModel(dt=template.simulation.dt)
     out = _out_dir(args.out)
-    summary = run_encounters(n, methods, seed, out, workers=workers, progress=not args.no_progress,
-                             force=args.force, rerun_errors=args.rerun_errors)
+    summary = run_study(n, methods, seed, out, workers=workers, progress=not args.no_progress, model=model,
+                        template=template, force=args.force, rerun_errors=args.rerun_errors)
     print(f"wrote the encounter study of {n} encounters in {out}")
     for name, row in summary.get("methods", {}).items():
-        print(f"  {name:10s} P(LoS) {row.get('p_los', float('nan')):.4f}  risk ratio {row.get('risk_ratio', float('nan')):.3f}")
+        print(f"  {name:10s} P(LoS) {row.get('p_los', float('nan')):.4f}  "
+              f"risk ratio {row.get('risk_ratio', float('nan')):.3f}")
     print(f"  {rejected_draws_line(summary.get('rejected_draws'))}")
     return 0
 

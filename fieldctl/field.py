@@ -268,7 +268,8 @@ class FieldController:
             reach = np.full(len(obstacles), near)
             for k, ob, v_ob in _moving(tuple(obstacles)):
                 rel_v = velocities - v_ob
-                rel_p = positions - np.append(ob.center_at(t)[:2], 0.0) if len(ob.center) == 2 else positions - ob.center_at(t)
+                centre = ob.center_at(t)
+                rel_p = positions - (np.append(centre[:2], 0.0) if len(ob.center) == 2 else centre)
                 w2 = np.einsum("ij,ij->i", rel_v[:, :2], rel_v[:, :2])
                 tau = clip(-np.einsum("ij,ij->i", rel_p[:, :2], rel_v[:, :2]) / np.maximum(w2, 1e-9),
                            0.0, self.moving_lookahead_s)

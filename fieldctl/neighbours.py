@@ -175,12 +175,12 @@ class NeighbourGraph:
         :meth:`with_messages`, or use :meth:`from_states`.
         """
         n = len(positions)
-        everyone = active is None or np.count_nonzero(active) == n
-        idx = None if everyone else np.flatnonzero(active)
-        if (n if everyone else len(idx)) < 2 or sensing_range <= 0:
+        # idx: the active UAVs' indices, None when every UAV is active
+        idx = None if active is None or np.count_nonzero(active) == n else np.flatnonzero(active)
+        if (n if idx is None else len(idx)) < 2 or sensing_range <= 0:
             empty = np.zeros(0, dtype=np.intp)
             return cls(empty, empty, n, mutual=_constant("true", 0))
-        pts = positions if everyone else positions[idx]
+        pts = positions if idx is None else positions[idx]
         if max_neighbours is None:
             radius = sensing_range if math.isfinite(sensing_range) else math.inf
             if len(pts) <= LEAF_SIZE:
@@ -202,7 +202,7 @@ class NeighbourGraph:
             ok = np.isfinite(dist)
             src = np.repeat(np.arange(len(pts)), ok.sum(axis=1))
             dst = nb[ok]
-        if not everyone:
+        if idx is not None:
             src, dst = idx[src], idx[dst]
         src, dst = src.astype(np.intp, copy=False), dst.astype(np.intp, copy=False)
         # without a cap the pairs come in both directions: every edge is mutual

@@ -294,7 +294,7 @@ def _legend(ax, standalone: bool, ncol: int = 1):
         ax.legend(handles, labels, fontsize=7, ncol=ncol, loc="upper left", bbox_to_anchor=(1.01, 1.0),
                   borderaxespad=0.0, framealpha=0.9)
     else:
-        keep = [(h, l) for h, l in zip(handles, labels) if not l.startswith("UAV ")]
+        keep = [(h, lab) for h, lab in zip(handles, labels) if not lab.startswith("UAV ")]
         if keep:
             ax.legend(*zip(*keep), fontsize=6, loc="best", framealpha=0.8)
 

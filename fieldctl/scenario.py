@@ -20,15 +20,21 @@ generator ``circle-N`` (N UAVs evenly on a circle, each flying to the antipodal 
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
 import re
-import tomllib
-from dataclasses import asdict, dataclass, fields, replace
+import sys
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from dataclasses import field as dc_field
 from importlib import resources
 from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser from PyPI (a dependency there, see pyproject.toml)
+    import tomli as tomllib
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -274,8 +280,167 @@ class Scenario:
         """Swarm index of each UAV (two swarms crossing have ids 0 and 1)."""
         return np.array([u.swarm for u in self.uavs], dtype=int)
 
-    def with_overrides(self, **changes) -> "Scenario":
-        return replace(self, **changes)
+    def to_document(self) -> dict:
+        """The scenario as a scenario-file document (the TOML schema), every value as flown.
+
+        :func:`scenario_from_dict` of it gives back this scenario, with one difference: a heading
+        outside the schema's [-360, 360] deg (``circle-N`` builds some up to 540) is brought into
+        it by whole turns. Obstacles and manned intruders are all ``[[obstacles]]`` (an intruder as
+        the moving cylinder it is, its label kept); the scenario-wide default cruise speed is the
+        top-level ``cruise_speed``. The nested tables are fresh copies (``methods`` too).
+        """
+
+        def present(obj) -> dict:
+            return {k: v for k, v in asdict(obj).items() if v is not None}
+
+        def uav(u: UAVSpec) -> dict:
+            heading = float(u.heading_deg)
+            while heading > 360.0:
+                heading -= 360.0
+            while heading < -360.0:
+                heading += 360.0
+            d = {"position": list(u.position), "speed": u.speed, "heading_deg": heading, "swarm": u.swarm}
+            if u.destination is not None:
+                d["destination"] = list(u.destination)
+            if u.cruise_speed is not None:
+                d["cruise_speed"] = u.cruise_speed
+            return d
+
+        def obstacle(o) -> dict:
+            return {k: v for k, v in o.to_dict().items() if k in OBSTACLE_KEYS[o.kind]}
+
+        faults = present(self.faults)
+        faults["losses"] = [asdict(loss) for loss in self.faults.losses]
+        doc = {
+            "name": self.name, "description": self.description, "vehicle": self.vehicle,
+            "uavs": [uav(u) for u in self.uavs], "destination_radius": self.destination_radius,
+            "obstacles": [obstacle(o) for o in self.obstacles],
+            "airframe": present(self.airframe), "envelope": present(self.envelope),
+            "particle": present(self.particle), "separation": present(self.separation),
+            "field": {k: v for k, v in present(self.field_params).items() if k != "cruise_speed"},
+            "simulation": present(self.simulation), "jitter": present(self.jitter), "faults": faults,
+            "methods": copy.deepcopy(self.methods),
+        }
+        if self.destination is not None:
+            doc["destination"] = {"center": list(self.destination.center), "radius": self.destination.radius}
+        default = self.cruise_speed if self.cruise_speed is not None else self.field_params.cruise_speed
+        if default is not None:
+            doc["cruise_speed"] = default
+        return doc
+
+    def with_overrides(self, **tables) -> "Scenario":
+        """This scenario with some of its tables or keys changed, validated like a scenario file.
+
+        Parameters
+        ----------
+        **tables
+            Top-level keys of the scenario-file schema (:data:`TOP_KEYS`: ``simulation``,
+            ``envelope``, ``field``, ``faults``, ``methods``, ``cruise_speed``, ...). A dict is
+            merged into that table of :meth:`to_document` as a TOML table (a nested dict merges key
+            by key, any other value replaces the key, ``None`` removes it so that its default
+            applies): ``with_overrides(simulation={"t_max": 30.0}, methods={"cbf": {"eps_abs":
+            1e-6}})`` keeps ``dt`` and the other ``[methods.*]`` keys. A plain value (a number, a
+            string, a list of tables) replaces the key: ``cruise_speed=14.0``. A dataclass
+            instance, or a tuple (of :class:`UAVSpec` or obstacles), under the attribute's name
+            is taken as it is: ``simulation=dataclasses.replace(sc.simulation, t_max=30.0)``,
+            ``field_params=FieldParams(...)``.
+
+        Returns
+        -------
+        Scenario
+            The scenario after :func:`scenario_from_dict` of the whole merged document (every
+            check of a scenario file, those across tables too: UAV speeds within a new envelope,
+            ``faults.comm_range`` within ``field.sensing_range``); the overridden keys hold the
+            parser's values (dataclass instances given as they are), the others this scenario's
+            own objects. The name is kept unless ``name`` is given.
+
+        Raises
+        ------
+        ScenarioError
+            ``"<scenario name>: <key>: <what is allowed>"``: the message of a scenario file with
+            the same values (whose file name stands where the scenario's name is here). A key
+            outside the schema names the allowed keys.
+        """
+        if not tables:
+            return self
+        attributes = {f.name for f in fields(Scenario)}
+        as_is, values = {}, {}
+        for key, value in tables.items():
+            if isinstance(value, tuple) or (is_dataclass(value) and not isinstance(value, type)):
+                attr = "field_params" if key == "field" else key
+                if attr not in attributes:
+                    raise ScenarioError(f"{self.name}: {key}: unknown key; allowed keys here: "
+                                        f"{', '.join(sorted(attributes))}")
+                as_is[attr] = value
+            else:
+                values["field" if key == "field_params" else key] = value
+        base = replace(self, **as_is)
+        parsed = scenario_from_dict(_merge_tables(base.to_document(), values), self.name)
+        taken = {attr: getattr(parsed, attr) for key in values
+                 for attr in _DOCUMENT_ATTRIBUTES.get(key, (key,))}
+        return replace(base, **taken)
+
+
+_DOCUMENT_ATTRIBUTES = {"field": ("field_params",), "intruders": ("obstacles",),
+                        "cruise_speed": ("cruise_speed", "field_params")}
+"""The :class:`Scenario` attributes a top-level document key sets, where they are not the key itself."""
+
+
+def _merge_tables(doc: dict, changes: dict) -> dict:
+    """``doc`` with ``changes`` merged in as TOML tables: a dict into a dict key by key, any
+    other value in place of the old, ``None`` removing the key. ``doc`` is changed and returned."""
+    for key, value in changes.items():
+        if value is None:
+            doc.pop(key, None)
+        elif isinstance(value, dict) and isinstance(doc.get(key), dict):
+            _merge_tables(doc[key], value)
+        else:
+            doc[key] = copy.deepcopy(value)
+    return doc
+
+
+def override_tables(assignments) -> dict:
+    """Nested TOML tables of ``KEY=VALUE`` assignments (the command line's ``--set``).
+
+    ``KEY`` is a TOML dotted key into the scenario-file schema (``simulation.t_max``,
+    ``methods."field+cbf".eps_abs``); ``VALUE`` is read as a TOML value (``true``, ``0.5``,
+    ``[1, 2]``, ``"text"``), and a bare word that is not one is taken as a string
+    (``methods.cbf.solver=osqp``). Later assignments win. The result goes to
+    :meth:`Scenario.with_overrides` (``sc.with_overrides(**override_tables(...))``), which
+    validates it.
+
+    Raises
+    ------
+    ScenarioError
+        An assignment without ``=`` or whose key is not a TOML dotted key.
+    """
+    tables: dict = {}
+    for text in assignments:
+        key, sep, raw = str(text).partition("=")
+        key, raw = key.strip(), raw.strip()
+        example = "e.g. simulation.t_max=60 or methods.\"field+cbf\".eps_abs=1e-6"
+        if not sep or not key:
+            raise ScenarioError(f"{text!r}: expected KEY=VALUE with a dotted KEY into the scenario schema ({example})")
+        try:
+            nested = tomllib.loads(f"{key} = 0")
+        except tomllib.TOMLDecodeError:
+            nested = None
+        path = []
+        while isinstance(nested, dict) and len(nested) == 1:
+            (name, nested), = nested.items()
+            path.append(name)
+        if not path or nested != 0:
+            raise ScenarioError(f"{key}: not a dotted key (parts are letters, digits, _ and -; quote a part with "
+                                f"other characters, {example})")
+        try:
+            parsed = tomllib.loads(f"value = {raw}")
+            value = parsed["value"] if list(parsed) == ["value"] else raw
+        except tomllib.TOMLDecodeError:
+            value = raw
+        for name in reversed(path):
+            value = {name: value}
+        _merge_tables(tables, value)
+    return tables
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,7 +542,8 @@ def _parse_field(table, where="field") -> FieldParams:
     params = FieldParams(**values)
     r = params.resolved()
     if r.beta <= r.alpha:
-        _fail(f"{where}.beta", f"must be greater than alpha ({r.alpha}) so that repulsion wins at short range, got {r.beta}")
+        _fail(f"{where}.beta",
+              f"must be greater than alpha ({r.alpha}) so that repulsion wins at short range, got {r.beta}")
     return params
 
 
@@ -428,28 +594,36 @@ def _parse_faults(table) -> Faults:
                                       0.0, 180.0))
 
 
+OBSTACLE_KEYS = {"cylinder": ("type", "center", "radius", "height", "base", "velocity", "label"),
+                 "sphere": ("type", "center", "radius", "velocity", "label"),
+                 "prism": ("type", "vertices", "height", "base", "velocity", "label")}
+"""The keys of each ``[[obstacles]]`` type."""
+
+
 def _parse_obstacle(table, where) -> object:
     table = _table(table, where)
     kind = table.get("type", "cylinder")
     if kind == "cylinder":
-        _check_keys(table, ["type", "center", "radius", "height", "base", "velocity", "label"], where)
+        _check_keys(table, OBSTACLE_KEYS["cylinder"], where)
         center = _vector(table.get("center"), f"{where}.center", (2, 3))[:2]
-        return Cylinder(label=_label(table, where),center=center, radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
+        return Cylinder(label=_label(table, where), center=center,
+                        radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
                         height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
                         base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
                         velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     if kind == "sphere":
-        _check_keys(table, ["type", "center", "radius", "velocity", "label"], where)
+        _check_keys(table, OBSTACLE_KEYS["sphere"], where)
         return Sphere(label=_label(table, where),center=_vector(table.get("center"), f"{where}.center", (3,)),
                       radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
                       velocity=_vector(table.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity", (3,)))
     if kind == "prism":
-        _check_keys(table, ["type", "vertices", "height", "base", "velocity", "label"], where)
+        _check_keys(table, OBSTACLE_KEYS["prism"], where)
         verts = table.get("vertices")
         if not isinstance(verts, list) or len(verts) < 3:
             _fail(f"{where}.vertices", f"must be a list of at least 3 [x, y] points, got {verts!r}")
         vs = tuple(_vector(v, f"{where}.vertices[{k}]", (2,)) for k, v in enumerate(verts))
-        return Prism(label=_label(table, where), vertices=vs, height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
+        return Prism(label=_label(table, where), vertices=vs,
+                     height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
                      base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
                      velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     _fail(f"{where}.type", f"must be one of cylinder, sphere, prism, got {kind!r}")
@@ -542,8 +716,10 @@ def _scenario_from_dict(doc: dict) -> Scenario:
         _check_keys(u, ["position", "speed", "heading_deg", "destination", "swarm", "cruise_speed"], where)
         pos = _vector(u.get("position"), f"{where}.position", (3,))
         if not envelope.h_min <= pos[2] <= envelope.h_max:
-            _fail(f"{where}.position[2]", f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
-        speed = _number(u.get("speed", v_lo if vehicle == "particle" else 0.5 * (v_lo + v_hi)), f"{where}.speed", v_lo, v_hi)
+            _fail(f"{where}.position[2]",
+                  f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
+        default_speed = v_lo if vehicle == "particle" else 0.5 * (v_lo + v_hi)
+        speed = _number(u.get("speed", default_speed), f"{where}.speed", v_lo, v_hi)
         heading = _number(u.get("heading_deg", 0.0), f"{where}.heading_deg", -360.0, 360.0)
         dest = u.get("destination")
         if dest is not None:
@@ -697,7 +873,8 @@ def _path_geometry(sc: Scenario):
     start = np.mean([u.position for u in sc.uavs], axis=0)
     dest = sc.destinations()[0].mean(axis=0)
     if np.linalg.norm((dest - start)[:2]) < 1.0:  # circle-N: everyone crosses the centre
-        dest = start + np.array([1.0, 0.0, 0.0]) * np.mean([np.linalg.norm(np.subtract(u.position, start)) for u in sc.uavs])
+        radius = np.mean([np.linalg.norm(np.subtract(u.position, start)) for u in sc.uavs])
+        dest = start + np.array([1.0, 0.0, 0.0]) * radius
         start = start - (dest - start)
     direction = (dest - start)[:2] / np.linalg.norm((dest - start)[:2])
     speed = float(np.mean(sc.cruise_speeds()))  # the swarm's mean cruise speed

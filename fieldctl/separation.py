@@ -40,8 +40,9 @@ horizontal distance found so far and the closest scaled distance so far (times r
 result is exact, not a heuristic cut, and the cost stays near-linear in N once the running
 minima are small. The tree's pair list is built with a margin of a few steps' travel and kept
 while no midpoint has drifted by more than half that margin (a pair left off it cannot have
-come closer than the margin allows), so most steps only run the compiled pair loop. Until some pair has been co-altitude (``|dh| < h_pr``), the radius grows by
-eight until it covers the step's extent, as the minimum could lie anywhere.
+come closer than the margin allows), so most steps only run the compiled pair loop. Until some
+pair has been co-altitude (``|dh| < h_pr``), the radius grows by eight until it covers the
+step's extent, as the minimum could lie anywhere.
 
 One implementation serves every judge: the simulator feeds :class:`SeparationMonitor` at each
 step (so the metrics never need the whole log), :func:`track_separation` runs the same monitor
@@ -64,13 +65,14 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
 NAN = float("nan")
-_JIT = dict(cache=True, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, error_model="numpy", nogil=True)
 
 
 @functools.lru_cache(maxsize=17)
@@ -328,7 +330,8 @@ class SeparationMonitor:
                 return pairs
         radius = need + max(self.CACHE_STEPS * reach, self.r_pr)
         pairs = self._pairs_within(mid, radius, fly)
-        self._cache = {"anchor": mid.copy(), "radius": radius, "pairs": pairs, "fly": None if fly is None else fly.copy()}
+        self._cache = {"anchor": mid.copy(), "radius": radius, "pairs": pairs,
+                       "fly": None if fly is None else fly.copy()}
         return pairs
 
     def update(self, p0: np.ndarray, p1: np.ndarray, dt: float, flying: np.ndarray | None = None) -> None:

@@ -353,7 +353,8 @@ class Simulator:
         # a property or a needless array pass per step is a measurable share of it.
         faults_any = faults.any
         drop = faults.drop_probability
-        vehicle, autopilot, controller, safety_filter = self.vehicle, self.autopilot, self.controller, self.safety_filter
+        vehicle, autopilot = self.vehicle, self.autopilot
+        controller, safety_filter = self.controller, self.safety_filter
         obstacles = sc.obstacles
         heard_age = lag_steps * dt
         messages = _Messages(n, dt, lag_steps, faults.stale_after_s)

@@ -202,7 +202,7 @@ def sampled_data_bounds(vehicle, samples: int = 5) -> dict:
         u = lo + (hi - lo) * cnr
         ctrl = vehicle.controls_for_rates(st, u)
 
-        def hdots(s):
+        def hdots(s, ctrl=ctrl):
             r = vehicle.rates(s, ctrl)
             fr = bar.frame(s)
             vr = r[:, 0] * fr.sin_gamma + fr.speed * fr.cos_gamma * r[:, 2]
@@ -660,9 +660,9 @@ class CBFSafetyFilter:
         dead-reckoned) or obstacle (signed distance). The turn is away from its bearing, and to
         the right when it is dead ahead, behind or coincident (the consistent right-hand rule);
         the vertical sense is away from the threat, and for a tie the lower-numbered UAV climbs (so
-        a coincident pair splits), reversed near the altitude floor or ceiling. The flight-path angle is driven towards 90 %
-        of the climb or descent limit and the speed towards mid-band, everything clipped to the
-        rate box, so the command is flyable and keeps the envelope. Below the speed floor the
+        a coincident pair splits), reversed near the altitude floor or ceiling. The flight-path
+        angle is driven towards 90 % of the climb or descent limit and the speed towards mid-band,
+        everything clipped to the rate box, so the command is flyable and keeps the envelope. Below the speed floor the
         box of eq. 1 is degenerate (the induced drag grows as 1/V^2), so the box at ``v_min`` is
         used: the command is then the recovery a pilot would fly, not a box-limited one.
         """

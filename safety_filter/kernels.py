@@ -113,7 +113,8 @@ def envelope_row(kind, v, cos_g, sin_g, altitude, bound, accel):
 
 @njit(**_JIT)
 def envelope_rows(kind, speed, cos_g, sin_g, altitude, bound, accel):
-    """:func:`envelope_row` over M rows: ``value, drift (M,), gain (M, 3)``; every input (M,) but ``kind``, ``accel``."""
+    """:func:`envelope_row` over M rows: ``value, drift (M,), gain (M, 3)``; every input (M,) but
+    ``kind``, ``accel``."""
     m = speed.shape[0]
     value, drift, gain = np.empty(m), np.empty(m), np.zeros((m, 3))
     for e in range(m):
@@ -728,7 +729,9 @@ def solve_batch(rows_z, lower, upper, q, slack_quadratic, n_env, max_iter):
             bound = lower[k, 5 + r]
             if bound <= -0.5 * INF:
                 continue
-            c[nc, 0], c[nc, 1], c[nc, 2] = rows_z[k, r, 0] * inv_h[0], rows_z[k, r, 1] * inv_h[1], rows_z[k, r, 2] * inv_h[2]
+            c[nc, 0] = rows_z[k, r, 0] * inv_h[0]
+            c[nc, 1] = rows_z[k, r, 1] * inv_h[1]
+            c[nc, 2] = rows_z[k, r, 2] * inv_h[2]
             c[nc, 3] = 0.0 if r < n_env else inv_h[3]
             c[nc, 4] = inv_h[4] if r < n_env else 0.0
             d[nc] = bound

@@ -11,13 +11,14 @@ Every UAV solves the same small QP in the variables ``x = (z, s_sep, s_env)``::
 with ``c >= 1`` the priority of the envelope over separation, where ``z`` are the weighted
 accelerations (along-track, lateral, normal) that the virtual controls (V', chi', gamma')
 produce, and every row is normalised so that a slack is measured in m/s^2. The slack vector
-has one entry per group of rows: the penalty is linear (L1) over the groups and, within a group, one slack bounds every row's violation (an L-infinity relaxation,
-which keeps the QP at five variables whatever the number of neighbours; its price is that a
-hopeless row relaxes its group-mates by as much, which the filter limits by capping every row
-at what the rate box can reach). The linear term is an exact penalty: the slack is zero
-whenever the hard QP is feasible, for rho1 above the sum of the group's multipliers; the
-quadratic term keeps the problem strictly convex (the request of CBF-library users for an
-exact, linear slack penalty; see docs/references.md, "Exact slack penalty").
+has one entry per group of rows: the penalty is linear (L1) over the groups and, within a group,
+one slack bounds every row's violation (an L-infinity relaxation, which keeps the QP at five
+variables whatever the number of neighbours; its price is that a hopeless row relaxes its
+group-mates by as much, which the filter limits by capping every row at what the rate box can
+reach). The linear term is an exact penalty: the slack is zero whenever the hard QP is feasible,
+for rho1 above the sum of the group's multipliers; the quadratic term keeps the problem strictly
+convex (the request of CBF-library users for an exact, linear slack penalty; see
+docs/references.md, "Exact slack penalty").
 
 :class:`QPLayout` fixes the row order and the sparsity of ``A`` once, so each UAV's solver is
 set up once and then only updated in place: unused rows keep their place with zero coefficients

@@ -64,7 +64,7 @@ def test_user_errors_exit_2_without_traceback_and_write_nothing(tmp_path, args, 
     r = cli(*[a.format(out=out, bad=bad) for a in args])
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert "Traceback" not in r.stderr
-    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("fieldctl: error:") and message in lines[0], r.stderr
     assert not out.exists()
 
@@ -214,7 +214,7 @@ def test_encounters_reuse_notice_rerun_errors_force_and_rejected_draws(tmp_path,
     assert "reusing" not in captured.err
     summary = json.loads((out / "summary.json").read_text())
     rej = summary["rejected_draws"]
-    line = [l for l in captured.out.splitlines() if "rejected draws" in l]
+    line = [ln for ln in captured.out.splitlines() if "rejected draws" in ln]
     assert line == [f"  rejected draws {rej['total']} of {rej['draws']} (start_in_zone_margin "
                     f"{rej['by_reason']['start_in_zone_margin']}, start_within_sensing_range "
                     f"{rej['by_reason']['start_within_sensing_range']})"]
@@ -248,3 +248,173 @@ def test_encounters_help_documents_force_and_rerun_errors(capsys):
         main(["encounters", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "--force" in text and "--rerun-errors" in text and "code fingerprint" in text
+
+
+def _with_misspelled_method_table(tmp_path):
+    from importlib import resources
+
+    text = resources.files("fieldctl").joinpath("scenarios", "paper-exp1.toml").read_text(encoding="utf-8")
+    path = tmp_path / "fiedl.toml"
+    path.write_text(text + '\n[methods.fiedl]\ngain = 2.0\n', encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("command", [["run", "{toml}", "--method", "field"],
+                                     ["compare", "--scenarios", "{toml}", "--methods", "field"]])
+def test_an_unknown_method_table_is_refused_like_an_unknown_key(tmp_path, capsys, command):
+    toml, out = _with_misspelled_method_table(tmp_path), tmp_path / "out"
+    assert main([a.format(toml=toml) for a in command] + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("fieldctl: error: scenario 'paper-exp1': methods.fiedl: "
+                                                   "unknown method table; registered methods: none, field, "), err
+    assert "field+cbf" in err and not out.exists()
+
+
+def test_animate_without_plot_is_a_usage_error(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "paper-exp1", "--animate", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == "fieldctl: error: --animate: needs --plot (the animation is written with the figures)\n"
+    assert not out.exists()
+
+
+# --------------------------------------------------------------------------------------------
+# --set KEY=VALUE and the --out folder
+SET_ERRORS = [
+    (["run", "circle-4", "--set", "simulation.tmax=3"],
+     "circle-4: simulation.tmax: unknown key; allowed keys here: dt, log_every, t_max"),
+    (["run", "circle-4", "--set", "simulation.t_max=-1"], "circle-4: simulation.t_max: must be > 0.0"),
+    (["run", "circle-4", "--set", "bogus=1"], "bogus: unknown key; allowed keys here: airframe, cruise_speed"),
+    (["run", "circle-4", "--set", "nokey"], "--set 'nokey': expected KEY=VALUE"),
+    (["run", "circle-4", "--set", "methods.magic.x=1"],
+     "methods.magic: unknown method table; registered methods: none"),
+    (["run", "circle-4", "--method", "field+cbf", "--set", "methods.cbf.bogus=1"],
+     "circle-4: methods.cbf.bogus: unknown key; allowed keys:"),
+    (["compare", "--scenarios", "circle-4,paper-exp1", "--methods", "none", "--set", "envelope.bank_max_deg=95"],
+     "circle-4: envelope.bank_max_deg: must be <= 80.0"),
+    (["compare", "--scenarios", "circle-4", "--methods", "none", "--set", "methods.tcas.bogus=1"],
+     "circle-4: methods.tcas.bogus: unknown key"),
+    (["scaling", "--methods", "none", "--sizes", "2,4", "--set", "jitter.position_std=-1"],
+     "circle-2: jitter.position_std: must be >= 0.0"),
+    (["scaling", "--methods", "none", "--sizes", "2,4", "--set", "faults.losses=[{uav = 3, time = 1.0}]"],
+     "circle-2: faults.losses[0].uav: must index a UAV (0 .. 1), got 3"),
+    (["encounters", "--n", "2", "--method", "mvp", "--set", "simulation.t_max=5"],
+     "simulation.t_max: not a key of the encounter study"),
+    (["encounters", "--n", "2", "--method", "mvp", "--set", "faults.drop_probability=2"],
+     "encounter: faults.drop_probability: must be <= 1.0 and >= 0.0, got 2"),
+    (["encounters", "--n", "2", "--method", "mvp", "--set", "methods.mvp.bogus=1"],
+     "encounter: methods.mvp.bogus: unknown key"),
+]
+
+
+@pytest.mark.parametrize("args, message", SET_ERRORS)
+def test_set_bad_key_or_value_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    assert main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fieldctl: error: ") and message in lines[0], err
+    assert not out.exists()
+
+
+def test_set_bad_value_from_the_shell_has_no_traceback(tmp_path):
+    r = cli("run", "circle-4", "--set", "simulation.log_every=0", "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr == "fieldctl: error: circle-4: simulation.log_every: must be >= 1 and <= 100000, got 0\n"
+    assert not (tmp_path / "out").exists()
+
+
+def test_set_reaches_the_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "circle-4", "--method", "none", "--set", "simulation.t_max=3", "--set",
+                 "faults.latency_s=0.5", "--set", "envelope.roll_rate_max_deg=60", "--out", str(out)]) == 0
+    col = read_trajectory_csv(out / "trajectory.csv")
+    assert col["t"].max() == pytest.approx(3.0)  # a run of 3 s
+    scen = json.loads((out / "scenario.json").read_text())
+    assert scen["simulation"]["t_max"] == 3.0 and scen["simulation"]["dt"] == 0.05
+    assert scen["faults"]["latency_s"] == 0.5 and scen["envelope"]["roll_rate_max_deg"] == 60.0
+    assert scen["name"] == "circle-4"
+
+
+def test_set_methods_cbf_batched_selects_the_batched_filter():
+    from comparisons.methods import build_method
+    from fieldctl.scenario import load_scenario, override_tables
+    from safety_filter.batched import BatchedCBFSafetyFilter
+
+    sc = load_scenario("circle-16").with_overrides(**override_tables(["methods.cbf.batched=true"]))
+    assert sc.methods == {"cbf": {"batched": True}}
+    _, flt = build_method("field+cbf", sc)
+    assert isinstance(flt, BatchedCBFSafetyFilter)
+    _, flt = build_method("field+cbf", load_scenario("circle-16"))
+    assert not isinstance(flt, BatchedCBFSafetyFilter)
+
+
+def test_set_reaches_compare_scaling_and_encounters(tmp_path, capsys):
+    from comparisons.store import read_csv
+
+    sweep = tmp_path / "sweep"
+    assert main(["compare", "--scenarios", "circle-4", "--methods", "none", "--seeds", "1", "--workers", "1",
+                 "--no-progress", "--set", "simulation.t_max=2", "--out", str(sweep)]) == 0
+    _, rows = read_csv(sweep / "results.csv")
+    assert [float(r["sim_time_s"]) for r in rows] == [2.0]
+
+    scaling = tmp_path / "scaling"
+    assert main(["scaling", "--methods", "none", "--sizes", "2", "--set", "simulation.t_max=2",
+                 "--out", str(scaling)]) == 0
+    _, rows = read_csv(scaling / "scaling.csv")
+    assert [(r["status"], float(r["sim_time_s"])) for r in rows] == [("ok", 2.0)]
+
+    study = tmp_path / "study"
+    assert main(["encounters", "--n", "2", "--method", "none", "--workers", "1", "--no-progress",
+                 "--set", "envelope.v_max=22", "--set", "simulation.dt=0.05", "--out", str(study)]) == 0
+    summary = json.loads((study / "summary.json").read_text())
+    assert summary["scenario"]["v_max"] == 22.0 and summary["model"]["dt"] == 0.05
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "circle-4"],
+    ["compare", "--scenarios", "circle-4", "--methods", "none"],
+    ["scaling", "--methods", "none", "--sizes", "2"],
+    ["encounters", "--n", "2", "--method", "none"],
+])
+def test_out_that_cannot_be_created_or_written_is_one_line_exit_2(tmp_path, capsys, command):
+    file = tmp_path / "file"
+    file.write_text("x")
+    for out, message in (("/proc/fieldctl-test/out", "cannot create the folder: No such file or directory"),
+                         (f"{file}/out", f"cannot create the folder: {str(file)!r} is a file, not a folder"),
+                         ("", "must name a folder (--out . for the current one)")):
+        assert main([*command, "--out", out]) == 2
+        err = capsys.readouterr().err
+        assert err == f"fieldctl: error: --out {out!r}: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_out_empty_leaves_the_current_folder_alone(tmp_path):
+    (tmp_path / "metrics.json").write_text("mine")
+    r = cli("run", "circle-4", "--out", "", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "--out '': must name a folder" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
+    assert (tmp_path / "metrics.json").read_text() == "mine"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_out_in_a_read_only_folder(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert main(["run", "circle-4", "--out", str(ro / "out")]) == 2
+        assert "cannot create the folder: Permission denied" in capsys.readouterr().err
+        assert main(["run", "circle-4", "--out", str(ro)]) == 2
+        assert "cannot write in the folder: Permission denied" in capsys.readouterr().err
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o755)
+
+
+def test_set_is_in_the_help_of_the_four_commands(capsys):
+    for command in ("run", "compare", "scaling", "encounters"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert "--set KEY=VALUE" in text and "simulation.t_max=60" in text

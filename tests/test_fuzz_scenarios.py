@@ -6,7 +6,12 @@ runs ``fieldctl run FILE --out DIR`` in-process for each.
 """
 
 import math
-import tomllib
+import sys
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser from PyPI
+    import tomli as tomllib
 
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st

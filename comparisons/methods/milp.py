@@ -146,7 +146,8 @@ class MILPOptions(PlannerOptions):
     margin_weight: float = 100.0
 
     BOUNDS: ClassVar[dict] = PlannerOptions.BOUNDS | {
-        "time_limit": (0.0, 3600.0, True, False), "node_limit": (0, 10**9, False, True), "mip_gap": (0.0, 1.0, False, False),
+        "time_limit": (0.0, 3600.0, True, False), "node_limit": (0, 10**9, False, True),
+        "mip_gap": (0.0, 1.0, False, False),
         "threads": (1, 64, False, True), "polygon_sides": (4, 64, False, True),
         "deviation_weight": (0.0, None, False, False), "control_weight": (0.0, None, False, False),
         "keep_recovery": (0.0, 600.0, True, False), "braking_weight": (0.0, None, False, False),
@@ -416,7 +417,7 @@ class MILPPlanner(CentralizedPlanner):
             cx = np.empty((len(obstacle_pairs), K))
             cy = np.empty_like(cx)
             half = np.empty(len(obstacle_pairs))
-            for r, (i, j) in enumerate(obstacle_pairs):
+            for r, (_, j) in enumerate(obstacle_pairs):
                 ob = obstacles[j]
                 for k, tt in enumerate(times):
                     c, rad, _, _ = obstacle_disc(ob, float(tt))

@@ -21,8 +21,10 @@ PLANNER_OPTIONS = {"horizon": 8.0, "step": 0.5, "replan_period": 3.0}
 
 
 def two_cruise_speeds(methods=None):
-    uav = lambda y, v: {"position": [0.0, y, 100.0], "speed": 16.0, "heading_deg": 0.0,
-                        "destination": [5000.0, y, 100.0], "cruise_speed": v}
+    def uav(y, v):
+        return {"position": [0.0, y, 100.0], "speed": 16.0, "heading_deg": 0.0,
+                "destination": [5000.0, y, 100.0], "cruise_speed": v}
+
     return scenario_from_dict({
         "name": "two-cruise-speeds", "uavs": [uav(0.0, CRUISE[0]), uav(1500.0, CRUISE[1])],
         "destination_radius": 25.0, "simulation": {"dt": 0.1, "t_max": T_MAX},

@@ -129,7 +129,8 @@ def _brute(log, sub=400):
             d0, d1 = s[k, j, :3] - s[k, i, :3], s[k1, j, :3] - s[k1, i, :3]
             d = d0[None, :] + frac[:, None] * (d1 - d0)[None, :]
             dxy, dh = np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
-            best_scaled = min(best_scaled, float(np.min(np.hypot(dxy, dh * sc.protection_radius / sc.protection_height))))
+            scaled = np.hypot(dxy, dh * sc.protection_radius / sc.protection_height)
+            best_scaled = min(best_scaled, float(np.min(scaled)))
             co = dh < sc.protection_height
             if co.any():
                 best = min(best, float(dxy[co].min()))
@@ -328,7 +329,8 @@ def test_envelope_violations_per_limit():
 
 def test_envelope_keys_are_the_flown_limits_and_the_saturations():
     env_keys = {k for k in M.METRIC_KEYS if k.startswith("envelope_")}
-    flown = {f"envelope_{lim}_{p}" for lim in ("V", "climb_rate", "descent_rate", "h") for p in ("count", "time_s", "excess")}
+    flown = {f"envelope_{lim}_{p}" for lim in ("V", "climb_rate", "descent_rate", "h")
+             for p in ("count", "time_s", "excess")}
     sat = {f"envelope_{lim}_{p}" for lim in ("phi", "n", "T", "roll_rate")
            for p in ("saturated_count", "saturated_time_s", "demand_excess")}
     assert env_keys == flown | sat | {"envelope_violations", "envelope_saturations", "envelope_autopilot_saturations"}
@@ -336,12 +338,14 @@ def test_envelope_keys_are_the_flown_limits_and_the_saturations():
 
 def test_envelope_saturations_read_the_simulator_tally():
     sc = scenario(1)
-    tally = {"count": {"phi": 3, "n": 2, "T": 0, "roll_rate": 4}, "time_s": {"phi": 0.15, "n": 0.1, "T": 0.0, "roll_rate": 0.2},
+    tally = {"count": {"phi": 3, "n": 2, "T": 0, "roll_rate": 4},
+             "time_s": {"phi": 0.15, "n": 0.1, "T": 0.0, "roll_rate": 0.2},
              "demand_excess": {"phi": 0.5, "n": 0.7, "T": 0.0, "roll_rate": 2.0}, "any_count": 5,
              "autopilot": {"any_count": 7, "count": {}, "demand_excess": {}}}
     log = make_log(sc, [0.0, 1.0], [[(0, 0, 100)]] * 2, extra={"saturation": tally})
     m = M.compute_metrics(log)
-    assert (m["envelope_phi_saturated_count"], m["envelope_phi_saturated_time_s"], m["envelope_phi_demand_excess"]) == (3, 0.15, 0.5)
+    assert (m["envelope_phi_saturated_count"], m["envelope_phi_saturated_time_s"],
+            m["envelope_phi_demand_excess"]) == (3, 0.15, 0.5)
     assert (m["envelope_roll_rate_saturated_count"], m["envelope_roll_rate_demand_excess"]) == (4, 2.0)
     assert m["envelope_T_saturated_count"] == 0 and m["envelope_saturations"] == 5
     assert m["envelope_autopilot_saturations"] == 7

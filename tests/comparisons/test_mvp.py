@@ -185,7 +185,7 @@ def test_circle8_fewer_losses_than_no_resolution():
         results[mode] = separation(log)
     print(f"\ncircle-8: none LoS pairs {los0}; " + "; ".join(
         f"mvp {m}: min sep {r[0]:.2f} m, LoS pairs {r[1]}, arrived {r[2]:.2f}" for m, r in results.items()))
-    for sep, los, arrived in results.values():
+    for _, los, arrived in results.values():
         assert los < los0
         assert arrived == 1.0
 

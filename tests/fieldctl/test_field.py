@@ -120,7 +120,9 @@ def test_command_direction_and_speed():
 
 def pair_scenario(vehicle="fixed-wing"):
     # two UAVs far from their (parallel) destinations: the relative motion is the pair force alone
-    uav = lambda y: {"position": [0, y, 100], "speed": 15, "heading_deg": 0, "destination": [50000, y, 100]}
+    def uav(y):
+        return {"position": [0, y, 100], "speed": 15, "heading_deg": 0, "destination": [50000, y, 100]}
+
     return scenario_from_dict({"name": "pair", "vehicle": vehicle, "uavs": [uav(0), uav(25)],
                                "field": {"preset": "liquid", "equilibrium_distance": 12, "cruise_speed": 15},
                                "simulation": {"dt": 0.05, "t_max": 60},

@@ -87,7 +87,8 @@ def recount(log, worst=False):
     if env.roll_rate_max is not None:
         cmd = np.clip(phi, -env.bank_max, env.bank_max)
         flown_before = np.vstack([np.zeros((1, log.count)), log.controls[1:-1, :, 0]])
-        out["roll_rate"] = int((np.abs(cmd - flown_before) / DT - env.roll_rate_max > tol * max(1.0, env.roll_rate_max)).sum())
+        excess = np.abs(cmd - flown_before) / DT - env.roll_rate_max
+        out["roll_rate"] = int((excess > tol * max(1.0, env.roll_rate_max)).sum())
     return out
 
 

@@ -189,8 +189,9 @@ def test_traffic_generator():
 
 def test_the_readme_scenario_example_is_valid():
     import re
-    import tomllib
     from pathlib import Path
+
+    from fieldctl.scenario import tomllib  # tomllib, or tomli on Python 3.10
 
     text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     block = re.findall(r"```toml\n(.*?)```", text, re.S)[0]
@@ -246,3 +247,139 @@ def test_scenario_json_records_the_effective_cruise_speeds():
     assert paper["cruise_speed"] == 12.0 and {u["cruise_speed"] for u in paper["uavs"]} == {12.0}
     circle = load_scenario("circle-8").to_dict()
     assert circle["cruise_speed"] == 16.0 and circle["field"]["cruise_speed"] == 16.0
+
+
+# --------------------------------------------------------------------------------------------
+# with_overrides and --set: validated exactly like a scenario file
+OVERRIDE_CASES = [
+    {"simulation": {"t_max": -1.0}},
+    {"simulation": {"tmax": 30.0}},
+    {"simulation": {"log_every": 2.5}},
+    {"envelope": {"v_max": 12.0}},  # below the UAVs' speed: the check across tables
+    {"envelope": {"bank_max_deg": 95.0}},
+    {"faults": {"comm_range": 500.0}},  # beyond field.sensing_range
+    {"faults": {"losses": [{"uav": 7, "time": 1.0}]}},
+    {"field": {"preset": "plasma"}},
+    {"methods": {"cbf": 3}},
+    {"jitter": {"heading_std_deg": "big"}},
+    {"cruise_speed": 99.0},
+    {"nosuch": {"x": 1}},
+]
+
+
+def _merged(doc, changes):
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(doc.get(key), dict):
+            _merged(doc[key], value)
+        else:
+            doc[key] = value
+    return doc
+
+
+def _toml(value) -> str:
+    """A small TOML writer for the test documents (tables, arrays of tables, scalars, lists)."""
+    import json as _json
+
+    def scalar(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + "}"
+        if isinstance(v, list):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        return _json.dumps(v) if isinstance(v, str) else repr(v)
+
+    lines = [f"{k} = {scalar(v)}" for k, v in value.items() if not isinstance(v, dict)
+             and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v))]
+    for k, v in value.items():
+        if isinstance(v, dict):
+            lines.append(f'[{k}]')
+            lines += [f'"{kk}" = {scalar(vv)}' for kk, vv in v.items()]
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for x in v:
+                lines.append(f"[[{k}]]")
+                lines += [f"{kk} = {scalar(vv)}" for kk, vv in x.items()]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("changes", OVERRIDE_CASES)
+def test_with_overrides_error_is_the_toml_error(tmp_path, changes):
+    """The same values in a TOML file and through with_overrides give the same message."""
+    path = tmp_path / "t.toml"
+    path.write_text(_toml(_merged(base_doc(), changes)))
+    with pytest.raises(ScenarioError) as from_file:
+        load_scenario(str(path))
+    with pytest.raises(ScenarioError) as from_overrides:
+        scenario_from_dict(base_doc()).with_overrides(**changes)
+    file_source, file_message = str(from_file.value).split(": ", 1)
+    name, message = str(from_overrides.value).split(": ", 1)
+    assert (file_source, name) == (str(path), "t")
+    assert message == file_message
+
+
+def test_with_overrides_merges_tables_and_keeps_the_rest():
+    import dataclasses
+
+    sc = load_scenario("paper-exp1")
+    s2 = sc.with_overrides(simulation={"t_max": 30.0}, methods={"cbf": {"eps_abs": 1e-6}})
+    assert s2.simulation == dataclasses.replace(sc.simulation, t_max=30.0)  # dt and log_every kept
+    assert s2.methods == {"cbf": {"eps_abs": 1e-6}} and sc.methods == {}
+    assert s2.uavs is sc.uavs and s2.obstacles is sc.obstacles and s2.name == sc.name
+    s3 = s2.with_overrides(methods={"cbf": {"eps_rel": 1e-6}, "tcas": {"tau": 20.0}})
+    assert s3.methods == {"cbf": {"eps_abs": 1e-6, "eps_rel": 1e-6}, "tcas": {"tau": 20.0}}
+    assert sc.with_overrides() is sc
+    assert sc.with_overrides(cruise_speed=14.0).cruise_speeds().tolist() == [14.0] * 8
+    assert sc.with_overrides(envelope={"roll_rate_max_deg": 60}).envelope.roll_rate_max_deg == 60.0
+    assert sc.with_overrides(field={"preset": "gas"}).field_params.preset == "gas"
+
+
+def test_with_overrides_takes_dataclass_instances_as_they_are_and_checks_them():
+    import dataclasses
+
+    from fieldctl.field import FieldParams
+
+    sc = circle_scenario(8)
+    sim = dataclasses.replace(sc.simulation, t_max=12.0)
+    assert sc.with_overrides(simulation=sim).simulation is sim
+    params = FieldParams(preset="solid")
+    assert sc.with_overrides(field_params=params).field_params is params
+    with pytest.raises(ScenarioError, match=r"^circle-8: simulation.t_max: must be > 0.0"):
+        sc.with_overrides(simulation=dataclasses.replace(sc.simulation, t_max=-1.0))
+    with pytest.raises(ScenarioError, match="^circle-8: bogus: unknown key; allowed keys here: airframe"):
+        sc.with_overrides(bogus=sim)
+
+
+@pytest.mark.parametrize("name", ["paper-exp1", "paper-exp2+restricted", "paper-exp1+manned+drop30",
+                                  "circle-16+weather+lose2", "traffic-30", "swarms-90"])
+def test_to_document_parses_back_to_the_scenario(name):
+    import dataclasses
+
+    sc = load_scenario(name)
+    back = scenario_from_dict(sc.to_document(), name)
+    for f in dataclasses.fields(sc):
+        if f.name == "uavs":  # circle-N's headings come back within [-360, 360] deg
+            for a, b in zip(sc.uavs, back.uavs):
+                assert dataclasses.replace(a, heading_deg=0.0) == dataclasses.replace(b, heading_deg=0.0)
+                assert (a.heading_deg - b.heading_deg) % 360.0 == pytest.approx(0.0)
+        else:
+            assert getattr(back, f.name) == getattr(sc, f.name), f.name
+    assert sc.with_overrides(simulation={"t_max": sc.simulation.t_max}).digest() == sc.digest()
+
+
+def test_override_tables_reads_keys_and_values_as_toml():
+    from fieldctl.scenario import override_tables
+
+    tables = override_tables(["methods.cbf.batched=true", "simulation.log_every=10", "faults.latency_s=0.5",
+                              "envelope.roll_rate_max_deg=60", "methods.cbf.solver=osqp",
+                              'methods."field+cbf".eps_abs=1e-6', "name = my run", "faults.latency_s=0.25",
+                              'description="a = b"', "field.side_rule=left"])
+    assert tables == {"methods": {"cbf": {"batched": True, "solver": "osqp"}, "field+cbf": {"eps_abs": 1e-6}},
+                      "simulation": {"log_every": 10}, "faults": {"latency_s": 0.25},
+                      "envelope": {"roll_rate_max_deg": 60}, "name": "my run", "description": "a = b",
+                      "field": {"side_rule": "left"}}
+    sc = circle_scenario(4).with_overrides(**tables)
+    assert sc.simulation.log_every == 10 and sc.faults.latency_s == 0.25 and sc.name == "my run"
+    for bad, message in (("nokey", "expected KEY=VALUE"), ("=1", "expected KEY=VALUE"),
+                         ("a..b=1", "a..b: not a dotted key"), ("field+cbf.x=1", "not a dotted key")):
+        with pytest.raises(ScenarioError, match=message):
+            override_tables([bad])

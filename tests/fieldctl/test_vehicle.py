@@ -31,7 +31,8 @@ def test_level_coordinated_turn_rates():
     assert d[CHI] == pytest.approx(0.377458, rel=1e-5)
     assert d[GAMMA] == pytest.approx(0.0, abs=1e-12)
     assert d[V] == pytest.approx(0.0, abs=1e-12)
-    assert d[X] == pytest.approx(15.0) and d[Y] == pytest.approx(0.0, abs=1e-12) and d[H] == pytest.approx(0.0, abs=1e-12)
+    assert d[X] == pytest.approx(15.0)
+    assert d[Y] == pytest.approx(0.0, abs=1e-12) and d[H] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_climb_kinematics_and_gravity():

@@ -162,7 +162,8 @@ def test_active_set_reports_an_empty_box_and_osqp_confirms():
     lower, upper = lay.bounds(np.array([[2.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), np.full((1, 2), -INF))
     q = lay.linear_cost(np.zeros((1, 3)), 300.0, 10.0)
     _, status, _ = bank.solve(np.arange(1), q, lower, upper, np.zeros((1, 2, 3)))
-    assert bank.status_text(status[0]).startswith("batched active set: infeasible; osqp re-solve: problem data rejected")
+    assert bank.status_text(status[0]).startswith(
+        "batched active set: infeasible; osqp re-solve: problem data rejected")
     assert not bank.ok(status).any() and bank.resolved == 1
 
 

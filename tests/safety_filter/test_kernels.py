@@ -121,8 +121,8 @@ def test_assembled_separation_rows_equal_the_barrier_function():
         assert out["ids"][i, 6:6 + len(mine)].tolist() == mine.tolist()
         if not len(mine):
             continue
-        rows = B.separation(st[mine, :3] - st[i, :3], fr.velocity[mine] - fr.velocity[i], fr.take(np.full(len(mine), i)),
-                            vs, radius, offset)
+        rows = B.separation(st[mine, :3] - st[i, :3], fr.velocity[mine] - fr.velocity[i],
+                            fr.take(np.full(len(mine), i)), vs, radius, offset)
         cols = slice(6, 6 + len(mine))
         np.testing.assert_allclose(out["value"][i, cols], rows.value, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(out["gain"][i, cols], rows.gain, rtol=1e-12, atol=1e-9)
