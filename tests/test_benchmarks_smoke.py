@@ -2,13 +2,12 @@
 the filter's (bench_filter.py, bench_osqp_equilibration.py).
 
 Each benchmark runs as a subprocess in a tiny configuration and must exit 0 and print its table
-with rows whose figures are well formed. The comparison libraries live in the ``bench`` extra
-(``pip install -e '.[bench]'``), which CI does not install: without them those tests skip.
+with rows whose figures are well formed. The reference simulators (pyrvo, bluesky-simulator) are
+in the ``test`` extra, so the side-by-side tests run wherever the suite does and never skip.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -17,10 +16,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 240
-
-
-def _missing(module: str) -> bool:
-    return importlib.util.find_spec(module) is None
 
 
 def _run(script: str, *args: str) -> str:
@@ -45,7 +40,6 @@ def _header_lines_present(stdout: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(_missing("pyrvo"), reason="pyrvo is not installed (bench extra: pip install -e '.[bench]')")
 def test_bench_vs_pyrvo_tiny():
     out = _run("bench_vs_pyrvo.py", "--sizes", "8", "--steps", "20", "--repeats", "1", "--frames", "3",
                "--sim-steps", "5")
@@ -71,8 +65,6 @@ def test_bench_vs_pyrvo_tiny():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(_missing("bluesky"),
-                    reason="bluesky-simulator is not installed (bench extra: pip install -e '.[bench]')")
 def test_bench_vs_bluesky_tiny(tmp_path):
     out = _run("bench_vs_bluesky.py", "--sizes", "8", "--steps", "20", "--repeats", "1",
                "--bluesky-workdir", str(tmp_path))

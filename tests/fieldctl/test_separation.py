@@ -157,3 +157,12 @@ def test_kept_candidate_list_misses_no_pair_over_many_steps():
     assert s.min_separation_m == pytest.approx(best)
     assert s.los_pairs == len(los) > 0
     assert s.los_time_s == pytest.approx(los_t)
+
+
+def test_the_module_examples_hold():
+    import doctest
+
+    import fieldctl.separation
+
+    result = doctest.testmod(fieldctl.separation)
+    assert result.attempted >= 5 and result.failed == 0
