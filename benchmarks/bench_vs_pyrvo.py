@@ -72,18 +72,12 @@ from fieldctl.scenario import scenario_from_dict
 from fieldctl.simulator import SwarmView, make_vehicle, simulate
 from fieldctl.vehicle import Envelope
 
-# RVO2's circle example (examples/Circle.cpp)
-RVO_TIME_STEP = 0.25
-RVO_NEIGHBOUR_DIST = 15.0
-RVO_MAX_NEIGHBOURS = 10
-RVO_TIME_HORIZON = 10.0
-RVO_TIME_HORIZON_OBST = 10.0
-RVO_RADIUS = 1.5
-RVO_MAX_SPEED = 2.0
-RVO_PREF_SPEED = 1.0
-RVO_AGENTS = 250
-RVO_CIRCLE_RADIUS = 200.0
-ALTITUDE = 100.0
+# RVO2's circle example (examples/Circle.cpp) and its recorder live with the crosscheck
+from comparisons.crosscheck.orca import (  # noqa: E402,F401
+    ALTITUDE, RVO_AGENTS, RVO_CIRCLE_RADIUS, RVO_MAX_NEIGHBOURS, RVO_MAX_SPEED, RVO_NEIGHBOUR_DIST,
+    RVO_PREF_SPEED, RVO_RADIUS, RVO_TIME_HORIZON, RVO_TIME_HORIZON_OBST, RVO_TIME_STEP, RVOFrame, RVORun,
+    los_pairs_2d, run_pyrvo, rvo_circle)
+
 SIM_DT = 0.05
 
 
@@ -101,99 +95,8 @@ def machine_lines(packages) -> list[str]:
             f"# versions: {', '.join(vers)}"]
 
 
-def los_pairs_2d(xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs closer than ``radius`` (strictly) in the plane: keys ``i * N + j`` (i < j), distances."""
-    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
-    if not len(pairs):
-        return np.zeros(0, np.int64), np.zeros(0)
-    d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
-    keep = d < radius
-    pairs = pairs[keep]
-    return pairs[:, 0].astype(np.int64) * len(xy) + pairs[:, 1], d[keep]
-
-
 # --------------------------------------------------------------------------------------------
-# (a) pyrvo
-@dataclass
-class RVOFrame:
-    """One recorded step of pyrvo's run: time, positions (N, 2), velocities (N, 2)."""
-
-    t: float
-    positions: np.ndarray
-    velocities: np.ndarray
-
-
-@dataclass
-class RVORun:
-    steps: int
-    step_time_s: float
-    reached: bool
-    los_pairs: int
-    min_separation: float
-    frames: list
-
-
-def rvo_circle(count: int, radius: float):
-    """The RVO2 circle: the simulator with the example's agent defaults, and the goals (N, 2)."""
-    import pyrvo
-
-    sim = pyrvo.RVOSimulator(RVO_TIME_STEP, RVO_NEIGHBOUR_DIST, RVO_MAX_NEIGHBOURS, RVO_TIME_HORIZON,
-                             RVO_TIME_HORIZON_OBST, RVO_RADIUS, RVO_MAX_SPEED)
-    ang = 2.0 * np.pi * np.arange(count) / count
-    start = radius * np.column_stack((np.cos(ang), np.sin(ang)))
-    for p in start:
-        sim.add_agent((float(p[0]), float(p[1])))
-    return sim, -start
-
-
-def run_pyrvo(count: int, radius: float, max_steps: int, record_steps=None, track_los: bool = True) -> RVORun:
-    """Fly RVO2's circle to the end (every agent within its radius of its goal) or ``max_steps``.
-
-    Only ``do_step()`` is timed. ``record_steps`` (a set of step indices) selects the frames kept;
-    without ``track_los`` the LoS pairs are not looked for (RVO2 is deterministic: a repeat flies
-    the same run) and are reported as -1.
-    """
-    sim, goals = rvo_circle(count, radius)
-    n = count
-    rng = range(n)
-    pos = np.empty((n, 2))
-    seen = np.zeros(0, np.int64)
-    frames = []
-    clock = time.perf_counter
-    total = 0.0
-    steps = 0
-    reached = False
-    d_min = math.inf
-    while steps < max_steps:
-        for i in rng:
-            p = sim.get_agent_position(i)
-            pos[i, 0] = p.x
-            pos[i, 1] = p.y
-        if track_los:
-            keys, dist = los_pairs_2d(pos, 2.0 * RVO_RADIUS)
-            if len(keys):
-                seen = np.union1d(seen, keys)
-                d_min = min(d_min, float(dist.min()))
-        to_goal = goals - pos
-        dist2 = np.einsum("ij,ij->i", to_goal, to_goal)
-        if np.all(dist2 <= RVO_RADIUS**2):
-            reached = True
-            break
-        if record_steps is not None and steps in record_steps:
-            vel = np.array([sim.get_agent_velocity(i).to_tuple() for i in rng])
-            frames.append(RVOFrame(steps * RVO_TIME_STEP, pos.copy(), vel))
-        # RVO2's setPreferredVelocities: the goal vector, normalised when longer than 1
-        scale = np.where(dist2 > 1.0, RVO_PREF_SPEED / np.sqrt(np.maximum(dist2, 1e-30)), 1.0)
-        pref = to_goal * scale[:, None]
-        for i in rng:
-            sim.set_agent_pref_velocity(i, (pref[i, 0], pref[i, 1]))
-        t0 = clock()
-        sim.do_step()
-        total += clock() - t0
-        steps += 1
-    return RVORun(steps=steps, step_time_s=total, reached=reached, los_pairs=len(seen) if track_los else -1,
-                  min_separation=d_min,
-                  frames=frames)
+# (a) pyrvo: comparisons.crosscheck.orca.run_pyrvo (imported above)
 
 
 # --------------------------------------------------------------------------------------------

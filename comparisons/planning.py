@@ -855,6 +855,13 @@ def planner_method(scenario, name: str, planner) -> "PlanTracker":
 class PlanTracker:
     """The controller that flies a centralized planner's plans (simulator controller protocol).
 
+    What a planner it flies assumes it knows: a perfect global picture. At each re-plan it plans
+    from every UAV's own state estimate gathered instantly, without loss, latency or range limit
+    (``view.global_state``, which the simulator fills because this class declares
+    ``centralized = True``), and from the whole scenario (every destination and obstacle, the
+    manned aircraft's tracks). The link faults (drops, latency, comm range) do not reach it;
+    sensor noise does, through the estimates.
+
     Every ``replan_period`` seconds of simulated time (and at the first step) it asks the planner
     for a plan from the measured state of every active UAV. Between re-plans it commands, for each
     UAV the plan covers,

@@ -58,12 +58,8 @@ failure) is used only when its last iterate satisfies every constraint within ``
 otherwise the plan carries the error and the tracker falls back (see
 :class:`~comparisons.planning.PlanTracker`).
 
-What it assumes it knows: a perfect global picture. It plans, at each re-plan, from every UAV's
-own state estimate gathered instantly, without loss, latency or range limit
-(``view.global_state``, which the simulator fills because the tracker declares
-``centralized = True``), and from the whole scenario (every destination and obstacle, the
-manned aircraft's tracks). The link faults (drops, latency, comm range) do not reach it; sensor
-noise does, through the estimates.
+What it assumes it knows: a perfect global picture, every UAV's state without delay or loss and
+the whole scenario (:class:`~comparisons.planning.PlanTracker` says exactly what).
 """
 
 from __future__ import annotations

@@ -462,12 +462,22 @@ class ORCAController:
         return src, slot, point, direction
 
     def command(self, view):
+        goal = goal_velocity(view.state[:, :3], view.destinations, view.arrived, self.speed)
+        cmd = goal.copy()
+        act = view.active
+        cmd[act, :2] = self.new_velocities(view, goal[:, :2])[act]
+        return cmd
+
+    def new_velocities(self, view, pref):
+        """The new horizontal velocities (N, 2): the LP's optimum nearest ``pref`` (N, 2) per UAV.
+
+        The velocity computation of :meth:`command` (RVO2's ``computeNewVelocity``) with the
+        preferred velocities given; :mod:`comparisons.crosscheck.orca` feeds it RVO2's.
+        """
         opt = self.options
         state = view.state
         n = len(state)
         vel = velocity_vectors(state)
-        goal = goal_velocity(state[:, :3], view.destinations, view.arrived, self.speed)
-        pref = goal[:, :2]
         src, slot, point, direction = self.neighbour_lines(view, vel)
         o_src, o_slot, o_point, o_dir = self.obstacle_lines(view, vel)
         n_obst = int(o_slot.max()) + 1 if len(o_slot) else 0
@@ -504,10 +514,7 @@ class ORCAController:
         self.stats["lp_fallbacks"] += int(bad.size)
         self.stats["half_planes"] += int(len(src))
         self.stats["obstacle_half_planes"] += int(len(o_src))
-        cmd = goal.copy()
-        act = view.active
-        cmd[act, :2] = result[act]
-        return cmd
+        return result
 
 
 @register("orca", "optimal reciprocal collision avoidance, cut by the fixed-wing speed band and turn rate")

@@ -36,9 +36,14 @@ Sense selection and coordination
 The two UAVs of a pair choose opposite senses, as TCAS II coordinates them over the Mode S link:
 
 1. a held RA is locked: it keeps its sense while its threat stays the same. A new RA against a
-   threat that already broadcasts a sense (it had one at the previous step) takes the opposite
-   one. A mutual pair that ended up with equal senses (both switched threats at the same step)
-   is resolved by index: the lower index keeps its sense, the other reverses;
+   threat that already broadcasts a sense against this UAV (at the previous step its threat was
+   this UAV) takes the opposite one. A threat that broadcasts a sense against another UAV is not
+   coordinating with this one (TCAS II sends its coordination to the threat it resolves
+   against): its RA rate is projected to the CPA and the sense with the larger vertical miss is
+   taken, ``|sz + (w_up,own - w_int) t|`` against ``|sz - (w_down,own + w_int) t|`` (the domino
+   case of comparisons/crosscheck/tcas.py). A mutual pair that ended up with equal senses (both
+   switched threats at the same step) is resolved by index: the lower index keeps its sense, the
+   other reverses;
 2. otherwise the sense is chosen from the pair's geometry, assuming both follow complementary
    RAs: climbing gives ``|sz + (w_up,own + w_down,int) t|`` of vertical miss at the CPA, descending
    ``|sz - (w_down,own + w_up,int) t|`` (``t = max(t_cpa, 0)``); the larger one wins. Because the
@@ -332,8 +337,15 @@ class TCASController:
             keep = ((s_own != 0) & (self.threat[own] == intr)
                     & ~(mutual & (s_int == s_own) & (own > intr)))
             sense = self._geometric_sense(cs, e, state[own, 2], view.neighbours.heard[e, 2])
-            sense = np.where(s_int != 0, -s_int, sense)
             t = np.maximum(cs.t_cpa[e], 0.0)
+            # a threat that resolves against us broadcasts its sense to us: take the complement;
+            # one that resolves against another UAV is not coordinating with us (TCAS II addresses
+            # its coordination to its threat): project its RA rate and take the larger miss
+            w_int = np.where(s_int > 0, self.climb_rate, -self.descent_rate)
+            miss_up = np.abs(-cs.dh[e] + (self.climb_rate - w_int) * t)
+            miss_dn = np.abs(-cs.dh[e] - (self.descent_rate + w_int) * t)
+            projected = np.where(miss_up > miss_dn + 1e-9, 1, np.where(miss_dn > miss_up + 1e-9, -1, -s_int))
+            sense = np.where(s_int != 0, np.where(mutual, -s_int, projected), sense)
             blocked_dn = state[own, 2] - self.descent_rate * t < self.h_min + self.floor_margin
             blocked_up = state[own, 2] + self.climb_rate * t > self.h_max - self.floor_margin
             sense = np.where((sense < 0) & blocked_dn & ~blocked_up, 1,
