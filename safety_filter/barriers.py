@@ -262,6 +262,77 @@ def cone_obstacle(d: np.ndarray, dv: np.ndarray, fr_i: Frame, radius, offset, ho
     return BarrierRows(value, drift, acceleration_gain(cgain, fr_i))
 
 
+def side_tangent(d: np.ndarray, dv: np.ndarray, fr_i: Frame, radius, sigma: float,
+                 soft: float = 0.05) -> tuple[BarrierRows, np.ndarray, np.ndarray]:
+    """Pass a disc (a tall cylinder's cross-section) on a prescribed side: the tangent half-plane.
+
+    Parameters
+    ----------
+    d, dv : (M, 3)
+        Centre relative to the UAV and its velocity relative to the UAV (only x, y are used).
+    fr_i : Frame
+    radius : float or (M,)
+        ``R``, the keep-out radius (margins included).
+    sigma : float
+        ``+1``: the UAV passes with the disc on its right (it goes round the disc's left side, the
+        left rule); ``-1``: the mirror image (the right rule).
+    soft : float
+        The tangent length's regularisation, as :func:`collision_cone`.
+
+    Returns
+    -------
+    rows, deficit, length
+        ``rows``; the heading change ``Delta = alpha - theta`` [rad] the UAV still needs to reach
+        the prescribed tangent (``<= 0`` when compliant; ``theta`` the ``sigma``-oriented angle from
+        the line of sight to the velocity relative to the disc, ``alpha = asin(R / |p|)``); and the
+        tangent length ``L``.
+
+    Notes
+    -----
+    With ``p`` the centre, ``w = -dv`` the UAV's velocity relative to it, ``J`` the rotation by
+    +90 deg and ``L = sqrt(|p|^2 - R^2)``::
+
+        h = (sigma L (J p) . w - R p . w) / |p|^2 = |w| sin(theta - alpha)
+
+    ``h >= 0`` iff ``w`` points on the prescribed side of the prescribed tangent line: the half
+    plane of relative velocities bounded by that tangent. It is a subset of the collision cone's
+    safe set (the cone and the whole other side are excluded). With both bodies holding their
+    velocity the line of relative motion is fixed; on ``h = 0`` it stays tangent, so the drift is
+    zero there (and ``>= 0`` on the safe side): straight flight keeps the set, as for the cone.
+    ``dh/dw = (sigma L J p - R p) / |p|^2`` acts on the UAV's own horizontal acceleration, whose
+    lateral part is ``V cos(g) chi'``: relative degree one. ``L`` is regularised downwards
+    (``sqrt(max(|p|^2 - R^2, 0) + eps^2) - eps``, ``eps = soft R``), which lowers ``h`` where the
+    velocity is on the prescribed side of the line of sight: conservative. Inside the disc
+    ``L = 0`` and ``h = -R p . w / |p|^2``: the row asks for divergence, as the cone's does.
+    """
+    m = len(d)
+    px, py = d[:, 0], d[:, 1]
+    wx, wy = -dv[:, 0], -dv[:, 1]
+    r = np.broadcast_to(np.asarray(radius, float), (m,))
+    rho2 = np.maximum(px * px + py * py, 1e-12)
+    eps = soft * r
+    root = np.sqrt(np.maximum(rho2 - r * r, 0.0) + eps * eps)
+    length = root - eps
+    dl_dp = np.where(rho2 > r * r, 1.0 / root, 0.0)[:, None] * np.stack((px, py), axis=1)  # dL/dp
+    cross = px * wy - py * wx            # (J p) . w
+    dot = px * wx + py * wy              # p . w
+    num = sigma * length * cross - r * dot
+    value = num / rho2
+    # gradients of num: d/dp and d/dw; h = num / rho2
+    jt_w = np.stack((wy, -wx), axis=1)   # d cross / dp = J^T w
+    w2 = np.stack((wx, wy), axis=1)
+    p2 = np.stack((px, py), axis=1)
+    dnum_dp = sigma * (cross[:, None] * dl_dp + length[:, None] * jt_w) - r[:, None] * w2
+    dh_dp = dnum_dp / rho2[:, None] - (2.0 * num / (rho2 * rho2))[:, None] * p2
+    dh_dw = (sigma * length[:, None] * np.stack((-py, px), axis=1) - r[:, None] * p2) / rho2[:, None]
+    drift = np.einsum("mk,mk->m", dh_dp, -w2)    # p' = dv = -w with both holding their velocity
+    cgain = np.zeros((m, 3))
+    cgain[:, :2] = dh_dw                          # w' = the UAV's own horizontal acceleration
+    alpha = np.arcsin(np.clip(r / np.sqrt(rho2), 0.0, 1.0))
+    theta = np.arctan2(sigma * cross, dot)
+    return BarrierRows(value, drift, acceleration_gain(cgain, fr_i)), alpha - theta, length
+
+
 # ------------------------------------------------------------------------------------------
 # turning-distance wall (a backup manoeuvre for a vehicle that cannot stop)
 WALL_ALLOWANCE = 0.04

@@ -26,11 +26,39 @@ are enforced exactly by the rate box; the barriers are
   bound the rate box implies), as conflict detection does with its look-ahead;
 * obstacles (the nearest ``max_obstacle_rows`` within the sensing range): the maximum of one
   barrier per piece of the solid (Glotfelter, Cortés and Egerstedt 2017): a collision cone on a
-  sphere or on a cylinder's cross-section, a turning-distance wall on a prism's nearest side,
+  sphere or on a cylinder's cross-section (under a side rule, the tangent half-plane of that
+  side; see "Side rule" below), a turning-distance wall on a prism's nearest side,
   and braking distances over the top and under the base; any other solid with a
   ``signed_distance`` gets the turning-distance wall of its tangent plane;
 * geofence (optional box): the loiter-circle keep-in of
   :func:`safety_filter.barriers.loiter_keep_in`, which also holds in the corners.
+
+Side rule. With the scenario's ``side_rule`` (``[field]``, "left" or "right"), the collision cone of
+a static cylinder whose top is above the UAV (the obstacles the field turns around horizontally) is
+replaced by the tangent half-plane of :func:`safety_filter.barriers.side_tangent` on the
+prescribed side. Why: a cone admits both sides, and the QP's minimal change keeps the relative
+velocity on the side of the cone it is on, so a UAV whose velocity lies right of the cone when
+the obstacle is sensed stays right of it (the left tangent can only be reached through the
+cone, which the cone row forbids) even while the field turns it left: with the left rule UAVs
+passed on both sides, or all south. The half-plane ``h = |w| sin(theta - alpha) >= 0``
+(velocity relative to the disc on the prescribed side of the prescribed tangent) is a subset
+of the cone's safe set, of relative degree one, kept by straight flight (zero drift on its
+boundary), on the same keep-out radius with the same sampled-data margin. Per UAV and step:
+
+* compliant (``h >= 0``): the half-plane row, with the usual condition;
+* recovering (``h < 0``, the disc ahead, and the backup of :meth:`CBFSafetyFilter._side_backup`
+  clears the keep-out: a turn towards the prescribed side at ``SIDE_BACKUP_SHARE`` of the
+  guaranteed turn while slowing, until compliant): the half-plane row with its demand capped
+  at the lateral acceleration ``SIDE_TURN_SHARE`` times the guaranteed turn, so a recovery asks
+  for a turn the rate box can fly rather than the whole deficit at once (the row then counts as
+  violated in ``violated_barriers`` until compliant);
+* otherwise (the prescribed side can no longer be reached safely, or the disc is passed): the
+  collision cone as without a side rule.
+
+The switch between pieces is from the state alone (no memory); each piece is a valid barrier
+and the cone's set contains the half-plane's, so a UAV that loses its backup falls back on the
+cone. With ``side_rule = "none"`` nothing changes. Prisms, spheres and moving cylinders keep
+their rows.
 
 Sampled data. The simulator holds (phi, n, T) over a step of ``dt``. For an envelope barrier
 with ``|h''| <= c`` over a hold, ``k dt <= 1`` gives
@@ -140,6 +168,12 @@ SLACK_TOL = 1e-2
 """Slack [m/s^2] above which a step counts as infeasible (ten times OSQP's default tolerance here)."""
 ACTIVE_TOL = 1e-2
 """Relative tolerance [m/s^2] within which a row or a box bound counts as active."""
+SIDE_TURN_SHARE = 1.0
+"""Share of the guaranteed turn acceleration a side-rule recovery asks for (see "Side rule")."""
+SIDE_BACKUP_SHARE = 0.9
+"""Share of the guaranteed turn acceleration the recovery's backup is checked with (below what it asks for)."""
+SIDE_BACKUP_DT, SIDE_BACKUP_STEPS = 0.1, 80
+"""Step [s] and number of steps of the side-rule recovery's backup (see ``_side_backup``)."""
 
 
 class LazyTexts(Sequence):
@@ -284,6 +318,13 @@ class CBFSafetyFilter:
         self.obs_vmargin = (scenario.protection_height if cfg.obstacle_vertical_margin is None
                             else cfg.obstacle_vertical_margin)
         self.obstacles = tuple(scenario.obstacles)
+        rule = getattr(scenario.field_params, "side_rule", "none")
+        self.side_sign = {"left": 1.0, "right": -1.0}.get(rule, 0.0)
+        if self.side_sign:
+            grid = np.linspace(env.v_min, env.v_max, 16)
+            mid = np.full(16, 0.5 * (env.h_min + env.h_max))
+            lvl = np.column_stack((np.zeros((16, 2)), mid, grid, np.zeros((16, 2))))
+            self._side_decel = (grid, 0.9 * np.maximum(-vehicle.rate_bounds(lvl)[0][:, 0], 0.0))
         # A moving obstacle (a manned aircraft) is sensed from further away, as on a cooperative
         # surveillance picture (ADS-B): the sensing range plus what it covers in 2 look-aheads.
         speeds = np.array([float(np.hypot(*ob.velocity[:2])) for ob in self.obstacles])
@@ -366,7 +407,10 @@ class CBFSafetyFilter:
                 side = bar.cone_obstacle(c - pos, vo - vel, fr_i, r, offset_frac * r, horizontal=True)
                 rel = (vo - vel)[:, :2]
                 rel_speed = np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-6)
-                pieces.append((side, side.value / rel_speed))
+                score = side.value / rel_speed
+                if self.side_sign != 0.0 and not vo2.any():
+                    side, score = self._side_rule_rows(side, score, c - pos, vo - vel, fr_i, r, pos[:, 2] < ob.height)
+                pieces.append((side, score))
             else:
                 mid = np.column_stack((pos[:, :2], np.full(m, 0.5 * (ob.base + ob.height))))
                 dist, normal = ob.signed_distance(mid, t)
@@ -397,6 +441,76 @@ class CBFSafetyFilter:
             vo[:len(vv)] = vv
         return bar.turning_wall(dist - margin, normal, np.tile(vo, (m, 1)), fr_i,
                                 np.full(m, min(self.turn_accel, self.push_over)), horizontal=False, hold=self.dt)
+
+    def _side_rule_rows(self, cone, score, d, dv, fr_i, r, tall):
+        """The side piece of a cylinder under the scenario's side rule (see "Side rule" in the module docstring).
+
+        ``cone``/``score``: the collision-cone piece and its score; ``tall`` (M,): the UAV is below
+        the top. Returns the piece and score to use: per UAV the tangent half-plane of
+        :func:`safety_filter.barriers.side_tangent` (compliant, or recovering with its demand
+        capped), or the cone where the prescribed side can no longer be reached.
+        """
+        rows, deficit, _ = bar.side_tangent(d, dv, fr_i, r, self.side_sign)
+        w = np.hypot(dv[:, 0], dv[:, 1])
+        ahead = np.einsum("mk,mk->m", d[:, :2], -dv[:, :2]) > 0.0
+        v_t = np.maximum(fr_i.speed * fr_i.cos_gamma, 1e-6)
+        compliant = deficit <= 0.0
+        reachable = np.zeros(len(w), bool)
+        try_idx = np.flatnonzero(tall & ahead & ~compliant & (w > 1e-6))
+        if len(try_idx):
+            r_all = np.broadcast_to(r, (len(w),))
+            reachable[try_idx] = self._side_backup(d[try_idx], fr_i.take(try_idx), r_all[try_idx])
+        use = tall & (w > 1e-6) & (compliant | reachable)
+        if not use.any():
+            return cone, score
+        recovering = use & ~compliant
+        drift = rows.drift.copy()
+        if recovering.any():
+            # ask for the turn towards the prescribed side at SIDE_TURN_SHARE of the guaranteed turn
+            cap = SIDE_TURN_SHARE * self.turn_accel * np.abs(rows.gain[:, 1]) / v_t
+            need = -(self.config.obstacle_gain * rows.value + rows.drift)
+            drift = np.where(recovering & (need > cap), -(self.config.obstacle_gain * rows.value + cap), drift)
+        m = use[:, None]
+        out = bar.BarrierRows(np.where(use, rows.value, cone.value), np.where(use, drift, cone.drift),
+                              np.where(m, rows.gain, cone.gain))
+        return out, np.where(use, np.inf, score)
+
+    def _side_backup(self, d, fr_i, r):
+        """Whether the side-rule recovery's backup clears the keep-out disc, per UAV (M,) bool.
+
+        The backup: turn towards the prescribed side at ``SIDE_TURN_SHARE`` of the guaranteed turn
+        acceleration while slowing at 0.9 of the level-flight deceleration of the rate box (to
+        ``v_min``), flown forward in steps of ``SIDE_BACKUP_DT`` until the velocity lies on the
+        prescribed side of the prescribed tangent (then straight flight keeps the half-plane). It
+        clears when the path stays outside the disc of radius ``r`` (margins included) until then;
+        a path that has not arrived within ``SIDE_BACKUP_STEPS`` does not clear. Relative to a
+        static disc (the obstacle's own motion is ignored: the side rule is applied to static
+        cylinders only).
+        """
+        env = self.envelope
+        sig = self.side_sign
+        p = -d[:, :2].copy()                 # the UAV relative to the centre
+        v = fr_i.speed * fr_i.cos_gamma
+        head = np.arctan2(-fr_i.e_chi[:, 0], fr_i.e_chi[:, 1])
+        ok = np.zeros(len(v), bool)
+        alive = np.ones(len(v), bool)
+        a_turn = SIDE_BACKUP_SHARE * self.turn_accel
+        dt = SIDE_BACKUP_DT
+        for _ in range(SIDE_BACKUP_STEPS):
+            ch, sh = np.cos(head), np.sin(head)
+            rho2 = p[:, 0] ** 2 + p[:, 1] ** 2
+            alive &= rho2 > r * r
+            # compliant: the velocity on the prescribed side of the prescribed tangent (w = v e_h, centre at -p)
+            cross = -p[:, 0] * sh + p[:, 1] * ch       # (J(-p)) . e_h
+            dot = -(p[:, 0] * ch + p[:, 1] * sh)       # (-p) . e_h
+            length = np.sqrt(np.maximum(rho2 - r * r, 0.0))
+            ok |= alive & (sig * length * cross - r * dot >= 0.0)
+            if (ok | ~alive).all():
+                break
+            v = np.maximum(env.v_min, v - dt * np.interp(v, self._side_decel[0], self._side_decel[1]))
+            head = head + sig * a_turn / v * dt
+            p = p + dt * v[:, None] * np.stack((np.cos(head), np.sin(head)), axis=1)
+        return ok
 
     @staticmethod
     def _messages(graph, n_edges: int):

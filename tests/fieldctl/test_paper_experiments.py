@@ -63,6 +63,37 @@ def test_left_and_right_rules_pass_on_opposite_sides():
         assert (lateral_offsets(log3, ob) < -ob.radius).all()
 
 
+def fly_method(name, method, seed=0):
+    from comparisons.methods import build_method
+    sc = load_scenario(name)
+    ctrl, filt = build_method(method, sc, seed)
+    return sc, simulate(sc, ctrl, filt, seed=seed, method=method)
+
+
+def assert_side_rule(sc, log):
+    """Every UAV passes every tall obstacle on the side of the scenario's rule, as the field alone does."""
+    tall = [o for o in sc.obstacles if o.height > 60]
+    assert tall
+    for ob in tall:
+        off = lateral_offsets(log, ob)
+        if sc.field_params.side_rule == "left":   # north of it, to the UAV's left
+            assert (off > ob.radius).all(), (ob.center, off.round(1).tolist())
+        else:                                     # right rule: south of it
+            assert (off < -ob.radius).all(), (ob.center, off.round(1).tolist())
+
+
+# the ten runs take about 10 s in all, so every seed is in the suite
+@pytest.mark.parametrize("name", ["paper-exp2", "paper-exp3"])
+@pytest.mark.parametrize("seed", range(5))
+def test_field_cbf_keeps_the_side_rule(name, seed):
+    sc, log = fly_method(name, "field+cbf", seed)
+    assert_side_rule(sc, log)
+    m = compute_metrics(log)
+    assert m["arrived_fraction"] == 1.0
+    assert m["min_obstacle_clearance_m"] > 0.0
+    assert m["los_pairs"] == 0
+
+
 def test_experiment3_changes_altitude_over_the_low_obstacle():
     sc, log = fly("paper-exp3")
     low = min(sc.obstacles, key=lambda o: o.height)
