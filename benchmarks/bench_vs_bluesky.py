@@ -66,7 +66,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
-import io
 import math
 import os
 import platform
@@ -80,6 +79,7 @@ from importlib import metadata
 import numpy as np
 from scipy.spatial import cKDTree
 
+from comparisons.crosscheck.mvp import BlueSkySession, asas_interval  # noqa: F401 (asas_interval re-exported)
 from comparisons.methods import build_method, method_names
 from fieldctl.guidance import cruise_speed
 from fieldctl.scenario import Separation, scenario_from_dict
@@ -181,30 +181,14 @@ def past_centre(enc: Encounter, final_xy: np.ndarray) -> float:
     return float(np.mean(np.hypot(*(final_xy - enc.destinations).T) < enc.radius))
 
 
-def asas_interval(asas_dt: float, dt: float) -> float:
-    """BlueSky's actual detection interval: a whole number (at least 1) of steps, rounded down."""
-    from decimal import Decimal
-
-    return float(max(1, int(Decimal(repr(asas_dt)) // Decimal(repr(dt)))) * Decimal(repr(dt)))
-
-
 # --------------------------------------------------------------------------------------------
 class BlueSkyRunner:
     """BlueSky headless in this process: one ``bs.init``, then RESET and a fresh encounter per run."""
 
     def __init__(self, workdir: str):
-        import bluesky as bs
-
-        self.bs = bs
-        self.log = io.StringIO()
-        with contextlib.redirect_stdout(self.log):
-            bs.init(mode="sim", detached=True, workdir=workdir)
-        from bluesky.core import simtime
-        from bluesky.tools import aero
-        from bluesky.traffic.asas import ConflictDetection, ConflictResolution
-
-        self.simtime, self.aero = simtime, aero
-        self.cd_cls, self.cr_cls = ConflictDetection, ConflictResolution
+        # bs.init, the stacking and the generic read-back checks: comparisons.crosscheck.mvp
+        self.session = BlueSkySession(workdir)
+        self.bs, self.log, self.aero = self.session.bs, self.session.log, self.session.aero
         # Measured here (1.1.1): the first run after bs.init differs from every later run in the
         # same process (same settings, same RESET, e.g. 38 vs 34 LoS pairs at N = 64), while all
         # later runs agree exactly. Some state is set by the first run and not restored by RESET,
@@ -218,45 +202,23 @@ class BlueSkyRunner:
         self.run(warm, 1.0)
 
     def _fail(self, what: str):
-        tail = "\n".join(self.log.getvalue().splitlines()[-15:])
-        raise RuntimeError(f"BlueSky setting did not take: {what}\n--- BlueSky output (last lines) ---\n{tail}")
+        self.session.fail(what)
 
     def setup(self, enc: Encounter, asas_dt: float) -> None:
-        bs, aero = self.bs, self.aero
-        stack = bs.stack.stack
-        with contextlib.redirect_stdout(self.log):
-            stack("RESET")
-            bs.sim.step()
-            for cmd in ("CDMETHOD CSTATEBASED", "RESO MVP", f"ZONER {enc.protection_radius / aero.nm!r}",
-                        f"ZONEDH {enc.protection_height / aero.ft!r}", f"DTLOOK {enc.lookahead!r}", "RFACH 1.05",
-                        f"DT {enc.dt!r}"):
-                stack(cmd)
-            cas_kts = float(aero.tas2cas(enc.speed, ALTITUDE)) / aero.kts
-            alt_ft = ALTITUDE / aero.ft
-            for i in range(enc.count):
-                x, y = enc.positions[i]
-                lat, lon = math.degrees(y / EARTH_RADIUS), math.degrees(x / EARTH_RADIUS)
-                # BlueSky's heading is clockwise from north; ours counter-clockwise from east
-                hdg = (90.0 - math.degrees(enc.headings[i])) % 360.0
-                stack(f"CRE U{i} {BLUESKY_TYPE} {lat!r} {lon!r} {hdg!r} {alt_ft!r} {cas_kts!r}")
-            for i in range(enc.count):
-                gx, gy = enc.destinations[i]
-                stack(f"ADDWPT U{i} {math.degrees(gy / EARTH_RADIUS)!r} {math.degrees(gx / EARTH_RADIUS)!r}")
-                stack(f"BANK U{i} {enc.bank_deg!r}")
-            # with no traffic before it, this step only processes the stack (the clock stays at 0)
-            bs.sim.step()
-            self.simtime.setdt(asas_dt, "asas")
-        traf = bs.traf
-        checks = [
-            (traf.ntraf == enc.count, f"{traf.ntraf} aircraft created, wanted {enc.count}"),
-            (bs.sim.simt == 0.0, f"the clock moved during setup (simt {bs.sim.simt})"),
-            (self.cd_cls.selected().__name__ == "CStateBased",
-             f"CDMETHOD: selected {self.cd_cls.selected().__name__}"),
-            (self.cr_cls.selected().__name__ == "MVP", f"RESO: selected {self.cr_cls.selected().__name__}"),
-            (abs(bs.sim.simdt - enc.dt) < 1e-12, f"DT: simdt {bs.sim.simdt}"),
-            (abs(float(traf.asastimer.dt_act) - asas_interval(asas_dt, enc.dt)) < 1e-9,
-             f"asas timer dt {traf.asastimer.dt_act}, wanted {asas_interval(asas_dt, enc.dt)}"),
-        ]
+        aero = self.aero
+        cas_kts = float(aero.tas2cas(enc.speed, ALTITUDE)) / aero.kts
+        aircraft = []
+        for (x, y), h, (gx, gy) in zip(enc.positions, enc.headings, enc.destinations):
+            # BlueSky's heading is clockwise from north; ours counter-clockwise from east
+            aircraft.append(dict(type=BLUESKY_TYPE, lat=math.degrees(y / EARTH_RADIUS),
+                                 lon=math.degrees(x / EARTH_RADIUS), hdg=(90.0 - math.degrees(h)) % 360.0,
+                                 alt_ft=ALTITUDE / aero.ft, cas_kts=cas_kts,
+                                 wpt=(math.degrees(gy / EARTH_RADIUS), math.degrees(gx / EARTH_RADIUS))))
+        settings = (f"ZONER {enc.protection_radius / aero.nm!r}", f"ZONEDH {enc.protection_height / aero.ft!r}",
+                    f"DTLOOK {enc.lookahead!r}", "RFACH 1.05")
+        self.session.setup(aircraft, settings, asas_dt, enc.dt, bank_deg=enc.bank_deg)
+        traf = self.bs.traf
+        checks = []
         if traf.ntraf:
             checks += [
                 (np.allclose(traf.cd.rpz, enc.protection_radius), f"ZONER: rpz {traf.cd.rpz[:3]}"),
@@ -265,8 +227,6 @@ class BlueSkyRunner:
                 (abs(traf.cr.resofach - 1.05) < 1e-12, f"RFACH: {traf.cr.resofach}"),
                 (np.allclose(traf.tas, enc.speed, atol=0.01), f"speed: TAS {traf.tas[:3]}"),
                 (np.allclose(traf.alt, ALTITUDE, atol=0.01), f"altitude: {traf.alt[:3]}"),
-                (bool(np.all(traf.swlnav)), "ADDWPT: LNAV not engaged on every aircraft"),
-                (np.allclose(traf.ap.bankdef, math.radians(enc.bank_deg)), f"BANK: {traf.ap.bankdef[:3]}"),
             ]
         for ok, what in checks:
             if not ok:
