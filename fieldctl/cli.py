@@ -169,6 +169,16 @@ def _methods(names: list[str]) -> list[str]:
     return names
 
 
+def _reuse_flags(parser, noun: str, key: str, errors_note: str) -> None:
+    """``--rerun-errors`` and ``--force`` of a command that resumes from its store of rows."""
+    parser.add_argument("--rerun-errors", action="store_true",
+                        help=f"recompute the stored {noun}s that ended in error ({errors_note})")
+    parser.add_argument("--force", action="store_true",
+                        help=f"recompute every {noun}, also those stored by the same code (by default a {noun} "
+                             f"stored in --out under the same {key} and code fingerprint is reused, and a {noun} "
+                             "stored by other code is recomputed; stderr says how many of each)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldctl", description="Decentralized fixed-wing UAV swarm flight control.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -199,12 +209,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
     c.add_argument("--time-limit", default="300", help="per-run wall-time limit [s]; a run over it is an error row")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
-    c.add_argument("--rerun-errors", action="store_true",
-                   help="recompute the stored runs that ended in error (e.g. with a larger --time-limit)")
-    c.add_argument("--force", action="store_true",
-                   help="recompute every run, also those stored by the same code (by default a run stored in "
-                        "--out under the same scenario, method, seed and code fingerprint is reused, and a run "
-                        "stored by other code is recomputed; stderr says how many of each)")
+    _reuse_flags(c, "run", "scenario, method, seed", "e.g. with a larger --time-limit")
     c.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help=SET_HELP + "; applies to every scenario of --scenarios (a changed scenario has another "
                                    "digest: its runs are not those stored without the change)")
@@ -233,13 +238,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True)
     e.add_argument("--workers", default="2")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
-    e.add_argument("--rerun-errors", action="store_true",
-                   help="recompute the stored rows that ended in error (also the method rows skipped for a "
-                        "geometry error)")
-    e.add_argument("--force", action="store_true",
-                   help="recompute every row, also those stored by the same code (by default a row stored in "
-                        "--out under the same encounter, method, seed and code fingerprint is reused, and a row "
-                        "stored by other code is recomputed)")
+    _reuse_flags(e, "row", "encounter, method, seed", "also the method rows skipped for a geometry error")
     e.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help=SET_HELP + "; applies to the study's template scenario (comparisons.encounters."
                                    "encounter_template), whose keys there are " + ENCOUNTER_SET_KEYS + " (the "
