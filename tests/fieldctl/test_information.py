@@ -10,7 +10,7 @@ from fieldctl.neighbours import NeighbourGraph, edge_keys, find_keys, mutual_edg
 from fieldctl.output import read_trajectory_csv
 from fieldctl.scenario import ScenarioError, load_scenario, scenario_from_dict
 from fieldctl.simulator import _Messages, simulate
-from fieldctl.vehicle import velocity_vectors
+from _spy import Spy
 
 
 def states_of(positions):
@@ -137,20 +137,6 @@ def faulty(name="circle-8", t_max=8.0, **faults):
     sc = load_scenario(name)
     return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=t_max),
                                faults=dataclasses.replace(sc.faults, **faults))
-
-
-class Spy:
-    name = "spy"
-
-    def __init__(self):
-        self.views = []
-
-    def reset(self, scenario, rng):
-        pass
-
-    def command(self, view):
-        self.views.append(view)
-        return velocity_vectors(view.state)
 
 
 def test_every_heard_state_is_the_broadcast_of_its_age_and_never_stale():

@@ -10,6 +10,7 @@ from fieldctl.output import read_trajectory_csv, write_trajectory_csv
 from fieldctl.scenario import load_scenario, scenario_from_dict
 from fieldctl.simulator import FilterStepReport, SimulationError, Simulator, simulate
 from fieldctl.vehicle import G0
+from _spy import Spy
 
 
 def short(name="paper-exp1", t_max=20.0):
@@ -127,24 +128,6 @@ def test_filter_refused_for_the_particle():
     sc = scenario_from_dict(doc)
     with pytest.raises(SimulationError, match="needs the fixed-wing vehicle"):
         Simulator(sc, field_for(sc), RecordingFilter())
-
-
-class Spy:
-    """Records what the simulator lets a controller know, and flies straight ahead."""
-
-    name = "spy"
-
-    def __init__(self):
-        self.views = []
-
-    def reset(self, scenario, rng):
-        pass
-
-    def command(self, view):
-        self.views.append(view)
-        from fieldctl.vehicle import velocity_vectors
-
-        return velocity_vectors(view.state)
 
 
 def with_faults(**faults):
