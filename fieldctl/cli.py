@@ -4,7 +4,8 @@ Sub-commands::
 
     fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot [--animate]] [--set KEY=VALUE ...]
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
-                     [--time-limit S] [--rerun-errors] [--force] [--set KEY=VALUE ...]
+                     [--time-limit S] [--rerun-errors] [--force] [--set KEY=VALUE ...] [--columns KEY,...]
+    fieldctl table RESULTS.csv [--columns KEY,...] [--out DIR] [--label NAME]
     fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
                      [--set KEY=VALUE ...]
     fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W] [--rerun-errors] [--force]
@@ -179,6 +180,12 @@ def _reuse_flags(parser, noun: str, key: str, errors_note: str) -> None:
                              "stored by other code is recomputed; stderr says how many of each)")
 
 
+COLUMNS_HELP = ("the table columns after the method, comma-separated keys of comparisons.tables.COLUMNS, or the "
+                "set 'default' (narrow, for a one-column page: min separation, LoS pairs, arrived, time to "
+                "destination, extra distance, obstacle and manned clearance when the sweep has any, success, "
+                "failed criteria) or 'long' (every column); an unknown key is a usage error listing the allowed ones")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldctl", description="Decentralized fixed-wing UAV swarm flight control.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -213,6 +220,18 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help=SET_HELP + "; applies to every scenario of --scenarios (a changed scenario has another "
                                    "digest: its runs are not those stored without the change)")
+    c.add_argument("--columns", default=None, metavar="KEY,KEY,...", help=COLUMNS_HELP)
+
+    t = sub.add_parser(
+        "table", help="re-render table.md, table.tex and the plots of a finished sweep, without running anything",
+        description="Read RESULTS.csv (a sweep's results.csv, or the sweep folder) and the sweep.json beside it "
+                    "and write table.md, table.tex and the comparison plots again, e.g. with other --columns. "
+                    "Nothing is run.")
+    t.add_argument("results", metavar="RESULTS.csv", help="a sweep's results.csv, or the folder holding it")
+    t.add_argument("--columns", default=None, metavar="KEY,KEY,...", help=COLUMNS_HELP)
+    t.add_argument("--out", default=None, help="folder to write in (default: the folder of RESULTS.csv)")
+    t.add_argument("--label", default=None,
+                   help="prefix of the LaTeX labels, tab:<label>-<scenario> (default: the sweep folder's name)")
 
     s = sub.add_parser("scaling", help="time methods against the number of UAVs (circle-N)")
     s.add_argument("--methods", required=True)
@@ -330,11 +349,41 @@ def _seconds(text, what: str) -> float:
     return value
 
 
+def _columns(text):
+    """The ``--columns`` keys (:func:`comparisons.tables.resolve_columns`), or :class:`UsageError`."""
+    from comparisons.tables import UnknownColumnError, resolve_columns
+
+    try:
+        return resolve_columns(text)
+    except UnknownColumnError as exc:
+        raise UsageError(f"--columns: {exc}") from None
+
+
+def _cmd_table(args) -> int:
+    from comparisons.tables import write_tables
+
+    columns = _columns(args.columns)
+    results = Path(args.results)
+    if results.is_dir():
+        results = results / "results.csv"
+    if not results.is_file():
+        raise UsageError(f"{str(results)!r}: no such file; expected the results.csv of a `fieldctl compare` sweep "
+                         "(or its folder)")
+    out = _out_dir(args.out) if args.out is not None else results.parent
+    try:
+        paths = write_tables(out, columns, label=args.label, results=results)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {', '.join(p.name for p in paths)} in {out}")
+    return 0
+
+
 def _cmd_compare(args) -> int:
     from comparisons.methods import check_method_tables
     from comparisons.runner import run_sweep
     from comparisons.tables import write_tables
 
+    columns = _columns(args.columns)
     tables = _overrides(args)
     names = _csv_list(args.scenarios, "scenarios")
     methods = _methods(_csv_list(args.methods, "methods"))
@@ -348,7 +397,7 @@ def _cmd_compare(args) -> int:
     run_sweep(scenarios, methods, seeds, out, workers=workers, scheduler=args.scheduler,
               progress=not args.no_progress, time_limit_s=limit, force=args.force,
               rerun_errors=args.rerun_errors)
-    paths = write_tables(out)
+    paths = write_tables(out, columns)
     print(f"wrote {', '.join(p.name for p in paths)} in {out}")
     return 0
 
@@ -435,8 +484,8 @@ def _cmd_methods(args) -> int:
     return 0
 
 
-COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "scaling": _cmd_scaling, "encounters": _cmd_encounters,
-            "scenarios": _cmd_scenarios, "methods": _cmd_methods}
+COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "table": _cmd_table, "scaling": _cmd_scaling,
+            "encounters": _cmd_encounters, "scenarios": _cmd_scenarios, "methods": _cmd_methods}
 
 
 def main(argv: list[str] | None = None) -> int:
