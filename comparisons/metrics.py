@@ -63,8 +63,8 @@ Margins to every limit
     ``margin_<limit>_<min|min_norm|time_near_s>`` for each of :data:`MARGIN_LIMITS`: the
     tightest margin (negative beyond the limit), the same over the limit's range, and the
     UAV-seconds (pair-seconds for separation) within 10 % of the range. Clamped limits (bank,
-    load factor, thrust, roll rate) are judged on the demand (the tally's worst excess when
-    saturated, else the flown controls). The comment of the "margins" section below defines them.
+    load factor, thrust, roll rate) are judged on the demand (the tally's tightest demand over
+    every simulation step). The comment of the "margins" section below defines them.
 """
 
 from __future__ import annotations
@@ -79,8 +79,8 @@ from scipy.spatial import cKDTree
 
 from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.separation import SeparationSummary, track_separation
-from fieldctl.vehicle import (ENVELOPE_TOLERANCE, GAMMA, H, N_LOAD, PHI, SATURATION_LIMITS, THRUST, V,
-                              velocity_vectors)
+from fieldctl.vehicle import (ENVELOPE_TOLERANCE, GAMMA, H, MARGIN_NEAR_FRACTION, N_LOAD, PHI, SATURATION_LIMITS,
+                              THRUST, V, velocity_vectors)
 
 CONFLICT_LOOKAHEAD_S = 10.0
 """Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
@@ -117,9 +117,6 @@ MARGIN_UNITS = {"v_min": "m/s", "v_max": "m/s", "climb": "m/s", "descent": "m/s"
                 "alt_ceiling": "m", "bank": "rad", "load_factor": "g", "thrust": "N", "roll_rate": "rad/s",
                 "separation": "m", "obstacle": "m", "manned": "m"}
 """Units of ``margin_<limit>_min`` (``_min_norm`` is dimensionless, ``_time_near_s`` in seconds)."""
-
-MARGIN_NEAR_FRACTION = 0.1
-"""A margin below this fraction of its limit's range counts as near the limit (``_time_near_s``)."""
 
 PLANNER_SUMMARY_DEFAULTS: dict = {
     "planner_failures": 0, "planner_fallbacks": 0, "planner_gap_max": float("nan"),
@@ -679,10 +676,11 @@ def envelope_saturations(log) -> dict[str, float]:
 #
 # Clamped limits (bank, load_factor, thrust, roll_rate): the vehicle clips them, so their flown
 # value can never pass the limit and its margin could never be negative. They are judged on what
-# was *demanded*, as far as the log holds it: the log keeps the demand only as the simulator's
-# SaturationTally aggregates (log.extra["saturation"], every simulation step), not per step (the
-# log has the flown (phi, n, T) and the virtual controls u at the logged samples, but not the
-# state at the start of each step from which the demand was computed). So:
+# was *demanded*: the simulator's SaturationTally keeps the worst signed demand excess of every
+# simulation step (log.extra["saturation"]["demand_worst"], whatever log_every keeps), and ``min``
+# is minus it: phi_max - |phi_d|, min(n_d - n_min, n_max - n_d), min(T_d, T_max - T_d) and
+# roll_rate_max - |phi_cmd - phi_prev| / dt at the tightest step, exact on both sides of the
+# limit. A tally without ``demand_worst`` (a log stored before it existed) falls back to:
 #   * negative side: when the tally counted a saturation of the limit, ``min`` is
 #     ``-envelope_<phi|n|T|roll_rate>_demand_excess`` (the worst demanded excess over every step,
 #     independent of log_every): the demand margins phi_max - |phi_d|, min(n_d - n_min, n_max -
@@ -838,7 +836,10 @@ def margins(log, scan: SeparationSummary | None = None) -> dict[str, float]:
             put(lim, (NAN, NAN, NAN))
             continue
         lo, _, near = _margin_figures(flown[lim], w, rng)
-        if int(tally["count"][key]) > 0:
+        worst = tally.get("demand_worst", {}).get(key)
+        if worst is not None and math.isfinite(worst):
+            lo = -float(worst)  # the tightest demand of every step, beyond the limit or not
+        elif int(tally["count"][key]) > 0:
             lo = -float(tally["demand_excess"][key])  # the worst demand, beyond the limit
         put(lim, (lo, lo / rng, near))
     # separation, in continuous time
@@ -858,6 +859,39 @@ def margins(log, scan: SeparationSummary | None = None) -> dict[str, float]:
         put(lim, _margin_figures(obstacle_clearances(log, obs) if obs else None, w, r_pr))
     return res
 
+
+
+def margin_series(log) -> dict[str, np.ndarray | None]:
+    """Each limit's margin over its range (:func:`margin_ranges`) at every logged sample, (K, N)
+    per limit of :data:`MARGIN_LIMITS` (NaN where a UAV does not fly; None where the limit does
+    not apply): what ``margins.png`` draws (:func:`fieldctl.plots.plot_margins`).
+
+    The flown limits and controls are :func:`flown_margins`; obstacles and manned zones
+    :func:`obstacle_clearances` over r_pr. Separation here is the horizontal distance to the
+    nearest flying neighbour over r_pr, minus 1, at the samples (a vertically separated neighbour
+    counts too), so the curve bounds ``margin_separation_min`` (continuous time, vertical overlap
+    only) from below.
+    """
+    sc = log.scenario
+    ranges = margin_ranges(log)
+    out = {lim: None if v is None else v / ranges[lim] for lim, v in flown_margins(log).items()}
+    r_pr = float(sc.protection_radius)
+    s = np.asarray(log.states, float)
+    fly = flying(log)
+    sep = None
+    if s.shape[1] >= 2:
+        sep = np.full(fly.shape, np.nan)
+        for k in range(len(s)):
+            idx = np.flatnonzero(fly[k])
+            if len(idx) >= 2:
+                d, _ = cKDTree(s[k, idx, :2]).query(s[k, idx, :2], k=2)
+                sep[k, idx] = d[:, 1] / r_pr - 1.0
+    out["separation"] = sep
+    for lim, manned in (("obstacle", False), ("manned", True)):
+        obs = [ob for ob in sc.obstacles if is_manned(ob) == manned]
+        clear = obstacle_clearances(log, obs) if obs else None
+        out[lim] = None if clear is None else clear / r_pr
+    return out
 
 # --------------------------------------------------------------------------------------------
 # safety filter
@@ -1212,5 +1246,5 @@ __all__ = [
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
     "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
     "MARGIN_LIMITS", "MARGIN_PARTS", "MARGIN_UNITS", "MARGIN_NEAR_FRACTION", "margins", "margin_ranges",
-    "flown_margins", "obstacle_clearances",
+    "flown_margins", "obstacle_clearances", "margin_series",
 ]

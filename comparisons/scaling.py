@@ -3,8 +3,17 @@
 The paper's Fig. 4 argues that centralized planners (MILP, NLP) blow up with the number of
 UAVs while decentralized methods stay near-linear. :func:`run_scaling` measures that on
 ``circle-N`` (N UAVs on a circle flying to antipodal points, every pair meeting near the centre,
-so the neighbour density and the conflict count grow with N) and writes ``scaling.csv`` and a
-log-log ``scaling.png``.
+so the neighbour density and the conflict count grow with N) and writes ``scaling.csv``, a
+log-log ``scaling.png`` and ``scaling_margins.png``.
+
+Which limit binds first: every run's ``margin_<limit>_min_norm`` (the tightest margin to each
+limit of :data:`comparisons.metrics.MARGIN_LIMITS` over the limit's range, docs/design.md,
+"Margins") is computed from the run's log after the timed run (:func:`comparisons.metrics.margins`;
+no second simulation, the separation from the simulator's own record), and ``scaling.csv`` adds
+per method and N the minimum over the seeds, ``tightest_<limit>_min_norm``, and the limit with
+the smallest, ``binding_limit``. ``scaling_margins.png`` has one panel per method, a line per
+limit of the tightest normalised margin against N, the violated region (below 0) shaded: the
+line that reaches 0 first as N grows is the constraint that gives out first.
 
 What is timed: per simulation step, the wall time of the method's controller and safety filter
 (the simulator's ``controller_time_s + filter_time_s``; the vehicle integration, identical for
@@ -34,6 +43,7 @@ import numpy as np
 from fieldctl.scenario import circle_scenario
 
 from .methods import get_method
+from .metrics import MARGIN_LIMITS, margins
 from .runner import fly
 from .store import write_csv_atomic
 
@@ -45,8 +55,13 @@ DEFAULT_SOLVE_LIMIT_S = 10.0
 
 COLUMNS = ("method", "uav_count", "seed", "status", "error", "steps", "sim_time_s", "wall_time_s",
            "step_ms_mean", "step_ms_p50", "step_ms_p99", "step_ms_max", "us_per_uav_step_p50", "planner_solves",
-           "planner_solve_max_s", "solve_max_s", "arrived_fraction")
-"""Columns of ``scaling.csv``; times per step are controller + filter wall time."""
+           "planner_solve_max_s", "solve_max_s", "arrived_fraction",
+           *[f"margin_{lim}_min_norm" for lim in MARGIN_LIMITS],
+           *[f"tightest_{lim}_min_norm" for lim in MARGIN_LIMITS], "binding_limit")
+"""Columns of ``scaling.csv``; times per step are controller + filter wall time. Margins: the
+run's ``margin_<limit>_min_norm`` (:func:`comparisons.metrics.margins`), ``tightest_<limit>_min_norm``
+its minimum over the runs of the same method and N, ``binding_limit`` the limit with the smallest
+of those (empty when none is defined)."""
 
 STATUSES = ("ok", "over run limit", "over solve limit", "error", "skipped")
 
@@ -84,6 +99,8 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
                planner_solves=len(solves) if solves else 0,
                planner_solve_max_s=float(np.max(solves)) if solves else float("nan"), solve_max_s=solve_max,
                arrived_fraction=float(np.mean(np.isfinite(log.arrival_time))))
+    mar = margins(log)  # post-processing of the log, after the timed run (log.separation: no re-scan)
+    row.update({f"margin_{lim}_min_norm": mar[f"{lim}_min_norm"] for lim in MARGIN_LIMITS})
     if step.size:
         row.update(step_ms_mean=float(step.mean() * 1e3), step_ms_p50=float(np.percentile(step, 50) * 1e3),
                    step_ms_p99=float(np.percentile(step, 99) * 1e3),
@@ -110,6 +127,87 @@ def _skipped(method: str, n: int, seed: int, at: int, status: str) -> dict:
     row.update(method=method, uav_count=n, seed=seed, status="skipped",
                error=f"not run: {status} at N = {at}")
     return row
+
+
+def tightest_margins(rows: list[dict], method: str, n: int) -> dict:
+    """The tightest normalised margin per limit of ``method`` at ``n`` UAVs.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``scaling.csv`` (:func:`scaling_run`).
+    method : str
+        The method.
+    n : int
+        The number of UAVs.
+
+    Returns
+    -------
+    dict
+        ``tightest_<limit>_min_norm``: the minimum of ``margin_<limit>_min_norm`` over the rows of
+        that method and N with a finite value (NaN without any: skipped, errors, a limit that
+        does not apply); ``binding_limit``: the limit with the smallest of them (None without
+        any).
+    """
+    out: dict = {}
+    for lim in MARGIN_LIMITS:
+        v = [float(r.get(f"margin_{lim}_min_norm", math.nan)) for r in rows
+             if r["method"] == method and r["uav_count"] == n]
+        v = [x for x in v if math.isfinite(x)]
+        out[f"tightest_{lim}_min_norm"] = min(v) if v else float("nan")
+    finite = {lim: out[f"tightest_{lim}_min_norm"] for lim in MARGIN_LIMITS
+              if math.isfinite(out[f"tightest_{lim}_min_norm"])}
+    out["binding_limit"] = min(finite, key=finite.__getitem__) if finite else None
+    return out
+
+
+def _save_margin_plot(rows: list[dict], path: Path) -> Path:
+    """``scaling_margins.png``: one panel per method, the tightest normalised margin per limit
+    (``tightest_<limit>_min_norm``) against N, the violated region (below 0) shaded."""
+    from matplotlib.figure import Figure
+
+    from fieldctl.plots import save_figure
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    ncols = min(3, max(1, len(methods)))
+    nrows = max(1, math.ceil(len(methods) / ncols))
+    fig = Figure(figsize=(4.2 * ncols, 3.4 * nrows + 0.8), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    colors = [f"C{i}" for i in range(10)] + ["k", "darkgoldenrod", "darkviolet"]
+    cmap = dict(zip(MARGIN_LIMITS, colors))
+    shown: dict = {}
+    for ax, m in zip(axes.flat, methods):
+        ns = sorted({r["uav_count"] for r in rows if r["method"] == m})
+        tight = {n: tightest_margins(rows, m, n) for n in ns}
+        vals = []
+        for lim in MARGIN_LIMITS:
+            pts = [(n, tight[n][f"tightest_{lim}_min_norm"]) for n in ns
+                   if math.isfinite(tight[n][f"tightest_{lim}_min_norm"])]
+            if pts:
+                x, y = zip(*pts)
+                shown[lim] = ax.plot(x, y, "o-" if lim in MARGIN_LIMITS[:10] else "s--", ms=4,
+                                     color=cmap.get(lim, "0.5"), label=lim)[0]
+                vals += y
+        lo, hi = min([0.0, *vals]), max([0.0, *vals])
+        pad = 0.08 * ((hi - lo) or 1.0)
+        ax.axhspan(lo - pad, 0.0, color="tab:red", alpha=0.12, lw=0, zorder=0)
+        ax.axhline(0.0, color="tab:red", lw=0.8)
+        ax.set_ylim(lo - pad, hi + pad)
+        if ns:
+            ax.set_xscale("log", base=2)
+            ax.set_xticks(ns, [str(n) for n in ns])
+        if not vals:
+            ax.text(0.5, 0.5, "no run finished", transform=ax.transAxes, ha="center")
+        ax.set_title(m, fontsize=10)
+        ax.set_xlabel("number of UAVs N (circle-N)", fontsize=8)
+        ax.set_ylabel("tightest margin / range", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(methods):]:
+        ax.set_axis_off()
+    if shown:
+        fig.legend(handles=list(shown.values()), loc="outside lower center", ncols=min(7, len(shown)), fontsize=8)
+    fig.suptitle("Tightest normalised margin per limit vs N (min over seeds; below 0: violated)", fontsize=10)
+    return save_figure(fig, path)
 
 
 def _save_plot(rows: list[dict], path: Path, time_limit_s: float, solve_limit_s: float) -> Path:
@@ -167,7 +265,8 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
                 time_limit_s: float = DEFAULT_TIME_LIMIT_S, workers: int = 1,
                 solve_limit_s: float = DEFAULT_SOLVE_LIMIT_S, t_max_s: float | None = None,
                 progress: bool = True, overrides: dict | None = None) -> Path:
-    """Time each method against N on ``circle-N``; write ``scaling.csv`` and ``scaling.png``.
+    """Time each method against N on ``circle-N``; write ``scaling.csv``, ``scaling.png`` and
+    ``scaling_margins.png``.
 
     Parameters
     ----------
@@ -279,13 +378,17 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
             bar.close()
     _write(rows, csv_path, methods)
     _save_plot(rows, out / "scaling.png", time_limit_s, solve_limit_s)
+    _save_margin_plot(rows, out / "scaling_margins.png")
     return csv_path
 
 
 def _write(rows: list[dict], path: Path, methods: list[str]) -> None:
     order = {m: i for i, m in enumerate(methods)}
     rows_sorted = sorted(rows, key=lambda r: (order[r["method"]], r["uav_count"], r["seed"]))
+    for r in rows_sorted:
+        r.update(tightest_margins(rows_sorted, r["method"], r["uav_count"]))
     write_csv_atomic(path, list(COLUMNS), rows_sorted)
 
 
-__all__ = ["run_scaling", "scaling_run", "COLUMNS", "STATUSES", "DEFAULT_TIME_LIMIT_S", "DEFAULT_SOLVE_LIMIT_S"]
+__all__ = ["run_scaling", "scaling_run", "tightest_margins", "COLUMNS", "STATUSES", "DEFAULT_TIME_LIMIT_S",
+           "DEFAULT_SOLVE_LIMIT_S"]

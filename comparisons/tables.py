@@ -153,7 +153,7 @@ _METRIC_KINDS = ("value", "count", "fraction")
 PLOTS = (
     ("min_separation_m", "minimum separation [m]", "min_separation.png", False),
     ("time_to_destination_s", "time to destination [s]", "time_to_destination.png", False),
-    ("compute_us_per_uav_step_p50", "compute time per UAV and step, p50 [us]", "compute_time.png", True),
+    ("compute_us_per_uav_step_p50", "compute time per UAV and step, p50 [µs]", "compute_time.png", True),
 )
 
 
@@ -605,8 +605,9 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     width = 0.8 / max(1, len(scenarios))
-    fig = Figure(figsize=(max(6.0, 1.1 * len(methods) + 2.0), 4.0), layout="constrained")
+    fig = Figure(figsize=(max(6.0, 1.1 * len(methods) + 3.0), 4.5), layout="constrained")
     ax = fig.add_subplot()
+    runs_label = "runs"  # the legend entry of the dots, once
     for si, sc in enumerate(scenarios):
         xs, means, lo, hi = [], [], [], []
         for mi, m in enumerate(methods):
@@ -619,20 +620,30 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
                 # max(0, .): the mean of equal values can round a hair outside them
                 lo.append(max(0.0, vals.mean() - vals.min()))
                 hi.append(max(0.0, vals.max() - vals.mean()))
-                ax.plot(np.full(vals.size, x), vals, "k.", ms=3, zorder=3)
-        ax.bar(xs, means, width * 0.9, yerr=[lo, hi], capsize=3, label=sc, alpha=0.8)
+                # the runs, spread sideways off the whisker (on it, black on black, they were invisible)
+                jitter = np.linspace(-0.3, 0.3, vals.size) * width if vals.size > 1 else np.zeros(1)
+                ax.scatter(x + jitter, vals, s=14, facecolors="white", edgecolors="black", linewidths=0.8,
+                           zorder=5, label=runs_label)
+                runs_label = None
+        ax.bar(xs, means, width * 0.9, yerr=[lo, hi], capsize=3, label=sc, alpha=0.8,
+               error_kw=dict(ecolor="0.25", lw=1.0, zorder=4))
     if key == "min_separation_m":
         radii = {s.get("protection_radius") for s in sweep.get("scenarios", []) if s.get("protection_radius")}
         for r_pr in sorted(radii):
             ax.axhline(r_pr, ls=":", color="k", lw=1.0)
             ax.text(0.99, r_pr, f"r_pr = {r_pr:g} m", transform=ax.get_yaxis_transform(), ha="right",
                     va="bottom", fontsize=8)
-    ax.set_xticks(range(len(methods)), methods, rotation=30, ha="right")
+    # long names wrapped at their "+" and rotated, so that neighbouring labels do not overlap
+    names = [m if len(m) <= 12 else m.replace("+", "+\n") for m in methods]
+    rotate = len(methods) > 4 or any(len(m) > 8 for m in methods)
+    ax.set_xticks(range(len(methods)), names, rotation=30 if rotate else 0, ha="right" if rotate else "center",
+                  fontsize=8)
+    ax.set_xlim(-0.6, len(methods) - 0.4)
     ax.set_ylabel(label)
     if log_scale:
         ax.set_yscale("log")
-    ax.set_title(f"{label}: mean over seeds, whiskers min to max, dots: runs", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.set_title(f"{label}\nbars: mean over seeds, whiskers: min to max, dots: runs", fontsize=10)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     ax.grid(axis="y", alpha=0.3)
     return save_figure(fig, path)
 

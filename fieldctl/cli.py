@@ -6,6 +6,7 @@ Sub-commands::
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
                      [--time-limit S] [--rerun-errors] [--force] [--set KEY=VALUE ...] [--columns KEY,...]
     fieldctl table RESULTS.csv [--columns KEY,...] [--out DIR] [--label NAME]
+    fieldctl crosscheck [--checks mvp,orca,tcas,planners] [--long] [--out DIR]
     fieldctl scaling --methods M1,M2 --sizes 2,4,8 --out DIR [--seeds K] [--time-limit S] [--workers W]
                      [--set KEY=VALUE ...]
     fieldctl encounters --n 10000 --method M[,M2] --seed S --out DIR [--workers W] [--rerun-errors] [--force]
@@ -263,6 +264,17 @@ def _parser() -> argparse.ArgumentParser:
                                    "encounter_template), whose keys there are " + ENCOUNTER_SET_KEYS + " (the "
                                    "sampler draws each encounter's UAVs, start and time limit)")
 
+    x = sub.add_parser("crosscheck", help="fly our baselines and their reference implementations side by side",
+                       description="The crosschecks of comparisons/crosscheck: mvp against BlueSky, orca against "
+                                   "RVO2, tcas on hand-worked encounters, nlp and milp against reference optima. "
+                                   "Prints one table per check and PASS/FAIL against its tolerances; exit 1 when "
+                                   "a check fails.")
+    x.add_argument("--checks", default=",".join(CROSSCHECKS),
+                   help="comma-separated, of " + ", ".join(CROSSCHECKS) + " (default: all)")
+    x.add_argument("--long", action="store_true",
+                   help="the long form behind the README's validation table (about an hour on 2 cores)")
+    x.add_argument("--out", default=None, help="also write crosscheck.md into this folder")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("methods", help="list the registered methods")
     return p
@@ -293,9 +305,18 @@ def _cmd_run(args) -> int:
     write_json(out / "scenario.json", scenario.to_dict(seed=seed))
     written = ["trajectory.csv"] if log is not None else []
     if args.plot and log is not None:
-        from .plots import save_run_figures
+        from comparisons.metrics import MARGIN_UNITS, margin_ranges, margin_series
 
-        written += [p.name for p in save_run_figures(log, out, animate=args.animate)]
+        from .field import FieldController
+        from .plots import MarginSeries, save_run_figures
+
+        # field.png only when the method flies the field: its built controller is the field's
+        controller = spec.build(scenario, seed)[0]
+        uses_field = isinstance(controller, FieldController)
+        series = MarginSeries(log.t, margin_series(log), margin_ranges(log), MARGIN_UNITS)
+        written += [p.name for p in save_run_figures(log, out, animate=args.animate, field=uses_field,
+                                                     controller=controller if uses_field else None,
+                                                     margins=series)]
     write_json(out / "metrics.json", metrics)
     written += ["scenario.json", "metrics.json"]
     _print_summary(scenario.name, args.method, seed, metrics, out, written)
@@ -360,6 +381,7 @@ def _columns(text):
 
 
 def _cmd_table(args) -> int:
+    from comparisons.constraints import write_constraints
     from comparisons.tables import write_tables
 
     columns = _columns(args.columns)
@@ -372,6 +394,7 @@ def _cmd_table(args) -> int:
     out = _out_dir(args.out) if args.out is not None else results.parent
     try:
         paths = write_tables(out, columns, label=args.label, results=results)
+        paths += write_constraints(out, results, label=args.label)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {', '.join(p.name for p in paths)} in {out}")
@@ -379,6 +402,7 @@ def _cmd_table(args) -> int:
 
 
 def _cmd_compare(args) -> int:
+    from comparisons.constraints import write_constraints
     from comparisons.methods import check_method_tables
     from comparisons.runner import run_sweep
     from comparisons.tables import write_tables
@@ -398,6 +422,7 @@ def _cmd_compare(args) -> int:
               progress=not args.no_progress, time_limit_s=limit, force=args.force,
               rerun_errors=args.rerun_errors)
     paths = write_tables(out, columns)
+    paths += write_constraints(out)
     print(f"wrote {', '.join(p.name for p in paths)} in {out}")
     return 0
 
@@ -474,6 +499,35 @@ def _cmd_scenarios(args) -> int:
     return 0
 
 
+CROSSCHECKS = ("mvp", "orca", "tcas", "planners")
+"""The crosschecks (comparisons.crosscheck.report.CHECKS, named here so that --help needs no import)."""
+
+
+def _cmd_crosscheck(args) -> int:
+    from comparisons.crosscheck.report import missing_references, report, run_checks
+
+    checks = _csv_list(args.checks, "checks")
+    bad = [c for c in checks if c not in CROSSCHECKS]
+    if bad:
+        raise UsageError(f"--checks: unknown check {bad[0]!r}; allowed: {', '.join(CROSSCHECKS)}")
+    missing = missing_references(checks)
+    if missing:
+        raise UsageError(f"--checks {','.join(checks)}: the reference implementation(s) {', '.join(missing)} "
+                         "are not installed; install the test extra (python -m pip install -e \".[test]\") or "
+                         "leave those checks out")
+    out = _out_dir(args.out) if args.out is not None else None
+    sections = run_checks(checks, long=args.long,
+                          progress=lambda name: print(f"crosscheck {name} ...", file=sys.stderr, flush=True))
+    text = report(sections)
+    print(text)
+    if out is not None:
+        from comparisons.store import atomic_write_text
+
+        atomic_write_text(out / "crosscheck.md", text)
+        print(f"wrote crosscheck.md in {out}", file=sys.stderr)
+    return 0 if all(s.ok for s in sections) else 1
+
+
 def _cmd_methods(args) -> int:
     from comparisons.methods import REGISTRY, method_names
 
@@ -485,7 +539,8 @@ def _cmd_methods(args) -> int:
 
 
 COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "table": _cmd_table, "scaling": _cmd_scaling,
-            "encounters": _cmd_encounters, "scenarios": _cmd_scenarios, "methods": _cmd_methods}
+            "encounters": _cmd_encounters, "crosscheck": _cmd_crosscheck, "scenarios": _cmd_scenarios,
+            "methods": _cmd_methods}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,8 @@ file                    function                  content
 ``bank.png``            :func:`plot_bank`         bank angle phi with +-phi_max dashed
                                                   (fixed-wing only: the particle has no bank)
 ``climb_rate.png``      :func:`plot_climb_rate`   climb rate V sin(gamma), envelope limits dashed
+``margins.png``         :func:`plot_margins`      each limit's margin over its range against time,
+                                                  every UAV grey, the tightest one highlighted
 ``summary.png``         :func:`plot_summary`      panels (a)-(d) on one page
 ``flight.gif``          :func:`animate_flight`    the flight in 2-D (only with ``animate=True``)
 ======================  ========================  =============================================
@@ -56,7 +58,7 @@ from scipy.spatial import cKDTree
 
 from .field import FieldController
 from .obstacles import Cylinder, Prism, Sphere, obstacle_distances
-from .vehicle import CHI, GAMMA, H, PHI, V, X, Y
+from .vehicle import CHI, GAMMA, H, MARGIN_NEAR_FRACTION, PHI, V, X, Y
 
 FIGURE_FILES: dict[str, str] = {
     "field": "field.png",
@@ -67,11 +69,13 @@ FIGURE_FILES: dict[str, str] = {
     "separation": "separation.png",
     "bank": "bank.png",
     "climb_rate": "climb_rate.png",
+    "margins": "margins.png",
     "summary": "summary.png",
     "animation": "flight.gif",
 }
-"""Stable file names written by :func:`save_run_figures` (``bank`` only for the fixed-wing
-vehicle, ``animation`` only with ``animate=True``)."""
+"""Stable file names written by :func:`save_run_figures` (``field`` only for a method that flies
+the field, ``bank`` only for the fixed-wing vehicle, ``margins`` only when the margins are
+given, ``animation`` only with ``animate=True``)."""
 
 MANY_UAVS = 30
 """Above this many UAVs the time series show percentile bands instead of one line per UAV."""
@@ -196,6 +200,46 @@ def _obstacle_bottom(ob) -> float:
     return float(ob.base)
 
 
+def _obstacle_name(ob, k: int) -> str:
+    """The obstacle's ``label`` when it has one, else ``O<k>`` with its 0-based index in the
+    scenario's ``obstacles`` (as the safety filter's ``obstacle:<k>`` barrier names)."""
+    label = str(getattr(ob, "label", "") or "").strip()
+    return label if label else f"O{k}"
+
+
+def _is_moving(ob) -> bool:
+    return bool(np.any(np.asarray(ob.velocity, float) != 0.0))
+
+
+def _clip_segment(p0, p1, box):
+    """The part of the segment ``p0``-``p1`` inside ``box`` = (x0, x1, y0, y1) as the parameters
+    (s0, s1) in [0, 1] (Liang-Barsky), or None when the segment misses the box."""
+    p0, p1 = np.asarray(p0, float)[:2], np.asarray(p1, float)[:2]
+    d = p1 - p0
+    s0, s1 = 0.0, 1.0
+    for dk, lo, hi, pk in ((d[0], box[0], box[1], p0[0]), (d[1], box[2], box[3], p0[1])):
+        if dk == 0.0:
+            if pk < lo or pk > hi:
+                return None
+            continue
+        a, b = (lo - pk) / dk, (hi - pk) / dk
+        s0, s1 = max(s0, min(a, b)), min(s1, max(a, b))
+        if s0 > s1:
+            return None
+    return s0, s1
+
+
+def _track_times(ob, t_end: float, box, n: int = 5) -> np.ndarray | None:
+    """``n`` times spread over the part of a moving obstacle's run whose centre lies in ``box``
+    (the whole run without a box); None when its track never enters the box."""
+    if box is None:
+        return np.linspace(0.0, t_end, n)
+    span = _clip_segment(ob.center_at(0.0), ob.center_at(t_end), box)
+    if span is None:
+        return None
+    return t_end * np.linspace(span[0], span[1], n)
+
+
 def _footprint(ob, t: float = 0.0) -> np.ndarray:
     """Horizontal outline of an obstacle at time ``t`` as a closed (M, 2) polygon."""
     if isinstance(ob, Prism):
@@ -206,9 +250,38 @@ def _footprint(ob, t: float = 0.0) -> np.ndarray:
     return np.column_stack((c[0] + ob.radius * np.cos(a), c[1] + ob.radius * np.sin(a)))
 
 
-def _draw_obstacles_2d(ax, scenario, altitude: float, t_end: float | None = None, labels: bool = True):
-    """Obstacles with their true shapes; hatched and dashed when the cruise altitude clears them."""
+def _draw_track_2d(ax, ob, name: str, t_end: float, box, labels: bool):
+    """A moving obstacle (a manned intruder's zone) as its track from t = 0 to ``t_end``: the
+    centre line with an arrow, and its footprint at a few times, all within ``box``."""
+    times = _track_times(ob, t_end, box)
+    if times is None:
+        return
+    c = np.array([np.asarray(ob.center_at(t), float)[:2] for t in times])
+    ax.plot(c[:, 0], c[:, 1], color="darkorange", lw=1.2, ls="--", marker="o", ms=3, zorder=4,
+            label=f"{name}: track (zone at {len(times)} times)")
+    ax.annotate("", xy=c[-1], xytext=c[-2], arrowprops=dict(arrowstyle="-|>", color="darkorange", lw=1.2),
+                zorder=4)
+    for j, t in enumerate(times):
+        fp = _footprint(ob, t)
+        ax.add_patch(Polygon(fp[:-1], closed=True, facecolor="darkorange", edgecolor="darkorange",
+                             alpha=0.08 + 0.12 * j / max(len(times) - 1, 1), lw=0.8, zorder=3))
+    if labels:
+        ax.annotate(f"{name}: t = {times[0]:.0f}-{times[-1]:.0f} s", xy=c[0], xytext=(0, 5),
+                    textcoords="offset points", ha="center", va="bottom", fontsize=8, zorder=6,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.55))
+
+
+def _draw_obstacles_2d(ax, scenario, altitude: float, t_end: float | None = None, labels: bool = True,
+                       box=None):
+    """Obstacles with their true shapes; hatched and dashed when the cruise altitude clears them.
+
+    With ``t_end``, a moving obstacle is drawn as its track over the run (:func:`_draw_track_2d`),
+    restricted to ``box`` = (x0, x1, y0, y1), the area of the map; without, at t = 0."""
     for k, ob in enumerate(scenario.obstacles):
+        name = _obstacle_name(ob, k)
+        if _is_moving(ob) and t_end is not None and t_end > 0.0:
+            _draw_track_2d(ax, ob, name, t_end, box, labels)
+            continue
         below = _obstacle_top(ob) < altitude or _obstacle_bottom(ob) > altitude
         style = dict(facecolor="0.85" if below else "0.55", edgecolor="0.2", lw=1.0,
                      ls="--" if below else "-", hatch="///" if below else None, zorder=3)
@@ -217,16 +290,9 @@ def _draw_obstacles_2d(ax, scenario, altitude: float, t_end: float | None = None
         else:
             patch = Circle(tuple(np.asarray(ob.center_at(0.0), float)[:2]), ob.radius, **style)
         ax.add_patch(patch)
-        moving = np.any(np.asarray(ob.velocity, float) != 0.0)
-        if moving and t_end is not None and t_end > 0.0:
-            end = _footprint(ob, t_end)
-            ax.plot(end[:, 0], end[:, 1], color="0.3", ls=":", lw=1.0, zorder=3)
-            c0 = np.asarray(ob.center_at(0.0), float)[:2]
-            c1 = np.asarray(ob.center_at(t_end), float)[:2]
-            ax.annotate("", xy=c1, xytext=c0, arrowprops=dict(arrowstyle="->", color="0.3"), zorder=3)
         if labels:
             fp = _footprint(ob)
-            ax.annotate(f"O{k + 1}: {_height_label(ob)}", xy=(fp[:, 0].mean(), fp[:, 1].max()),
+            ax.annotate(f"{name}: {_height_label(ob)}", xy=(fp[:, 0].mean(), fp[:, 1].max()),
                         xytext=(0, 4), textcoords="offset points", ha="center", va="bottom", fontsize=8,
                         zorder=6, bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.55))
 
@@ -247,13 +313,17 @@ def _draw_destination_2d(ax, scenario, label: bool = True):
 
 
 def _extent(scenario, log=None, pad_frac: float = 0.06, min_pad: float = 10.0):
-    """Bounding box (x0, x1, y0, y1) of UAV paths, destinations and obstacles, padded."""
+    """Bounding box (x0, x1, y0, y1) of UAV paths, destinations and static obstacles, padded.
+
+    Moving obstacles (manned intruders) are left out: their tracks start and end far from the
+    flight and would stretch the map; they are drawn clipped to it."""
     pts = [np.array([u.position[:2] for u in scenario.uavs], float), scenario.destinations()[0][:, :2]]
     if scenario.destination is not None:
         c, r = np.asarray(scenario.destination.center[:2], float), scenario.destination.radius
         pts.append(np.array([c - r, c + r]))
     for ob in scenario.obstacles:
-        pts.append(_footprint(ob))
+        if not _is_moving(ob):
+            pts.append(_footprint(ob))
     if log is not None:
         pts.append(log.states[:, :, :2].reshape(-1, 2))
     allp = np.vstack(pts)
@@ -522,7 +592,7 @@ def plot_field(source, controller: FieldController | None = None, altitude: floa
         axz.set_xlim(c[0] - w, c[0] + w)
         axz.set_ylim(c[1] - w, c[1] + w)
         axz.set_aspect("equal")
-        axz.set_title(f"O{k + 1} ({_height_label(ob)}): repulsion (arrows), resultant\n"
+        axz.set_title(f"{_obstacle_name(ob, k)} ({_height_label(ob)}): repulsion (arrows), resultant\n"
                       "flow (blue), influence range (dotted)" + (", paths (black)" if log is not None else ""),
                       fontsize=7)
         axz.set_xlabel("x [m]", fontsize=8)
@@ -562,11 +632,11 @@ def plot_trajectories_2d(log, ax=None) -> Figure:
     ax.scatter(log.states[0, :, X], log.states[0, :, Y], s=ms**2 * 2, facecolors="none", edgecolors=colors,
                zorder=5, label="start")
     ax.scatter(log.states[-1, :, X], log.states[-1, :, Y], s=ms**2, c=colors, zorder=5, label="end")
-    _draw_obstacles_2d(ax, sc, _cruise_altitude(log), t_end=float(log.t[-1]))
+    _draw_obstacles_2d(ax, sc, _cruise_altitude(log), t_end=float(log.t[-1]), box=(x0, x1, y0, y1))
     _draw_destination_2d(ax, sc)
     if n <= 10:
         for i, c in enumerate(colors):
-            ax.plot([], [], color=c, label=f"UAV {i + 1}")
+            ax.plot([], [], color=c, label=f"UAV {i}")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal", adjustable="box")
@@ -630,9 +700,26 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
     h_fly = float(np.nanmax(log.states[:, :, H]))
     tops = [_obstacle_top(o) for o in sc.obstacles if _obstacle_top(o) < UNBOUNDED_HEIGHT]
     z_top = 1.15 * max([h_fly] + [t for t in tops if t <= 3.0 * h_fly])
+    t_end = float(log.t[-1])
     for k, ob in enumerate(sc.obstacles):
         top = min(_obstacle_top(ob), z_top)
         bottom = max(_obstacle_bottom(ob), 0.0)
+        name = _obstacle_name(ob, k)
+        if _is_moving(ob):
+            # a manned intruder: its track at mid-height and its zone at a few times, within the map
+            times = _track_times(ob, t_end, (x0, x1, y0, y1)) if t_end > 0.0 else np.zeros(1)
+            if times is None:
+                continue
+            z = 0.5 * (bottom + top)
+            c = np.array([np.asarray(ob.center_at(t), float)[:2] for t in times])
+            ax.plot(c[:, 0], c[:, 1], np.full(len(c), z), color="darkorange", ls="--", marker="o", ms=3,
+                    label=f"{name}: track")
+            for t in times:
+                fp = _footprint(ob, t)
+                ax.plot(fp[:, 0], fp[:, 1], np.full(len(fp), z), color="darkorange", lw=0.7, alpha=0.6)
+            ax.text(c[0, 0], c[0, 1], z + 0.04 * z_top, f"{name}: t = {times[0]:.0f}-{times[-1]:.0f} s",
+                    fontsize=8, ha="center")
+            continue
         if isinstance(ob, Cylinder):
             _cylinder_surface(ax, np.asarray(ob.center, float), ob.radius, bottom, top, "0.5")
             tx, ty = ob.center
@@ -642,7 +729,7 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
         else:
             _sphere_surface(ax, np.asarray(ob.center, float), ob.radius, "0.5")
             tx, ty = ob.center[:2]
-        ax.text(tx, ty, top + 0.04 * z_top, f"O{k + 1}: {_height_label(ob)}", fontsize=8, ha="center")
+        ax.text(tx, ty, top + 0.04 * z_top, f"{name}: {_height_label(ob)}", fontsize=8, ha="center")
     if sc.destination is not None:
         c = np.asarray(sc.destination.center, float)
         a = np.linspace(0.0, 2.0 * np.pi, 49)
@@ -668,7 +755,7 @@ def plot_trajectories_3d(log, elev: float = 24.0, azim: float = -62.0) -> Figure
     fig.suptitle(f"{sc.name}, {log.method}: trajectories (3-D, axes not to scale), {when}", fontsize=10, y=0.97)
     if n <= 10:
         for i, c in enumerate(colors):
-            ax.plot([], [], color=c, label=f"UAV {i + 1}")
+            ax.plot([], [], color=c, label=f"UAV {i}")
     ax.legend(fontsize=7, ncol=1, loc="upper left", bbox_to_anchor=(0.0, 0.95))
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.98)
     return fig
@@ -685,7 +772,7 @@ def _series(ax, t, values, title, ylabel, arrived_at=None):
     t, values = t[finite_rows], values[finite_rows]
     if n <= MANY_UAVS:
         for i, c in enumerate(_uav_colors(n)):
-            ax.plot(t, values[:, i], color=c, lw=1.0, label=f"UAV {i + 1}" if n <= 10 else None)
+            ax.plot(t, values[:, i], color=c, lw=1.0, label=f"UAV {i}" if n <= 10 else None)
     elif len(t):
         lo, p5, med, p95, hi = np.nanpercentile(values, [0, 5, 50, 95, 100], axis=1)
         ax.fill_between(t, lo, hi, color="C0", alpha=0.15, lw=0, label="min-max")
@@ -941,6 +1028,133 @@ def plot_summary(log) -> Figure:
 
 
 # ---------------------------------------------------------------------------------------------
+# margins to the limits
+MAX_MARGIN_LINES = 200
+"""Above this many UAVs a margin panel shows the 5-95 % band and the extremes, not one line per UAV."""
+
+
+@dataclass(frozen=True)
+class MarginSeries:
+    """Margins to the limits over a run, as plain arrays (this module computes none of them).
+
+    Attributes
+    ----------
+    t : ndarray (K,)
+        Log times [s].
+    margins : dict
+        Limit name -> (K, N) margin over the limit's range (0: at the limit, below 0: beyond it;
+        NaN where a UAV does not fly). Columns are the UAVs as numbered in ``trajectory.csv``.
+    ranges : dict, optional
+        Limit name -> its range, in ``units`` (to print the tightest margin in the limit's units).
+    units : dict, optional
+        Limit name -> unit of its range.
+    """
+
+    t: np.ndarray
+    margins: dict
+    ranges: dict | None = None
+    units: dict | None = None
+
+
+def tightest_uavs(margins: dict) -> dict[str, tuple[int, float]]:
+    """For each limit of ``margins`` (None values skipped): the UAV (column, 0-based as the
+    CSV's ``uav``) with the smallest minimum margin over the run, and that minimum; ``(-1, nan)``
+    when no UAV has a finite margin."""
+    out = {}
+    for lim, m in margins.items():
+        if m is None:
+            continue
+        m = np.asarray(m, float)
+        per = np.where(np.isfinite(m), m, np.inf).min(axis=0) if m.size else np.array([])
+        if not per.size or not np.isfinite(per).any():
+            out[lim] = (-1, float("nan"))
+            continue
+        i = int(np.argmin(per))
+        out[lim] = (i, float(per[i]))
+    return out
+
+
+def plot_margins(t, margins: dict, ranges: dict | None = None, units: dict | None = None,
+                 title: str | None = None, near: float = MARGIN_NEAR_FRACTION) -> Figure:
+    """Each limit's margin over its range against time: one panel per limit that applies.
+
+    ``margins`` maps a limit to a (K, N) array of margins over the limit's range (None: the limit
+    does not apply, no panel), as :class:`MarginSeries`. Every UAV is a thin grey line (above
+    :data:`MAX_MARGIN_LINES` UAVs, the 5-95 % band and the extremes); the UAV with the smallest
+    minimum (:func:`tightest_uavs`) is highlighted and labelled "UAV <uav>" as in the CSV, its
+    minimum marked. The 0 line is the limit; the region below it (violated) is shaded red, the
+    near band ``[0, near)`` orange. The vertical range is cut at about one range above the
+    tightest margin, so wide margins leave the top.
+
+    Raises
+    ------
+    ValueError
+        When no limit applies, or ``t`` does not match the margins' rows.
+    """
+    t = np.asarray(t, float)
+    items = [(lim, np.asarray(m, float)) for lim, m in margins.items() if m is not None]
+    if not items:
+        raise ValueError("plot_margins: no limit applies (every margin is None)")
+    for lim, m in items:
+        if m.ndim != 2 or m.shape[0] != len(t):
+            raise ValueError(f"plot_margins: margins[{lim!r}] has shape {m.shape}, expected ({len(t)}, N)")
+    ranges, units = ranges or {}, units or {}
+    tight = tightest_uavs(dict(items))
+    ncol = min(3, len(items))
+    nrow = -(-len(items) // ncol)
+    fig = _new_figure((4.3 * ncol, 2.5 * nrow + 0.7), "constrained")
+    axes = fig.subplots(nrow, ncol, sharex=True, squeeze=False).ravel()
+    for ax in axes[len(items):]:
+        ax.set_axis_off()
+    base = _decimate(len(t), MAX_SERIES_POINTS)
+    for ax, (lim, m) in zip(axes, items):
+        i, lo = tight[lim]
+        idx = base
+        if i >= 0:
+            idx = np.union1d(base, [int(np.nanargmin(np.where(np.isfinite(m[:, i]), m[:, i], np.inf)))])
+        td, md = t[idx], m[idx]
+        n = m.shape[1]
+        finite = md[np.isfinite(md)]
+        if n <= MAX_MARGIN_LINES:
+            ax.plot(td, md, color="0.65", lw=0.5, zorder=2)
+            ax.plot([], [], color="0.65", lw=0.5, label=f"each UAV ({n})")
+        elif finite.size:
+            with np.errstate(all="ignore"):
+                q0, q5, q95, q100 = np.nanpercentile(md, [0, 5, 95, 100], axis=1)
+            ax.fill_between(td, q0, q100, color="0.85", lw=0, zorder=1, label=f"min-max of {n} UAVs")
+            ax.fill_between(td, q5, q95, color="0.65", lw=0, zorder=1, label="5-95 %")
+        rng, unit = ranges.get(lim), units.get(lim, "")
+        if i >= 0:
+            k = int(np.argmin(np.where(np.isfinite(m[:, i]), m[:, i], np.inf)))
+            in_units = (f" = {lo * rng:.3g} {unit}".rstrip() if rng is not None and np.isfinite(rng) else "")
+            ax.plot(td, md[:, i], color="C0", lw=1.6, zorder=4, label=f"UAV {i}: tightest, min {lo:.3g}{in_units}")
+            ax.plot([t[k]], [lo], "o", color="C0", ms=4, zorder=5)
+        else:
+            ax.text(0.5, 0.5, "no UAV flying", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        top_data = float(finite.max()) if finite.size else 1.0
+        y_lo = min(-0.15, 1.15 * lo) if np.isfinite(lo) else -0.15
+        y_hi = max(min(top_data, (lo if np.isfinite(lo) else 0.0) + 1.0), near * 2.5) * 1.05
+        ax.axhspan(y_lo, 0.0, color="crimson", alpha=0.12, lw=0, zorder=0, label="violated (< 0)")
+        ax.axhspan(0.0, near, color="orange", alpha=0.2, lw=0, zorder=0, label=f"near (< {near:.0%} of range)")
+        ax.axhline(0.0, color="crimson", lw=1.0, zorder=3)
+        ax.set_ylim(y_lo, y_hi)
+        if len(t):
+            ax.set_xlim(t[0], t[-1])
+        head = lim.replace("_", " ")
+        if rng is not None and np.isfinite(rng):
+            head += f" (range {rng:.3g} {unit})".replace(" )", ")")
+        ax.set_title(head, fontsize=9)
+        ax.set_ylabel("margin / range", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="best", framealpha=0.85)
+    for ax in axes[max(0, len(items) - ncol):len(items)]:
+        ax.set_xlabel("t [s]", fontsize=8)
+    fig.suptitle(title or "margins to the limits (0: at the limit)", fontsize=10)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
 # animation
 def _los_mask(pos: np.ndarray, r_pr: float, h_pr: float) -> np.ndarray:
     """UAVs in loss of separation (horizontal < r_pr and vertical < h_pr) with anyone, by k-d tree."""
@@ -1078,13 +1292,24 @@ def animate_flight(log, path, max_frames: int = 120, fps: int = 12, dpi: int = 8
 
 
 # ---------------------------------------------------------------------------------------------
+def uses_field(method: str) -> bool:
+    """Whether the method ``method`` flies the field, by its name: ``field`` or ``field+...``
+    (the registry's ``field`` and ``field+cbf``). The command line knows better: it passes
+    ``field=`` whether the method's built controller is a :class:`FieldController`."""
+    return method == "field" or str(method).startswith("field+")
+
+
 def save_run_figures(log, out_dir, animate: bool = False, controller: FieldController | None = None,
-                     max_frames: int = 120) -> list[Path]:
+                     max_frames: int = 120, field: bool | None = None,
+                     margins: MarginSeries | None = None) -> list[Path]:
     """Write every figure of a run into ``out_dir`` under the names of :data:`FIGURE_FILES`.
 
-    ``field.png`` shows the scenario's field (:func:`plot_field`, with ``controller`` or the
-    scenario's own field controller) whatever method flew; ``bank.png`` is written only for the
-    fixed-wing vehicle; ``flight.gif`` only with ``animate`` (it takes a few seconds more).
+    ``field.png`` (:func:`plot_field`, with ``controller`` or the scenario's own field
+    controller) is written only for a method that flies the field: ``field``, or by default
+    :func:`uses_field` of ``log.method``; ``bank.png`` only for the fixed-wing vehicle;
+    ``margins.png`` (:func:`plot_margins`) only with ``margins`` (this module computes no margin:
+    the command line passes those of :mod:`comparisons.metrics`); ``flight.gif`` only with
+    ``animate`` (it takes a few seconds more).
     Each file appears whole or not at all (:func:`save_figure`).
 
     Returns
@@ -1103,10 +1328,19 @@ def save_run_figures(log, out_dir, animate: bool = False, controller: FieldContr
         ("separation", lambda: plot_separation(log)),
         ("bank", lambda: plot_bank(log)),
         ("climb_rate", lambda: plot_climb_rate(log)),
+        ("margins", lambda: plot_margins(margins.t, margins.margins, margins.ranges, margins.units,
+                                         title=f"{log.scenario.name}, {log.method}: margins to the limits "
+                                               "(0: at the limit)")),
         ("summary", lambda: plot_summary(log)),
     ]
+    if field is None:
+        field = uses_field(str(log.method))
     written = []
     for key, make in makers:
+        if key == "field" and not field:
+            continue
+        if key == "margins" and (margins is None or all(m is None for m in margins.margins.values())):
+            continue
         if key == "bank" and log.scenario.vehicle == "particle":
             continue
         if key == "separation" and np.count_nonzero(_active(log)) < 2:
@@ -1121,5 +1355,6 @@ __all__ = [
     "FIGURE_FILES", "FieldGrid", "field_vectors", "field_controller_for", "plot_field", "plot_trajectories_2d",
     "plot_trajectories_3d", "plot_speed", "plot_heading", "plot_separation", "plot_bank", "plot_climb_rate",
     "plot_summary", "animate_flight", "save_run_figures", "save_figure", "pair_distances",
-    "nearest_neighbour_distances", "MANY_UAVS", "MAX_PAIR_LINES",
+    "nearest_neighbour_distances", "MANY_UAVS", "MAX_PAIR_LINES", "MarginSeries", "plot_margins",
+    "tightest_uavs", "uses_field", "MARGIN_NEAR_FRACTION",
 ]

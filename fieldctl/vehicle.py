@@ -55,6 +55,10 @@ ENVELOPE_TOLERANCE = 1e-6
 """Relative tolerance of the envelope checks (of ``max(1, |limit|)``): rounding is neither a
 violation nor a saturation (``comparisons.metrics`` uses the same value)."""
 
+MARGIN_NEAR_FRACTION = 0.1
+"""A margin to a limit below this fraction of the limit's range counts as near the limit
+(``comparisons.metrics`` ``margin_<limit>_time_near_s``, the near band of ``margins.png``)."""
+
 
 @dataclass(frozen=True)
 class Airframe:
@@ -689,7 +693,9 @@ class SaturationTally:
 
         ``count`` (saturated UAV-steps), ``time_s`` (``count * dt``, UAV-seconds) and
         ``demand_excess`` (worst demanded excess, in ``units``; 0 if never saturated; NaN for the
-        roll rate when it is not modelled), each per limit of ``limits``; ``any_count`` (UAV-steps
+        roll rate when it is not modelled), ``demand_worst`` (the same signed, over every UAV-step
+        accounted: negative is the tightest margin of a run that never saturated; NaN when no step
+        was accounted or the limit is not modelled), each per limit of ``limits``; ``any_count`` (UAV-steps
         with any limit saturated), ``uav_steps`` (UAV-steps accounted), ``dt``, ``roll_rate_max``
         [rad/s] or None, ``per_uav_count`` (per limit, a list over the UAVs); ``autopilot``: the
         same ``count`` and ``demand_excess`` for the autopilot's LQR law (phi, n, T) and its
@@ -699,17 +705,19 @@ class SaturationTally:
         out = {"limits": list(SATURATION_LIMITS), "units": dict(zip(SATURATION_LIMITS, SATURATION_UNITS)),
                "dt": self.dt, "roll_rate_max": self.roll_rate_max, "uav_steps": int(c[:, 5].sum()),
                "any_count": int(c[:, 4].sum()), "count": {}, "time_s": {}, "demand_excess": {},
-               "per_uav_count": {},
+               "demand_worst": {}, "per_uav_count": {},
                "autopilot": {"any_count": int(c[:, 9].sum()), "count": {}, "demand_excess": {}}}
         for k, lim in enumerate(SATURATION_LIMITS):
             cnt = int(c[:, k].sum())
             out["count"][lim] = cnt
             out["time_s"][lim] = cnt * self.dt
             out["per_uav_count"][lim] = c[:, k].tolist()
+            worst = float(w[:, k].max()) if len(w) else -math.inf
             if lim == "roll_rate" and self.roll_rate_max is None:
-                out["demand_excess"][lim] = float("nan")
+                out["demand_excess"][lim] = out["demand_worst"][lim] = float("nan")
             else:
-                out["demand_excess"][lim] = float(w[:, k].max()) if cnt else 0.0
+                out["demand_excess"][lim] = worst if cnt else 0.0
+                out["demand_worst"][lim] = worst if math.isfinite(worst) else float("nan")
         for k, lim in enumerate(SATURATION_LIMITS[:3]):
             cnt = int(c[:, 6 + k].sum())
             out["autopilot"]["count"][lim] = cnt

@@ -418,3 +418,17 @@ def test_set_is_in_the_help_of_the_four_commands(capsys):
             main([command, "--help"])
         text = " ".join(capsys.readouterr().out.split())
         assert "--set KEY=VALUE" in text and "simulation.t_max=60" in text
+
+
+def test_crosscheck_prints_the_table_and_the_verdict(tmp_path):
+    r = cli("crosscheck", "--checks", "tcas", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "| domino t=1.8 |" in r.stdout and "**PASS**: tcas" in r.stdout
+    assert (tmp_path / "crosscheck.md").read_text().startswith("# Crosschecks")
+
+
+def test_crosscheck_refuses_an_unknown_check():
+    r = cli("crosscheck", "--checks", "tcas,rvo")
+    assert r.returncode == 2
+    assert "unknown check 'rvo'" in r.stderr and "mvp, orca, tcas, planners" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -79,10 +79,10 @@ offsets in zone radii):
   (0.09 T_c) does it degrade (53 deg, +16 %). So "the resolution added to the current velocity
   every detection" and the detection rate are not the cause.
 * Perturbed by 0.0058 r_pr and 2 deg (the scenario's default jitter, 0.5 m and 2 deg, at this
-  zone): BlueSky stays smooth (25.9 deg, +3.3..+6.9 %, all arrive, no LoS), ours does not (90 deg,
-  not all arrive). That is the divergence the issue saw: our side flown with the default jitter,
-  BlueSky's without. At 0.0115 r_pr and 1 deg both diverge (BlueSky 151.5 deg, ours 91.3 deg;
-  neither has every aircraft arrive), so BlueSky's super conflict is itself fragile, ours more so.
+  zone), seed 0: BlueSky stays smooth (25.9 deg, +3.3..+6.9 %, all arrive, no LoS), ours does not
+  (90 deg, not all arrive); but see the seeds below. That is the divergence the issue saw: our
+  side flown with the default jitter, BlueSky's without. At 0.0115 r_pr and 1 deg both diverge
+  (BlueSky 151.5 deg, ours 91.3 deg; neither has every aircraft arrive).
 * Mechanism on our side (perturbed 0.0058 / 2 deg): a mutual hold. UAVs 1 and 7 both resolve at
   t = 0, then fly their held commands nearly parallel (relative speed 4.2 m/s, 0.26 V), still
   converging, so the pair is "before CPA" (resumenav) from t ~ 4 s to the end of the run (> 3 T_c):
@@ -97,15 +97,39 @@ offsets in zone radii):
   tracked by a double integrator, ``speed_max`` = v_max, ``accel_max`` 3 / 5 / 50 m/s^2, the last
   all but instantaneous) still diverges under the 0.0058 / 2 deg perturbation (83 / 76 / 74 deg,
   not all arrive), while it is smooth unperturbed (22 deg, all arrive; +12 %, as it may slow down).
-* Left open: why our pairs lock in the hold while BlueSky's are released. Our controller follows
-  BlueSky's resolve/resumenav rules as read (the pair rule is the same: before CPA, in horizontal
-  LoS, or bouncing); the next step is to log BlueSky's ``cr.resopairs``, ``cr.active`` and
-  ``cr.trk``/``cr.tas`` on the perturbed run and compare the pairs one by one with ours.
-* The issue's "-3/+7 % speed band" is the reference run's observed ground-speed range, not the
-  A320's limits: BlueSky's performance model let it fly 226-317 kt (-22/+10 %) in the perturbed
-  runs. Our envelope here keeps the narrow band (as the issue asked); widening it did not help.
+* Why BlueSky's perturbed run above is smooth and ours is not (2026-12-17, logging BlueSky's
+  ``cd.confpairs``, ``cr.active``, ``cr.resopairs`` and ``cr.trk`` at every detection, and our
+  controller's pairs and held commands): not a rule of the loop. In BlueSky's run every aircraft
+  ends up turning left by 17-23 deg within 0.05 T_c (a roundabout), all its 56 conflicts are gone
+  by 0.06 T_c and the pairs are released as they pass their CPAs; in ours 6 UAVs turn right and 2
+  left, and the two groups stay in conflict until 0.27 T_c. The side each aircraft takes is set at
+  the first detections by the sign of miss distances of 12-220 m against a 9.7 km R'. Our
+  formula applied to BlueSky's own state at its first detection gives other signs than BlueSky's
+  for 6 of 8 aircraft: BlueSky's t_cpa and distances come from its flat-earth ``qdrdist`` at
+  52 N, and the time to CPA differs from the one of the orthographic positions by up to 0.9 s,
+  130-270 m of relative travel: the sides are decided by BlueSky's geodesy, below the
+  perturbation.
+* So the fair comparison under perturbation is statistical, and there BlueSky diverges as ours
+  does: over 8 seeds of the same perturbation (0.0058 r_pr, 2 deg; ``ensemble(8)``) every
+  aircraft arrives in 2 of 8 BlueSky runs (max heading deviation 25.9-180 deg, median 101.5) and
+  in 1 of 8 of ours (22.8-167.1 deg, median 94.7); with the position offsets alone BlueSky
+  diverges on both layouts (146.7 deg at the equator, 143.9 deg at 52 N). The super conflict with
+  exactly symmetric starts is a knife-edge for MVP, BlueSky's included; the reference run is
+  smooth because its layout is exact and BlueSky's geodesy breaks the tie the same way for every
+  aircraft.
+* The random pairwise encounters (:func:`pairwise`), where there is no knife-edge, agree encounter
+  by encounter (``fieldctl crosscheck --checks mvp``): heading deviations within a few degrees,
+  no LoS on either side (the first 6 of ``random_pairs(200)``; the 200 are the long form). Two
+  figures differ systematically, both from the speed band: BlueSky's
+  A320 slows by 5-9 % in the resolution (ground speed 0.91-1.08 of cruise), our scaled envelope
+  keeps -3/+7 % (the band of the reference run), so our MVP flies less of the along-track change:
+  our arrival delay is 2-3 points smaller, and our closest approach 0.01-0.08 r_pr closer to
+  R' (1.03-1.09 r_pr against BlueSky's 1.06-1.14). With BlueSky's band (-22/+10 %) ours comes
+  within 0.05 r_pr of BlueSky's closest approach, but its delay overshoots, as our vehicle
+  slows faster than BlueSky's performance model lets an A320.
 
-No change to comparisons/methods/mvp.py was made: no fix was shown to be right.
+comparisons/methods/mvp.py is unchanged: no difference of rule was found, and the divergence of
+the perturbed super conflict is BlueSky's too.
 """
 
 from __future__ import annotations
@@ -388,12 +412,21 @@ def scaled_numbers() -> dict:
 def our_scenario(n: int = 8, duration: float = DURATION, options: dict | None = None, envelope: dict | None = None,
                  perturb=None):
     """The scaled super conflict as a scenario (``scenario_from_dict``); ``options`` override ``[methods.mvp]``."""
-    from fieldctl.scenario import scenario_from_dict
-
     sn = scaled_numbers()
     start, goal = circle(n, sn["radius"])
     dpos, dhdg = perturb if perturb is not None else (np.zeros((n, 2)), np.zeros(n))
     start = start + dpos * sn["r_pr"]
+    sc = _scenario(start, goal, dhdg, duration * 2.0 * sn["radius"] / OUR_SPEED, f"bluesky-super-conflict-{n}", sn,
+                   options, envelope)
+    return sc, sn
+
+
+def _scenario(start, goal, dhdg, t_max: float, name: str, sn: dict, options: dict | None = None,
+              envelope: dict | None = None):
+    """Our scaled encounter: level UAVs at ``start`` (N, 2) [m] bound for ``goal``, headings off the
+    course by ``dhdg`` [deg], BlueSky's settings scaled (:func:`scaled_numbers`), no jitter."""
+    from fieldctl.scenario import scenario_from_dict
+
     uavs = [dict(position=[float(p[0]), float(p[1]), OUR_ALT], speed=OUR_SPEED,
                  heading_deg=math.degrees(math.atan2(g[1] - p[1], g[0] - p[0])) + float(dh),
                  destination=[float(g[0]), float(g[1]), OUR_ALT]) for p, g, dh in zip(start, goal, dhdg)]
@@ -402,13 +435,13 @@ def our_scenario(n: int = 8, duration: float = DURATION, options: dict | None = 
     mvp.update(options or {})
     env = dict(v_min=sn["v_min"], v_max=sn["v_max"], bank_max_deg=OUR_BANK_DEG)
     env.update(envelope or {})
-    doc = dict(name=f"bluesky-super-conflict-{n}", uavs=uavs, cruise_speed=OUR_SPEED,
+    doc = dict(name=name, uavs=uavs, cruise_speed=OUR_SPEED,
                destination_radius=ARRIVAL_RADIUS * sn["r_pr"], envelope=env,
                separation=dict(protection_radius=sn["r_pr"], protection_height=OUR_ZONE_H),
                field=dict(sensing_range=3.0 * sn["radius"]),
-               simulation=dict(dt=OUR_DT, t_max=duration * 2.0 * sn["radius"] / OUR_SPEED),
+               simulation=dict(dt=OUR_DT, t_max=t_max),
                jitter=dict(position_std=0.0, heading_std_deg=0.0), methods={"mvp": mvp})
-    return scenario_from_dict(doc, doc["name"]), sn
+    return scenario_from_dict(doc, doc["name"])
 
 
 def ours_super_conflict(n: int = 8, duration: float = DURATION, options: dict | None = None,
@@ -510,6 +543,198 @@ def crosscheck(n: int = 8, options: dict | None = None, envelope: dict | None = 
     rows[1].track_diff_over_r = track_difference(bsk, ours, mirror=True)
     rows[1].extra["track_diff_direct"] = track_difference(bsk, ours)
     return rows
+
+
+# --------------------------------------------------------------------------------------------
+# random pairwise encounters
+@dataclass(frozen=True)
+class PairGeometry:
+    """A two-aircraft encounter in dimensionless numbers, flown by both sides at their own scale.
+
+    Attributes
+    ----------
+    angle_deg : float
+        Conflict angle: the intruder's course minus the ownship's [deg], in [45, 180].
+    miss_over_r : float
+        Predicted horizontal miss distance at the CPA over the zone radius, signed (+: the
+        intruder passes on the ownship's left), in (-0.9, 0.9): a conflict.
+    t_cpa_over_tc : float
+        Time to the CPA over the time scale T_c (the super conflict's R / V).
+    rotation_deg : float
+        Course of the ownship [deg, ccw from east]: the whole encounter is turned by it.
+    """
+
+    angle_deg: float
+    miss_over_r: float
+    t_cpa_over_tc: float
+    rotation_deg: float
+
+    def layout(self, zone_r: float, speed: float, t_c: float):
+        """Starts, destinations (2, 2) [m] and the time of the destinations [s] at this scale.
+
+        Both aircraft fly at ``speed``; the ownship passes the origin at the CPA time, the
+        intruder passes the miss point then. Each destination is the aircraft's straight-line
+        position :data:`PAIR_AFTER_CPA` x T_c after the CPA.
+        """
+        rot = math.radians(self.rotation_deg)
+        ang = rot + math.radians(self.angle_deg)
+        v = speed * np.array([[math.cos(rot), math.sin(rot)], [math.cos(ang), math.sin(ang)]])
+        rel = v[1] - v[0]
+        normal = np.array([-rel[1], rel[0]]) / np.hypot(*rel)
+        at_cpa = np.array([[0.0, 0.0], self.miss_over_r * zone_r * normal])
+        t0 = self.t_cpa_over_tc * t_c
+        return at_cpa - v * t0, at_cpa + v * PAIR_AFTER_CPA * t_c, t0 + PAIR_AFTER_CPA * t_c
+
+
+PAIR_AFTER_CPA = 0.6
+"""A pairwise encounter's destinations lie this many T_c past the CPA."""
+PAIR_RUN = 1.25
+"""A pairwise encounter is flown this many times its straight-line time to the destination."""
+
+
+def random_pairs(count: int, seed: int = 0) -> list[PairGeometry]:
+    """``count`` seeded random conflicts: angle U[45, 180] deg, miss U(-0.9, 0.9) zone radii, and
+    a time to the CPA U[lo, 0.8] T_c with ``lo`` such that the pair starts at least 1.5 zone radii
+    apart (and no earlier than 0.25 T_c); both aircraft see the conflict at once (look-ahead 1.2
+    T_c)."""
+    rng = np.random.default_rng([seed, 12])
+    out = []
+    for _ in range(count):
+        angle = float(rng.uniform(45.0, 180.0))
+        # zone / (V T_c) = 1/4 on both sides: the start distance is 2 V sin(angle/2) t_cpa
+        lo = max(1.5 * 0.25 / (2.0 * math.sin(math.radians(angle) / 2.0)), 0.25)
+        out.append(PairGeometry(angle, float(rng.uniform(-0.9, 0.9)), float(rng.uniform(lo, 0.8)),
+                                float(rng.uniform(0.0, 360.0))))
+    return out
+
+
+def bluesky_pair(geom: PairGeometry, centre=BS_CENTRE) -> Tracks:
+    """BlueSky's flight of one pairwise encounter (the super conflict's settings, two A320)."""
+    from bluesky.tools import geo
+    from bluesky.tools import aero
+
+    s = bluesky_session()
+    speed = float(aero.vcas2tas(BS_CAS_KTS * KTS, BS_ALT_FT * FT))
+    t_c = BS_CIRCLE_NM * NM / speed
+    start, goal, t_goal = geom.layout(BS_ZONE_NM * NM, speed, t_c)
+
+    def latlon(p):
+        return tuple(float(v) for v in geo.qdrpos(centre[0], centre[1], math.degrees(math.atan2(p[0], p[1])),
+                                                 float(np.hypot(*p)) / NM))
+
+    aircraft = []
+    for a, b in zip(start, goal):
+        la, lo = latlon(a)
+        ga, go = latlon(b)
+        aircraft.append(dict(type=BS_TYPE, lat=la, lon=lo, hdg=float(geo.qdrdist(la, lo, ga, go)[0]) % 360.0,
+                             alt_ft=BS_ALT_FT, cas_kts=BS_CAS_KTS, wpt=(ga, go)))
+    settings = (f"ZONER {BS_ZONE_NM!r}", f"ZONEDH {BS_ZONE_FT!r}", f"DTLOOK {BS_DTLOOK!r}", f"RFACH {BS_RFACH!r}")
+    s.setup(aircraft, settings, BS_ASAS_DT, BS_SIMDT)
+    traf = s.bs.traf
+    steps = int(math.ceil(PAIR_RUN * t_goal / BS_SIMDT))
+    xyz = np.empty((steps + 1, 2, 3))
+    trk = np.empty((steps + 1, 2))
+    gs = np.empty((steps + 1, 2))
+    for k in range(steps + 1):
+        if k:
+            s.step()
+        xyz[k] = s.xyz(centre)
+        trk[k] = np.radians(90.0 - traf.trk)
+        gs[k] = traf.gs
+    t = BS_SIMDT * np.arange(steps + 1)
+    return Tracks("BlueSky", t, xyz, trk, start, goal, BS_CIRCLE_NM * NM, speed, BS_ZONE_NM * NM,
+                  BS_ZONE_FT * FT, extra=dict(t_goal=t_goal, speed_range=(float(gs.min() / speed),
+                                                                          float(gs.max() / speed))))
+
+
+def ours_pair(geom: PairGeometry, envelope: dict | None = None) -> Tracks:
+    """Our ``mvp`` on our vehicle, the same encounter at the scaled numbers (:func:`scaled_numbers`;
+    ``envelope`` overrides its ``[envelope]`` table)."""
+    from comparisons.methods import build_method
+    from fieldctl.simulator import simulate
+    from fieldctl.vehicle import CHI
+
+    sn = scaled_numbers()
+    start, goal, t_goal = geom.layout(sn["r_pr"], OUR_SPEED, sn["t_c"])
+    sc = _scenario(start, goal, np.zeros(2), PAIR_RUN * t_goal, f"bluesky-pair-{geom.angle_deg:.0f}", sn,
+                   envelope=envelope)
+    controller, filt = build_method("mvp", sc, 0)
+    log = simulate(sc, controller, filt, seed=0, method="mvp")
+    return Tracks("ours", log.t, log.states[:, :, :3], log.states[:, :, CHI], start, goal, sn["radius"], OUR_SPEED,
+                  sn["r_pr"], OUR_ZONE_H, extra=dict(t_goal=t_goal, error=log.error))
+
+
+@dataclass
+class PairRow:
+    """One side's figures of one pairwise encounter (each aircraft's worst, distances over r_pr)."""
+
+    side: str
+    closest_over_r: float
+    heading_dev_max_deg: float
+    arrival_delay_pct: float
+    los: bool
+    arrived: bool
+
+
+def pair_figures(tr: Tracks) -> PairRow:
+    """Closest approach (continuous time), the larger heading deviation off the nominal course
+    before arrival, the later arrival against the straight-line time, and whether both arrived."""
+    arr = arrival_times(tr)
+    before = tr.t[:, None] < arr[None, :]
+    course0 = np.arctan2(*(tr.goal - tr.start)[:, ::-1].T)
+    dev = np.abs((tr.course - course0[None, :] + math.pi) % (2.0 * math.pi) - math.pi)
+    sep = track_separation(tr.t, tr.xyz, tr.zone_r, tr.zone_h, flying=before if tr.side == "ours" else None)
+    straight = tr.extra["t_goal"]
+    heading = float(np.degrees(np.max(np.where(before, dev, 0.0))))
+    return PairRow(tr.side, float(sep.min_separation_m / tr.zone_r), heading,
+                   float((np.max(arr) - straight) / straight * 100.0), sep.los_pairs > 0,
+                   bool(np.all(np.isfinite(arr))))
+
+
+PAIR_TOLERANCE = {"closest_over_r": 0.05, "heading_dev_max_deg": 10.0, "arrival_delay_pct": 3.0}
+"""Per encounter, |ours - BlueSky's| that counts as agreeing (the super conflict's tolerances;
+the closest approach within 5 % of the zone radius)."""
+
+
+def pairwise(count: int = 200, seed: int = 0, progress=None) -> list[tuple[PairGeometry, PairRow, PairRow]]:
+    """The random pairwise encounters (:func:`random_pairs`) flown by BlueSky and by ours."""
+    out = []
+    for i, g in enumerate(random_pairs(count, seed)):
+        out.append((g, pair_figures(bluesky_pair(g)), pair_figures(ours_pair(g))))
+        if progress is not None:
+            progress(i + 1, count)
+    return out
+
+
+def pairwise_summary(results) -> dict:
+    """Agreement figures of :func:`pairwise`: per figure the median and max |ours - BlueSky's| and
+    the share within :data:`PAIR_TOLERANCE`; LoS and arrival counts of each side."""
+    out: dict = {"count": len(results)}
+    for key, tol in PAIR_TOLERANCE.items():
+        d = np.array([abs(getattr(o, key) - getattr(b, key)) for _, b, o in results])
+        out[key] = dict(median=float(np.median(d)), max=float(np.max(d)), within=float(np.mean(d <= tol)), tol=tol)
+    for side, k in (("BlueSky", 1), ("ours", 2)):
+        rows = [r[k] for r in results]
+        out[side] = dict(los=sum(r.los for r in rows), arrived=sum(r.arrived for r in rows),
+                         closest_min=float(min(r.closest_over_r for r in rows)),
+                         heading_dev_median=float(np.median([r.heading_dev_max_deg for r in rows])),
+                         delay_median=float(np.median([r.arrival_delay_pct for r in rows])))
+    return out
+
+
+def ensemble(seeds: int = 8, n: int = 8, pos_std: float = 0.0058, hdg_std_deg: float = 2.0) -> dict:
+    """The super conflict under ``seeds`` seeded start perturbations (:func:`perturbation`, the same
+    numbers to both sides): per side the runs where every aircraft arrives and the median of the
+    max heading deviations."""
+    rows = {"BlueSky": [], "ours": []}
+    for seed in range(seeds):
+        pert = perturbation(n, pos_std, hdg_std_deg, seed=seed)
+        rows["BlueSky"].append(figures(bluesky_super_conflict(n, perturb=pert)))
+        rows["ours"].append(figures(ours_super_conflict(n, perturb=pert)))
+    return {side: dict(runs=seeds, all_arrived=sum(r.all_arrived for r in rs),
+                       heading_dev_median=float(np.median([r.heading_dev_max_deg for r in rs])),
+                       los_runs=sum(r.los_pairs > 0 for r in rs))
+            for side, rs in rows.items()}
 
 
 def table(rows) -> str:

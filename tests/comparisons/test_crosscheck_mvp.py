@@ -1,7 +1,7 @@
 """``mvp`` against BlueSky on the super conflict, short form (N = 8): comparisons/crosscheck/mvp.py.
 
-BlueSky's side must reproduce issue 12's reference run within a few percent; ours is asserted
-only for what holds today (see the module docstring, "Diagnosis", for the gap).
+BlueSky's side must reproduce the reference run within a few percent; ours must meet the
+tolerances there and agree encounter by encounter on random pairwise encounters.
 """
 
 import math
@@ -9,9 +9,8 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("bluesky")
-
-from comparisons.crosscheck import mvp as xc  # noqa: E402
+# no importorskip: bluesky-simulator is in the test extra, so this check cannot skip in CI
+from comparisons.crosscheck import mvp as xc
 
 
 @pytest.fixture(scope="module")
@@ -70,3 +69,37 @@ def test_ours_tracks_bluesky_on_the_reference(rows):
     assert o.los_pair_time_over_tc <= 2.0 * b.los_pair_time_over_tc
     assert o.closest_over_r > 0.99
     assert np.max(o.track_diff_over_r) < 0.5
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    return xc.pairwise(2)
+
+
+def test_pair_layout_is_the_geometry_asked_for():
+    """The straight-line tracks of a layout pass at the stated miss distance at the stated time."""
+    g = xc.PairGeometry(angle_deg=120.0, miss_over_r=0.5, t_cpa_over_tc=0.6, rotation_deg=30.0)
+    start, goal, t_goal = g.layout(zone_r=10.0, speed=2.0, t_c=50.0)
+    t0 = 0.6 * 50.0
+    v = (goal - start) / t_goal
+    assert np.allclose(np.hypot(*v.T), 2.0)
+    assert math.degrees(math.atan2(v[1, 1], v[1, 0]) - math.atan2(v[0, 1], v[0, 0])) % 360.0 == pytest.approx(120.0)
+    d, dv = start[1] - start[0], v[1] - v[0]
+    t_cpa = -d @ dv / (dv @ dv)
+    assert t_cpa == pytest.approx(t0)
+    assert np.hypot(*(d + dv * t_cpa)) == pytest.approx(5.0)
+    assert np.hypot(*(start[1] - start[0])) >= 1.5 * 10.0
+
+
+def test_pairwise_encounters_agree_with_bluesky(pairs):
+    """Random pairwise encounters: no LoS on either side, both arrive, and per encounter ours is
+    within the tolerances of BlueSky's (heading 10 deg, closest approach 0.1 zone radii; the
+    arrival delay differs by the speed band, see the module docstring)."""
+    for _, b, o in pairs:
+        assert not b.los and not o.los
+        assert b.arrived and o.arrived
+        assert abs(o.heading_dev_max_deg - b.heading_dev_max_deg) <= xc.PAIR_TOLERANCE["heading_dev_max_deg"]
+        assert abs(o.closest_over_r - b.closest_over_r) <= 0.1
+        assert 1.0 <= o.closest_over_r <= 1.2
+    s = xc.pairwise_summary(pairs)
+    assert s["count"] == 2 and s["ours"]["los"] == 0

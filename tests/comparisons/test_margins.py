@@ -220,7 +220,12 @@ def test_obstacle_and_manned_margins_equal_a_recomputation(abuse):
     assert m["margin_manned_min_norm"] == pytest.approx(lo / r_pr, abs=1e-9)
 
 
-def test_clamped_margins_are_the_demand_when_saturated_and_the_flown_value_otherwise(abuse, calm):
+def test_clamped_margins_are_the_tightest_demand_of_every_step(abuse, calm):
+    """Saturated or not, ``margin_<bank|...>_min`` is minus the tally's signed worst demand; with
+    ``log_every = 1`` and nothing saturated that is the flown value's margin."""
+    for log, m in (abuse, calm):
+        for lim, key in zip(("bank", "load_factor", "thrust", "roll_rate"), M.SATURATION_LIMITS):
+            assert m[f"margin_{lim}_min"] == -log.extra["saturation"]["demand_worst"][key], lim
     for log, m in (abuse, calm):
         env = log.scenario.envelope
         tally = log.extra["saturation"]
@@ -240,6 +245,7 @@ def test_clamped_margins_are_the_demand_when_saturated_and_the_flown_value_other
     # the calm run saturated nothing: its clamped margins are the flown ones, all positive
     assert all(m == 0 for m in calm[0].extra["saturation"]["count"].values())
     assert all(calm[1][f"margin_{lim}_min"] > 0 for lim in ("bank", "load_factor", "thrust", "roll_rate"))
+
 
 
 # --------------------------------------------------------------------------------------------

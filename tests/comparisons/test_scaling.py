@@ -41,6 +41,15 @@ def test_scaling_rows_and_plot(tmp_path):
         assert r["planner_solves"] == 0 and math.isnan(r["planner_solve_max_s"])
     png = (tmp_path / "scaling.png").read_bytes()
     assert png.startswith(PNG_MAGIC) and len(png) > 5000
+    # which limit binds first: the run's normalised margins, the tightest per method and N
+    for r in rows:
+        assert math.isfinite(r["margin_separation_min_norm"]) and math.isfinite(r["margin_alt_floor_min_norm"])
+        assert r["tightest_separation_min_norm"] == r["margin_separation_min_norm"]  # one seed
+        tight = {k.removeprefix("tightest_").removesuffix("_min_norm"): v for k, v in r.items()
+                 if k.startswith("tightest_") and math.isfinite(v)}
+        assert r["binding_limit"] == min(tight, key=tight.get)
+    png = (tmp_path / "scaling_margins.png").read_bytes()
+    assert png.startswith(PNG_MAGIC) and len(png) > 5000
 
 
 def test_method_stops_growing_at_the_solve_limit(tmp_path):

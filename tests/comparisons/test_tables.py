@@ -405,3 +405,30 @@ def test_cli_compare_takes_columns(tmp_path, capsys):
                  "--columns", "runs,los_pairs,failure"]) == 0
     assert "| method | runs | LoS pairs | failed criteria (seeds) |" in (out / "table.md").read_text()
     assert r"\begin{tabular}{lrrp{" in (out / "table.tex").read_text()
+
+
+def test_plot_draws_every_run_as_a_dot_with_readable_labels(tmp_path, monkeypatch):
+    import fieldctl.plots
+    from matplotlib.collections import PathCollection
+
+    from comparisons import tables
+
+    figs = []
+    real_save = fieldctl.plots.save_figure
+    monkeypatch.setattr(fieldctl.plots, "save_figure", lambda fig, path: figs.append(fig) or real_save(fig, path))
+    rows = [{"scenario": sc, "method": m, "compute_us_per_uav_step_p50": 10.0 + s + 3 * k}
+            for sc in ("a", "b") for k, m in enumerate(("field", "field+cbf", "a-very-long+method-name"))
+            for s in range(4)]
+    key, label, name, log_scale = tables.PLOTS[2]
+    assert "µs" in label and "[us]" not in label
+    tables._plot(rows, key, label, tmp_path / name, log_scale, {})
+    ax = figs[0].axes[0]
+    dots = [c for c in ax.collections if isinstance(c, PathCollection)]
+    assert sum(len(c.get_offsets()) for c in dots) == len(rows)  # one dot per run
+    values = sorted(float(v) for c in dots for v in c.get_offsets()[:, 1])
+    assert values == sorted(r[key] for r in rows)
+    assert "runs" in [t.get_text() for t in ax.get_legend().get_texts()] and "dots: runs" in ax.get_title()
+    assert "µs" in ax.get_ylabel()
+    figs[0].canvas.draw()
+    boxes = [t.get_window_extent() for t in ax.get_xticklabels()]
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])

@@ -153,7 +153,7 @@ def test_obstacle_repulsion_and_vortex_hand_computed(rule, expected):
 def test_field_quiver_west_side_arrows_follow_the_side_rule(rule, sign):
     sc = one_obstacle(rule)
     fig = plots.plot_field(sc, altitude=50.0, zoom_points=23)
-    q = quivers(fig)["O1"]
+    q = quivers(fig)["O0"]  # obstacles numbered from 0, as obstacles[k] and the barrier names
     xy = q.get_offsets()
     u, v = np.asarray(q.U), np.asarray(q.V)
     np.testing.assert_allclose(np.hypot(u, v), 1.0, atol=1e-9)  # unit arrows
@@ -211,7 +211,7 @@ def test_trajectory_map_draws_true_shapes_and_heights(log_mixed):
     low = next(c for c in circles if c.get_radius() == 6.0)
     assert low.get_hatch() == "///"  # lower than the cruise altitude: the swarm may overfly it
     labels = " ".join(t.get_text() for t in ax.texts)
-    assert "O1: height 44 m" in labels and "O2: height 120 m" in labels and "O3: sphere" in labels
+    assert "O0: height 44 m" in labels and "O1: height 120 m" in labels and "O2: sphere" in labels
     assert ax.get_aspect() == 1.0
 
 
@@ -230,11 +230,12 @@ def test_time_series_hand_computed():
     c = np.zeros((k, 2, 3))
     c[:, :, 0] = 0.1
     log = synthetic_log(s, c)
-    heading = line_by_label(plots.plot_heading(log).axes[0], "UAV 1")
+    # UAVs numbered as the trajectory CSV's ``uav`` column: from 0
+    heading = line_by_label(plots.plot_heading(log).axes[0], "UAV 0")
     np.testing.assert_allclose(heading.get_ydata(), [170.0, 179.0, 188.0, 195.0, 200.0], atol=1e-9)
-    climb = line_by_label(plots.plot_climb_rate(log).axes[0], "UAV 2")
+    climb = line_by_label(plots.plot_climb_rate(log).axes[0], "UAV 1")
     np.testing.assert_allclose(climb.get_ydata(), 2.0, atol=1e-12)
-    bank = line_by_label(plots.plot_bank(log).axes[0], "UAV 1")
+    bank = line_by_label(plots.plot_bank(log).axes[0], "UAV 0")
     np.testing.assert_allclose(bank.get_ydata(), np.degrees(0.1), atol=1e-12)  # row 0 (NaN) dropped
     ax = plots.plot_speed(log).axes[0]
     dashed = sorted(ln.get_ydata()[0] for ln in ax.get_lines() if ln.get_linestyle() == "--")
@@ -286,8 +287,16 @@ def test_large_swarm_uses_bands_and_nearest_neighbours(tmp_path):
     assert_real_png(plots.save_figure(plots.plot_summary(log), tmp_path / "summary.png"))
 
 
+def margin_series(log):
+    """The margins the command line passes (comparisons.metrics.margin_series), over their ranges."""
+    from comparisons.metrics import MARGIN_UNITS, margin_ranges
+    from comparisons.metrics import margin_series as series
+
+    return plots.MarginSeries(log.t, series(log), margin_ranges(log), MARGIN_UNITS)
+
+
 def test_save_run_figures_writes_the_documented_names(log_exp2, tmp_path):
-    files = plots.save_run_figures(log_exp2, tmp_path, animate=True, max_frames=8)
+    files = plots.save_run_figures(log_exp2, tmp_path, animate=True, max_frames=8, margins=margin_series(log_exp2))
     expected = [name for key, name in plots.FIGURE_FILES.items()]
     assert [p.name for p in files] == expected
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(expected)  # nothing else, no temporaries
@@ -340,3 +349,114 @@ def test_import_leaves_the_users_backend_and_pyplot_alone(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["svg", "False"]
     assert_real_png(tmp_path / "speed.png", min_bytes=5000)
+
+
+# ---------------------------------------------------------------------------------------------
+# margins.png, UAV and obstacle names, moving obstacles, field.png only for the field (issue 17)
+def visible_axes(fig):
+    return [ax for ax in fig.axes if ax.axison]
+
+
+def test_margins_figure_one_panel_per_limit_tightest_uav_highlighted(tmp_path):
+    t = np.linspace(0.0, 10.0, 101)
+    a = np.full((101, 3), 0.5)
+    a[60, 2] = -0.2  # UAV 2 goes beyond the limit once
+    b = np.tile([0.9, 0.05, 0.4], (101, 1))
+    b[:10, 0] = np.nan  # UAV 0 not flying at first
+    margins = {"v_min": a, "bank": None, "separation": b}
+    fig = plots.plot_margins(t, margins, {"v_min": 10.0, "separation": 3.0}, {"v_min": "m/s", "separation": "m"})
+    axes = visible_axes(fig)
+    assert len(axes) == 2  # the limit that does not apply has no panel
+    assert plots.tightest_uavs(margins) == {"v_min": (2, -0.2), "separation": (1, 0.05)}
+    for ax, uav in zip(axes, (2, 1)):
+        tight = [ln for ln in ax.get_lines() if ln.get_label().startswith("UAV ")]
+        assert [ln.get_label().split(":")[0] for ln in tight] == [f"UAV {uav}"]
+        assert np.nanmin(tight[0].get_ydata()) == pytest.approx(plots.tightest_uavs(margins)[
+            "v_min" if uav == 2 else "separation"][1])
+        assert ax.get_ylim()[0] < 0.0  # the violated region is in view
+    assert "= -2 m/s" in axes[0].get_legend().get_texts()[1].get_text()  # the minimum in the limit's units
+    assert_real_png(plots.save_figure(fig, tmp_path / "margins.png"))
+    with pytest.raises(ValueError, match="no limit applies"):
+        plots.plot_margins(t, {"bank": None})
+
+
+def test_margins_from_a_run_every_applicable_limit(log_mixed, tmp_path):
+    series = margin_series(log_mixed)
+    applicable = [lim for lim, m in series.margins.items() if m is not None]
+    assert "separation" in applicable and "obstacle" in applicable and "v_min" in applicable
+    files = plots.save_run_figures(log_mixed, tmp_path, margins=series)
+    assert "margins.png" in [f.name for f in files]
+    fig = plots.plot_margins(series.t, series.margins, series.ranges, series.units)
+    assert len(visible_axes(fig)) == len(applicable)
+    # the separation margin: nearest horizontal neighbour over r_pr, minus 1
+    s0 = log_mixed.states[0]
+    d = np.hypot(*(s0[:, None, :2] - s0[None, :, :2]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    np.testing.assert_allclose(series.margins["separation"][0], d.min(axis=1) / 3.0 - 1.0)
+
+
+def test_uavs_numbered_from_0_as_in_the_csv(log_mixed):
+    for make in (plots.plot_trajectories_2d, plots.plot_speed):
+        labels = [ln.get_label() for ax in make(log_mixed).axes for ln in ax.get_lines()]
+        assert "UAV 0" in labels and "UAV 2" in labels and "UAV 3" not in labels
+    labels = [ln.get_label() for ln in plots.plot_trajectories_3d(log_mixed).axes[0].get_lines()]
+    assert "UAV 0" in labels and "UAV 3" not in labels
+
+
+def intruder_scenario():
+    """Two UAVs flying east over 0..120 m; a labelled static obstacle and a manned intruder whose
+    track runs from 3 km south to 3 km north of the flight."""
+    return scenario_from_dict({
+        "name": "intruder",
+        "simulation": {"dt": 0.05, "t_max": 8.0},
+        "destination": {"center": [400.0, 0.0, 50.0], "radius": 30.0},
+        "obstacles": [
+            {"type": "cylinder", "center": [60.0, 40.0], "radius": 5.0, "height": 200.0, "label": "tower"},
+            {"type": "cylinder", "center": [60.0, -3000.0], "radius": 10.0, "height": 60.0, "base": 40.0,
+             "velocity": [0.0, 750.0], "label": "manned-0"},
+        ],
+        "uavs": [{"position": [0.0, 0.0, 50.0], "speed": 14.0}, {"position": [0.0, 15.0, 50.0], "speed": 14.0}],
+    })
+
+
+def test_moving_obstacle_is_a_track_that_does_not_stretch_the_axes():
+    log = fly(intruder_scenario())
+    xy = log.states[:, :, :2].reshape(-1, 2)
+    lo, hi = xy.min(axis=0), np.maximum(xy.max(axis=0), [400.0 + 30.0, 40.0 + 5.0])  # destination, tower
+    lo = np.minimum(lo, [-10.0, -30.0])
+    span = hi - lo
+    ax = plots.plot_trajectories_2d(log).axes[0]
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    assert lo[0] - 0.25 * span[0] <= x0 and x1 <= hi[0] + 0.25 * span[0]
+    assert y1 - y0 <= max(1.5 * span[1], 0.25 * (x1 - x0)) + 1.0  # not 6 km for the intruder
+    texts = " ".join(t.get_text() for t in ax.texts)
+    assert "tower: height 200 m" in texts and "manned-0: t = " in texts  # labels used
+    track = line_by_label(ax, "manned-0: track")
+    assert np.all((track.get_xdata() >= x0) & (track.get_xdata() <= x1))
+    assert np.all((track.get_ydata() >= y0 - 1e-9) & (track.get_ydata() <= y1 + 1e-9))
+    assert not any(isinstance(p, Circle) and p.get_radius() == 10.0 for p in ax.patches)  # no t = 0 cylinder
+    ax3 = plots.plot_trajectories_3d(log).axes[0]
+    assert ax3.get_ylim()[1] - ax3.get_ylim()[0] < 1000.0
+    texts3 = " ".join(t.get_text() for t in ax3.texts)
+    assert "tower: height 200 m" in texts3 and "manned-0" in texts3
+
+
+def test_field_png_only_for_methods_that_fly_the_field(log_mixed, tmp_path):
+    assert plots.uses_field("field") and plots.uses_field("field+cbf")
+    assert not plots.uses_field("mvp") and not plots.uses_field("cbf")
+    names = [p.name for p in plots.save_run_figures(dataclasses.replace(log_mixed, method="mvp"), tmp_path / "a")]
+    assert "field.png" not in names and "trajectories_2d.png" in names
+    names = [p.name for p in plots.save_run_figures(log_mixed, tmp_path / "b", field=False)]
+    assert "field.png" not in names
+
+
+def test_cli_plot_writes_margins_and_no_field_for_mvp(tmp_path, capsys):
+    from fieldctl.cli import main
+
+    out = tmp_path / "mvp"
+    assert main(["run", "paper-exp1+manned", "--method", "mvp", "--out", str(out), "--plot",
+                 "--set", "simulation.t_max=4"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert "margins.png" in names and "field.png" not in names and "trajectories_2d.png" in names
+    assert_real_png(out / "margins.png")
