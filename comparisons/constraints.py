@@ -126,12 +126,16 @@ def _f(row: dict, key: str) -> float:
     return float(x)
 
 
-def filter_columns(header: Sequence[str]) -> list[str]:
-    """The filter-activity columns shown: every ``filter_active_share_<family>`` then every
-    ``filter_relaxed_share_<family>`` of ``header`` (in its order), or, without any,
-    ``["filter_intervention_share"]`` (computed, :func:`run_values`)."""
-    shares = [c for c in header if c.startswith("filter_active_share_")]
-    shares += [c for c in header if c.startswith("filter_relaxed_share_")]
+def filter_columns(header: Sequence[str], rows: Sequence[dict] = ()) -> list[str]:
+    """The filter-activity columns shown: the ``filter_active_share_<family>`` then the
+    ``filter_relaxed_share_<family>`` of ``header`` (in its order) that some run of ``rows`` has
+    above 0 (a family no filter ever held active, e.g. the geofence of a scenario without one, is
+    left out), or, without any, ``["filter_intervention_share"]`` (computed, :func:`run_values`)."""
+    def seen(c):
+        return not rows or any(_f(r, c) > 0.0 for r in rows)
+
+    shares = [c for c in header if c.startswith("filter_active_share_") and seen(c)]
+    shares += [c for c in header if c.startswith("filter_relaxed_share_") and seen(c)]
     return shares or ["filter_intervention_share"]
 
 
@@ -261,7 +265,7 @@ def _tables(header: Sequence[str], rows: list[dict]) -> list[tuple[Group, int, l
         cols = [_margin_col(lim) for lim in g.limits if lim in defined]
         cols += [_near_col(k, defined) for k in _GROUP_NEAR[g.name] if set(NEAR_COLUMNS[k][0]) & defined]
         if g is GROUPS[-1]:
-            cols += [_share_col(k) for k in filter_columns(header)]
+            cols += [_share_col(k) for k in filter_columns(header, rows)]
         for part, lo in enumerate(range(0, len(cols), MAX_NUMERIC)):
             out.append((g, part, cols[lo:lo + MAX_NUMERIC]))
     return out

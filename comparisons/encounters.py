@@ -702,7 +702,7 @@ def split_log(log: RunLog, batch: Batch, template: Scenario, model: EncounterMod
         states[:, :, 0] -= batch.offsets[k, 0]
         states[:, :, 1] -= batch.offsets[k, 1]
         share = len(cols) / n_total
-        reports = {key: (v[:stop, cols] if np.ndim(v) == 2 and v.shape[1] == n_total else v)
+        reports = {key: (v[:stop, cols] if np.ndim(v) >= 2 and v.shape[1] == n_total else v)
                    for key, v in log.filter_reports.items()}
         out.append(RunLog(
             scenario=encounter_scenario(enc, template, model, shifts[k]), seed=log.seed, method=log.method,
@@ -711,7 +711,8 @@ def split_log(log: RunLog, batch: Batch, template: Scenario, model: EncounterMod
             active=log.active[cols], steps=stop, wall_time_s=log.wall_time_s * share,
             controller_time_s=log.controller_time_s[:stop] * share,
             filter_time_s=log.filter_time_s[:stop] * share if len(log.filter_time_s) else log.filter_time_s,
-            filter_reports=reports, error=log.error, extra={},
+            filter_reports=reports, error=log.error,
+            extra={k: log.extra[k] for k in ("filter_families",) if k in log.extra},
             removal_time=None if log.removal_time is None else log.removal_time[cols]))
     return out
 

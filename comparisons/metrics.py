@@ -81,6 +81,7 @@ from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.separation import SeparationSummary, track_separation
 from fieldctl.vehicle import (ENVELOPE_TOLERANCE, GAMMA, H, MARGIN_NEAR_FRACTION, N_LOAD, PHI, SATURATION_LIMITS,
                               THRUST, V, velocity_vectors)
+from safety_filter.filter import BARRIER_FAMILIES
 
 CONFLICT_LOOKAHEAD_S = 10.0
 """Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
@@ -138,7 +139,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "conflicts", "conflict_episodes", "ipr", "dep", "dep_episodes",
     "intrusion_severity_max", "intrusion_severity_mean",
     "arrived_fraction", "time_to_destination_s", "min_obstacle_clearance_m", "min_manned_clearance_m",
-    "path_efficiency", "extra_distance_pct", "work_J", "control_effort",
+    "path_efficiency", "extra_distance_pct", "work_J", "control_effort", "filter_change_effort",
     "envelope_violations",
     *[f"envelope_{lim}_{part}" for lim in ENVELOPE_LIMITS for part in ("count", "time_s", "excess")],
     "envelope_saturations",
@@ -149,6 +150,8 @@ METRIC_KEYS: tuple[str, ...] = (
     "filter_interventions", "filter_infeasible", "filter_inaccurate", "filter_fallbacks",
     "filter_barrier_relaxed", "filter_rows_dropped", "filter_one_way_rows", "filter_slack_max",
     "filter_solve_us_p50", "filter_solve_us_p99",
+    *[f"filter_{part}_share_{fam}" for fam in BARRIER_FAMILIES for part in ("active", "relaxed")],
+    "filter_change_mean", "filter_change_p99",
     "swarm_order", "swarm_union", "formation_shape_error",
     "compute_us_per_uav_step_p50", "compute_us_per_uav_step_p99", "wall_time_s",
     "planner_solve_s", "planner_solve_max_s", "planner_solves",
@@ -521,12 +524,13 @@ def work(log) -> float:
     return float(np.sum(np.where(ok, thrust * speed, 0.0) * w[:, None]))
 
 
-def control_effort(log) -> float:
-    """``sum over UAVs of integral |u - u_ref|^2 dt`` on the virtual controls (V', chi', gamma').
+def filter_change_effort(log) -> float:
+    """``sum over UAVs of integral |u - u_ref|^2 dt`` on the virtual controls (V', chi', gamma'):
+    the safety filter's change to the nominal command (``control_effort`` before issue 17).
 
     u_ref is the autopilot's command before the safety filter, u what was flown; zero without
     a filter. Units are mixed as in the filter's QP objective ((m/s^2)^2 + (rad/s)^2 + (rad/s)^2)
-    times s. Rows without a control (row 0) carry no weight.
+    times s. Rows without a control (row 0) carry no weight. Sampled at the logged steps.
     """
     u = np.asarray(log.rates)
     ur = np.asarray(log.rates_ref)
@@ -534,6 +538,23 @@ def control_effort(log) -> float:
         return 0.0
     w = time_weights(log.t)
     sq = np.sum((u - ur) ** 2, axis=2)
+    ok = np.isfinite(sq) & flying(log)
+    return float(np.sum(np.where(ok, sq, 0.0) * w[:, None]))
+
+
+def control_effort(log) -> float:
+    """``sum over UAVs of integral |u|^2 dt`` of the flown virtual controls, every method.
+
+    u is what was flown (after a safety filter, if any): (V', chi', gamma') for the fixed-wing,
+    units (m/s^2)^2 + (rad/s)^2 + (rad/s)^2 times s as :func:`filter_change_effort`; the
+    acceleration vector for the particle, (m/s^2)^2 s. Same weights as
+    :func:`filter_change_effort` (sampled at the logged steps; row 0 carries no weight).
+    """
+    u = np.asarray(log.rates)
+    if len(u) < 2:
+        return 0.0
+    w = time_weights(log.t)
+    sq = np.sum(u ** 2, axis=2)
     ok = np.isfinite(sq) & flying(log)
     return float(np.sum(np.where(ok, sq, 0.0) * w[:, None]))
 
@@ -915,7 +936,18 @@ def margin_series(log) -> dict[str, np.ndarray | None]:
 #   filter_one_way_rows     separation rows to a cooperative neighbour that had no row back that
 #                           step (one-way link or its row dropped): the UAV took responsibility 1;
 #   filter_slack_max        the largest slack (deficit) used, m/s^2;
-#   filter_solve_us_p50/p99 the per-UAV QP solve time percentiles, NaN without a filter.
+#   filter_solve_us_p50/p99 the per-UAV QP solve time percentiles, NaN without a filter;
+#   filter_active_share_<family>   share of the flying UAV-steps (every simulation step) with a
+#                           row of the barrier family active at the command flown (tight within
+#                           the filter's ACTIVE_TOL, or missed by more than SLACK_TOL);
+#                           families: safety_filter.filter.BARRIER_FAMILIES (separation,
+#                           obstacle, geofence, each envelope row); NaN without a filter or from
+#                           a filter that does not report its families;
+#   filter_relaxed_share_<family>  share of the flying UAV-steps with a row of the family relaxed
+#                           (missed by more than SLACK_TOL, capped or uncontrollable); NaN alike;
+#   filter_change_mean/p99  mean and 99th percentile over the flying UAV-steps of the filter's
+#                           change |u - u_ref| of the virtual controls (Euclidean norm of
+#                           (V', chi', gamma'), mixed m/s^2 and rad/s); NaN without a filter.
 def _step_mask(log, steps: int) -> np.ndarray:
     """(steps, N) mask of the UAVs taking part at each simulation step (step s at s dt)."""
     return flying_at(log, np.arange(steps) * float(log.scenario.simulation.dt))
@@ -961,6 +993,42 @@ def filter_solve_us(log, q: float) -> float:
     s = _filter_array(log, "solve_time_s").astype(float)
     s = s[np.isfinite(s) & (s > 0.0)]
     return float(np.percentile(s, q) * 1e6) if s.size else NAN
+
+
+def filter_change(log) -> np.ndarray | None:
+    """The filter's change ``|u - u_ref|`` over the flying UAV-steps (flat; every simulation step),
+    or None without a filter (no ``change`` record)."""
+    if "change" not in log.filter_reports:
+        return None
+    return _filter_array(log, "change").astype(float)
+
+
+def filter_activity(log) -> dict[str, float]:
+    """``filter_active_share_<family>``, ``filter_relaxed_share_<family>`` (families of
+    :data:`safety_filter.filter.BARRIER_FAMILIES`) and ``filter_change_mean`` / ``_p99`` (see
+    the section comment); NaN where the log has no such record."""
+    out = {f"filter_{part}_share_{fam}": NAN for fam in BARRIER_FAMILIES for part in ("active", "relaxed")}
+    ch = filter_change(log)
+    ch = None if ch is None else ch[np.isfinite(ch)]
+    out["filter_change_mean"] = float(ch.mean()) if ch is not None and ch.size else NAN
+    out["filter_change_p99"] = float(np.percentile(ch, 99)) if ch is not None and ch.size else NAN
+    names = tuple(log.extra.get("filter_families", ())) if isinstance(log.extra, dict) else ()
+    n = len(log.active)
+    for part, key in (("active", "active"), ("relaxed", "relaxed_family")):
+        arr = log.filter_reports.get(key)
+        if arr is None or not names:
+            continue
+        arr = np.asarray(arr, bool)
+        if arr.ndim != 3 or arr.shape[1] != n or arr.shape[2] != len(names):
+            continue
+        flat = arr[_step_mask(log, len(arr))]      # (flying UAV-steps, F)
+        if not len(flat):
+            continue
+        share = flat.mean(axis=0)
+        for f, fam in enumerate(names):
+            if fam in BARRIER_FAMILIES:
+                out[f"filter_{part}_share_{fam}"] = float(share[f])
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -1155,6 +1223,7 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "extra_distance_pct": extra_distance_pct(log),
         "work_J": work(log),
         "control_effort": control_effort(log),
+        "filter_change_effort": filter_change_effort(log),
         "envelope_violations": env["total"],
     }
     for lim in ENVELOPE_LIMITS:
@@ -1181,6 +1250,7 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "filter_slack_max": filter_slack_max(log),
         "filter_solve_us_p50": filter_solve_us(log, 50),
         "filter_solve_us_p99": filter_solve_us(log, 99),
+        **filter_activity(log),
         "swarm_order": swarm_order(log, samples),
         "swarm_union": swarm_union(log, samples),
         "formation_shape_error": formation_shape_error(log, samples),
@@ -1241,8 +1311,8 @@ __all__ = [
     "conflict_pair_keys", "conflict_episodes", "scan_conflicts", "ConflictScan", "PLANNER_SUMMARY_DEFAULTS",
     "STRING_KEYS", "ipr", "dep", "arrived_fraction", "time_to_destination",
     "min_obstacle_clearance", "path_lengths", "path_efficiency", "extra_distance_pct", "work",
-    "control_effort", "envelope_excess", "envelope_violations", "envelope_saturations", "filter_count", "filter_sum",
-    "filter_slack_max",
+    "control_effort", "filter_change_effort", "envelope_excess", "envelope_violations", "envelope_saturations",
+    "filter_count", "filter_sum", "filter_slack_max", "filter_change", "filter_activity", "BARRIER_FAMILIES",
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
     "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
     "MARGIN_LIMITS", "MARGIN_PARTS", "MARGIN_UNITS", "MARGIN_NEAR_FRACTION", "margins", "margin_ranges",

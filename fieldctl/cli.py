@@ -284,7 +284,7 @@ def _cmd_run(args) -> int:
     from comparisons.methods import check_method_tables, get_method
     from comparisons.runner import run_one
 
-    from .output import write_json, write_trajectory_csv
+    from .output import write_filter_csv, write_json, write_trajectory_csv
 
     if args.animate and not args.plot:
         raise UsageError("--animate: needs --plot (the animation is written with the figures)")
@@ -304,6 +304,10 @@ def _cmd_run(args) -> int:
         write_trajectory_csv(log, out / "trajectory.csv")
     write_json(out / "scenario.json", scenario.to_dict(seed=seed))
     written = ["trajectory.csv"] if log is not None else []
+    if log is not None and write_filter_csv(log, out / "filter.csv") is not None:  # filtered methods only
+        written.append("filter.csv")
+    else:
+        (out / "filter.csv").unlink(missing_ok=True)  # never a stale record of an earlier run beside this one
     if args.plot and log is not None:
         from comparisons.metrics import MARGIN_UNITS, margin_ranges, margin_series
 

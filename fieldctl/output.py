@@ -1,4 +1,5 @@
-"""Run output files, written atomically: ``trajectory.csv``, ``metrics.json``, ``scenario.json``.
+"""Run output files, written atomically: ``trajectory.csv``, ``metrics.json``, ``scenario.json``,
+and ``filter.csv`` (the safety filter's per-step record) for a filtered method.
 
 Every file is written to a temporary name in the same folder and renamed into place
 (:func:`os.replace` is atomic on POSIX), so a reader never sees half a file and an interrupted
@@ -97,6 +98,48 @@ def write_trajectory_csv(log, path: Path) -> Path:
     np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(TRAJECTORY_COLUMNS), comments="")
     text = buf.getvalue().replace(",nan", ",")
     return atomic_write_bytes(path, text.encode())
+
+
+FILTER_COLUMNS = ("t", "uav", "intervened", "infeasible", "fallback", "slack", "change")
+"""The first columns of ``filter.csv``; ``active_<family>`` then ``relaxed_<family>`` follow, one
+per barrier family of the filter (``log.extra["filter_families"]``)."""
+
+
+def filter_table(log) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """The safety filter's record, one row per UAV per simulation step the filter ran (step s at
+    ``s * dt``, whatever ``log_every`` kept), as ``(columns, table)``; None without a filter record
+    (a method without a filter). A filter that named no barrier families has no family columns."""
+    rep = log.filter_reports
+    if "change" not in rep:
+        return None
+    change = np.asarray(rep["change"], float)
+    k, n = change.shape
+    t = np.repeat(np.arange(k) * float(log.scenario.simulation.dt), n)
+    uav = np.tile(np.arange(n), k)
+    cols = [t, uav] + [np.asarray(rep[c], float).reshape(-1) for c in FILTER_COLUMNS[2:]]
+    names = list(FILTER_COLUMNS)
+    families = tuple(log.extra.get("filter_families", ())) if isinstance(log.extra, dict) else ()
+    if families and "active" in rep and "relaxed_family" in rep:
+        for key, prefix in (("active", "active_"), ("relaxed_family", "relaxed_")):
+            arr = np.asarray(rep[key], float).reshape(k * n, len(families))
+            cols += list(arr.T)
+            names += [prefix + f for f in families]
+    return tuple(names), np.column_stack(cols)
+
+
+def write_filter_csv(log, path: Path) -> Path | None:
+    """``filter.csv`` (the documented equivalent of ``filter.parquet``: no extra dependency):
+    :func:`filter_table`'s rows; flags 0/1, ``slack`` in m/s^2 (the largest constraint deficit),
+    ``change`` = ``|u - u_ref|`` of the virtual controls (V', chi', gamma'), mixed m/s^2 and rad/s.
+    Returns None, writing nothing, without a filter record."""
+    made = filter_table(log)
+    if made is None:
+        return None
+    names, table = made
+    buf = io.StringIO()
+    fmt = ["%.4f", "%d", "%d", "%d", "%d", "%.6g", "%.6g"] + ["%d"] * (len(names) - len(FILTER_COLUMNS))
+    np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(names), comments="")
+    return atomic_write_bytes(path, buf.getvalue().replace(",nan", ",").encode())
 
 
 def read_trajectory_csv(path: Path) -> dict[str, np.ndarray]:

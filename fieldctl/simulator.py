@@ -183,6 +183,11 @@ class FilterStepReport:
     violation). ``rows_dropped`` (int) counts the sensed neighbours left out by the filter's row
     cap and ``one_way_rows`` (int) the rows to a cooperative neighbour that had no row back this
     step (full responsibility). A filter that does not report one of these four gets zeros.
+
+    ``active`` and ``relaxed_family`` (N, F) bool, optional: per barrier family (names in
+    ``families``, F of them) whether a row of the family was active at the command flown, and
+    whether one was relaxed (the filter defines both). A filter that cannot tell leaves them None
+    (unknown, never recorded as "never active").
     """
 
     intervened: np.ndarray
@@ -197,6 +202,9 @@ class FilterStepReport:
     barrier_relaxed: np.ndarray | None = None
     rows_dropped: np.ndarray | None = None
     one_way_rows: np.ndarray | None = None
+    active: np.ndarray | None = None
+    relaxed_family: np.ndarray | None = None
+    families: tuple = ()
 
     def __post_init__(self):
         n = len(self.intervened)
@@ -236,6 +244,13 @@ class RunLog:
 
     ``extra["saturation"]`` (fixed-wing runs) holds the commands that had to be saturated,
     counted at every simulation step (:meth:`fieldctl.vehicle.SaturationTally.totals`).
+
+    ``filter_reports`` (runs with a safety filter) holds one entry per simulation step (step s
+    at ``s * dt``, whatever ``log_every`` keeps) of each :class:`FilterStepReport` array, (steps,
+    N), plus ``change`` (steps, N): the filter's change ``|u - u_ref|`` of the virtual controls
+    (Euclidean norm of (V', chi', gamma'), mixed units m/s^2 and rad/s as in the filter's QP);
+    and, when the filter names its families (``barrier_families``), ``active`` and
+    ``relaxed_family`` (steps, N, F) bool with the names in ``extra["filter_families"]``.
     """
 
     scenario: Scenario
@@ -332,6 +347,10 @@ class Simulator:
         ctrl_time, filt_time = [], []
         reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": [],
                    "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": []}
+        # the filter's change |u - u_ref| (N,) every step, and its per-family activity (N, F) when the
+        # filter names its barrier families (``barrier_families``) and reports them
+        changes, fam_reports = [], {"active": [], "relaxed_family": []}
+        families = tuple(getattr(self.safety_filter, "barrier_families", ()) or ())
         zeros3 = np.zeros((n, 3))
         error = None
         # the referee: every pair's closest approach inside every step, whatever is logged
@@ -400,6 +419,10 @@ class Simulator:
                 filt_time.append(perf() - t1)
                 for k in reports:
                     reports[k].append(np.asarray(getattr(rep, k)))
+                changes.append(row_norm(u - u_ref))
+                if families:
+                    for k, v in fam_reports.items():
+                        v.append(getattr(rep, k, None))
                 if not np.all(np.isfinite(u[active])):
                     bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
                     error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
@@ -442,6 +465,13 @@ class Simulator:
             record(t, state, controls, u_ref, u)
         rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
         extra = {}
+        if safety_filter is not None:
+            rep_arrays["change"] = np.stack(changes) if changes else np.zeros((0, n))
+            if families and all(a is not None for v in fam_reports.values() for a in v):
+                for k, v in fam_reports.items():
+                    rep_arrays[k] = (np.stack([np.asarray(a, bool) for a in v]) if v
+                                     else np.zeros((0, n, len(families)), bool))
+                extra["filter_families"] = families
         stats = getattr(self.controller, "stats", None)
         if isinstance(stats, dict):
             extra["controller_stats"] = dict(stats)

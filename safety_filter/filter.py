@@ -122,9 +122,14 @@ to a cooperative neighbour), ``status`` (the solver's status text, ``", slack ..
 infeasible or inaccurate, ``"fallback: <reason>"``), ``active_barriers`` (rows tight at the
 solution, and ``thrust``, ``bank``, ``load_factor`` for a bound of the rate box) and
 ``violated_barriers`` (enforced rows whose barrier value is negative or whose condition the
-command does not meet). A non-finite state or reference of a filtered UAV, or a neighbour graph
-without heard messages, raises :class:`FilterInputError`; the filter never returns a
-non-finite command.
+command does not meet), and per barrier family (``BARRIER_FAMILIES``: separation, obstacle,
+geofence, then each envelope row) ``relaxed_family`` (N, F) bool (a row of the family missed
+by more than ``SLACK_TOL``, capped at what the rate box can reach, or uncontrollable while
+violated; the fallback's families are judged on the fallback command) and ``active`` (N, F)
+bool (a row of the family tight at the command flown, within ``ACTIVE_TOL`` as for
+``active_barriers``, or relaxed: ``relaxed_family`` implies ``active``). A non-finite state or reference of a
+filtered UAV, or a neighbour graph without heard messages, raises :class:`FilterInputError`; the
+filter never returns a non-finite command.
 
 Slack judged. A command that misses a row by more than ``SLACK_TOL`` (0.01 m/s^2) is either a
 real infeasibility or the solver's inaccuracy (OSQP stops at a tolerance relative to ``|q|``,
@@ -162,6 +167,12 @@ from .qp import OSQPBank, QPLayout, QpsolversBank, check_solver
 ENV_NAMES = ("speed_min", "speed_max", "climb_rate", "descent_rate", "altitude_floor", "altitude_ceiling")
 BOX_NAMES = ("thrust", "bank", "load_factor")
 GEO_NAMES = ("geofence:x_min", "geofence:x_max", "geofence:y_min", "geofence:y_max")
+BARRIER_FAMILIES = ("separation", "obstacle", "geofence", *ENV_NAMES)
+"""The barrier families of the report's ``active`` / ``relaxed_family`` columns, in this order:
+all separation rows, all obstacle rows, the four geofence rows, then each envelope row on its
+own (``ENV_NAMES``). The rate box (thrust, bank, load factor) is a bound, not a barrier row, and
+is not a family (its tight bounds are in ``active_barriers``). A family without rows in a
+scenario (no obstacles, no geofence) is never active."""
 SPEED_FLOOR = 1.0
 """Below this speed [m/s] the model is meaningless for a fixed-wing; the UAV flies the fallback."""
 SLACK_TOL = 1e-2
@@ -342,6 +353,13 @@ class CBFSafetyFilter:
         self.layout = QPLayout(n_env=len(ENV_NAMES), n_sep=cfg.max_neighbour_rows,
                                n_obs=cfg.max_obstacle_rows if self.obstacles else 0,
                                n_geo=4 if self.geofence else 0)
+        lay = self.layout
+        # the rows of each keep-out family (contiguous), for the report's per-family flags; the
+        # envelope rows are families 3.. one to one
+        first = (lay.n_env, lay.n_env + lay.n_sep, lay.n_env + lay.n_sep + lay.n_obs, lay.n_barrier)
+        self._family_rows = [(f, slice(first[f], first[f + 1])) for f in range(3) if first[f + 1] > first[f]]
+        self.barrier_families = BARRIER_FAMILIES
+        """The family names of the report's ``active`` / ``relaxed_family`` columns (read by the simulator)."""
         if cfg.solver == "osqp":
             self.bank = OSQPBank(self.layout, n, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel, cfg.max_iter,
                                  cfg.slack_linear, cfg.envelope_priority)
@@ -702,13 +720,32 @@ class CBFSafetyFilter:
                 return text + f", slack {slack[i]:.3g} m/s^2 (solver inaccuracy: the exact re-solve meets every row)"
             return text + f", slack {slack[i]:.3g} m/s^2" if infeasible[i] else text
 
+        # per barrier family (BARRIER_FAMILIES): relaxed = a row missed by more than SLACK_TOL,
+        # capped at what the rate box reaches, or uncontrollable while violated; active = a row
+        # tight at the command flown (as active_barriers) or relaxed (so relaxed implies active)
+        row_relaxed = ((deficit > SLACK_TOL) | (ws["capped"] & ws["keep_row"]) | ws["uncontrollable"]) \
+            & filtered_now[:, None]
+        fam_active, fam_relaxed = self._per_family(tight | row_relaxed), self._per_family(row_relaxed)
         report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered_now,
                                   slack=slack, solve_time_s=solve_time, status=LazyTexts(n, status_of),
                                   active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
                                   violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)),
                                   inaccurate=inaccurate, barrier_relaxed=relaxed, rows_dropped=rows_dropped,
-                                  one_way_rows=one_way)
+                                  one_way_rows=one_way, active=fam_active, relaxed_family=fam_relaxed,
+                                  families=BARRIER_FAMILIES)
         return u, report
+
+    def _per_family(self, rows: np.ndarray) -> np.ndarray:
+        """(N, F) bool: any row of each family of ``BARRIER_FAMILIES`` set in ``rows`` (N, n_barrier).
+
+        Vectorised over the UAVs (a loop over the three keep-out families only)."""
+        by_row = np.ascontiguousarray(rows.T)
+        n_env = self.layout.n_env
+        out = np.zeros((len(BARRIER_FAMILIES), rows.shape[0]), bool)
+        out[3:3 + n_env] = by_row[:n_env]
+        for f, cols in self._family_rows:
+            np.logical_or.reduce(by_row[cols], axis=0, out=out[f])
+        return out.T
 
     def _judge(self, suspect, infeasible, z_ref):
         """Slack judged: real infeasibility apart from solver inaccuracy (see the module docstring).
@@ -833,4 +870,5 @@ class CBFSafetyFilter:
         return out
 
 
-__all__ = ["CBFSafetyFilter", "FilterInputError", "sampled_data_bounds", "ENV_NAMES", "BOX_NAMES"]
+__all__ = ["CBFSafetyFilter", "FilterInputError", "sampled_data_bounds", "ENV_NAMES", "BOX_NAMES",
+           "BARRIER_FAMILIES"]

@@ -137,8 +137,11 @@ def test_compare_writes_the_constraint_report(tmp_path, capsys):
         assert (out / name).is_file() and name in printed
     md = (out / "constraints.md").read_text()
     sep = md_rows(md, "Separation")
-    assert sep["field"]["filter interv. share"] == UNDEFINED
-    assert sep["field+cbf"]["filter interv. share"] != UNDEFINED
+    # the filter's activity per barrier family, for the filtered method only
+    active = [h for h in sep["field+cbf"] if h.startswith("active ")]
+    assert active, sep["field+cbf"]
+    assert all(sep["field"][h] == UNDEFINED for h in active)
+    assert any(sep["field+cbf"][h] != UNDEFINED for h in active)
     # `fieldctl table` re-renders them too
     (out / "constraints.md").unlink()
     assert main(["table", str(out)]) == 0

@@ -283,7 +283,7 @@ def test_work_is_integral_of_thrust_times_speed():
                                       controls=controls)))
 
 
-def test_control_effort_integrates_squared_filter_change():
+def test_filter_change_effort_integrates_squared_filter_change():
     sc = scenario(1)
     ref = np.full((3, 1, 3), np.nan)
     ref[1:] = (1.0, 0.0, 0.0)
@@ -292,8 +292,13 @@ def test_control_effort_integrates_squared_filter_change():
     u[2, 0] = (1.0, 0.0, 1.0)
     log = make_log(sc, [0.0, 0.5, 1.0], [[(0, 0, 100)]] * 3, rates_ref=ref, rates=u)
     # (0.1^2 + 0.2^2) x 0.5 s + 1 x 0.5 s
-    assert M.control_effort(log) == pytest.approx(0.05 * 0.5 + 0.5)
-    assert M.control_effort(make_log(sc, [0.0, 0.5, 1.0], [[(0, 0, 100)]] * 3, rates_ref=ref, rates=ref)) == 0.0
+    assert M.filter_change_effort(log) == pytest.approx(0.05 * 0.5 + 0.5)
+    assert M.filter_change_effort(make_log(sc, [0.0, 0.5, 1.0], [[(0, 0, 100)]] * 3, rates_ref=ref,
+                                           rates=ref)) == 0.0
+    # the flown controls' own effort: (1.1^2 + 0.2^2) x 0.5 s + (1 + 1) x 0.5 s
+    assert M.control_effort(log) == pytest.approx((1.21 + 0.04) * 0.5 + 2.0 * 0.5)
+    assert M.control_effort(make_log(sc, [0.0, 0.5, 1.0], [[(0, 0, 100)]] * 3, rates_ref=ref,
+                                     rates=ref)) == pytest.approx(1.0)
 
 
 # --------------------------------------------------------------------------------------------

@@ -297,7 +297,7 @@ def margin_series(log):
 
 def test_save_run_figures_writes_the_documented_names(log_exp2, tmp_path):
     files = plots.save_run_figures(log_exp2, tmp_path, animate=True, max_frames=8, margins=margin_series(log_exp2))
-    expected = [name for key, name in plots.FIGURE_FILES.items()]
+    expected = [name for key, name in plots.FIGURE_FILES.items() if key != "filter_activity"]  # field: no filter
     assert [p.name for p in files] == expected
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(expected)  # nothing else, no temporaries
     for p in files[:-1]:
