@@ -79,9 +79,9 @@ from scipy.spatial import cKDTree
 
 from fieldctl.obstacles import is_manned, obstacle_distances
 from fieldctl.separation import SeparationSummary, track_separation
+from fieldctl.simulator import BARRIER_FAMILIES
 from fieldctl.vehicle import (ENVELOPE_TOLERANCE, GAMMA, H, MARGIN_NEAR_FRACTION, N_LOAD, PHI, SATURATION_LIMITS,
                               THRUST, V, velocity_vectors)
-from safety_filter.filter import BARRIER_FAMILIES
 
 CONFLICT_LOOKAHEAD_S = 10.0
 """Look-ahead of the conflict metric [s]: the linear projection is checked this far ahead.
@@ -940,7 +940,7 @@ def margin_series(log) -> dict[str, np.ndarray | None]:
 #   filter_active_share_<family>   share of the flying UAV-steps (every simulation step) with a
 #                           row of the barrier family active at the command flown (tight within
 #                           the filter's ACTIVE_TOL, or missed by more than SLACK_TOL);
-#                           families: safety_filter.filter.BARRIER_FAMILIES (separation,
+#                           families: fieldctl.simulator.BARRIER_FAMILIES (separation,
 #                           obstacle, geofence, each envelope row); NaN without a filter or from
 #                           a filter that does not report its families;
 #   filter_relaxed_share_<family>  share of the flying UAV-steps with a row of the family relaxed
@@ -1005,7 +1005,7 @@ def filter_change(log) -> np.ndarray | None:
 
 def filter_activity(log) -> dict[str, float]:
     """``filter_active_share_<family>``, ``filter_relaxed_share_<family>`` (families of
-    :data:`safety_filter.filter.BARRIER_FAMILIES`) and ``filter_change_mean`` / ``_p99`` (see
+    :data:`fieldctl.simulator.BARRIER_FAMILIES`) and ``filter_change_mean`` / ``_p99`` (see
     the section comment); NaN where the log has no such record."""
     out = {f"filter_{part}_share_{fam}": NAN for fam in BARRIER_FAMILIES for part in ("active", "relaxed")}
     ch = filter_change(log)

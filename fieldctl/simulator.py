@@ -167,6 +167,14 @@ class _Messages:
         return NeighbourGraph(src, dst, graph.count, heard.take(kept, axis=0), (step - sent.take(kept)) * dt, mutual)
 
 
+BARRIER_FAMILIES = ("separation", "obstacle", "geofence", "speed_min", "speed_max", "climb_rate", "descent_rate",
+                    "altitude_floor", "altitude_ceiling")
+"""The barrier families a safety filter reports its activity for (:class:`FilterStepReport`
+``active`` / ``relaxed_family``), in this order: all separation rows, all obstacle rows, the
+four geofence rows, then each envelope row on its own. Defined here, with the report's contract,
+so that the metrics' keys (``filter_active_share_<family>``) do not depend on the filter's code."""
+
+
 @dataclass
 class FilterStepReport:
     """What a safety filter did at one step, per UAV (arrays of length N).

@@ -156,7 +156,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from fieldctl.obstacles import obstacle_distances
-from fieldctl.simulator import FilterStepReport
+from fieldctl.simulator import BARRIER_FAMILIES, FilterStepReport
 from fieldctl.vehicle import CHI, GAMMA, H, V
 
 from . import barriers as bar
@@ -167,12 +167,11 @@ from .qp import OSQPBank, QPLayout, QpsolversBank, check_solver
 ENV_NAMES = ("speed_min", "speed_max", "climb_rate", "descent_rate", "altitude_floor", "altitude_ceiling")
 BOX_NAMES = ("thrust", "bank", "load_factor")
 GEO_NAMES = ("geofence:x_min", "geofence:x_max", "geofence:y_min", "geofence:y_max")
-BARRIER_FAMILIES = ("separation", "obstacle", "geofence", *ENV_NAMES)
-"""The barrier families of the report's ``active`` / ``relaxed_family`` columns, in this order:
-all separation rows, all obstacle rows, the four geofence rows, then each envelope row on its
-own (``ENV_NAMES``). The rate box (thrust, bank, load factor) is a bound, not a barrier row, and
-is not a family (its tight bounds are in ``active_barriers``). A family without rows in a
-scenario (no obstacles, no geofence) is never active."""
+# The report's families (fieldctl.simulator.BARRIER_FAMILIES): the three keep-out families, then
+# each envelope row on its own. The rate box (thrust, bank, load factor) is a bound, not a
+# barrier row, and is not a family (its tight bounds are in ``active_barriers``). A family
+# without rows in a scenario (no obstacles, no geofence) is never active.
+assert BARRIER_FAMILIES == ("separation", "obstacle", "geofence", *ENV_NAMES)
 SPEED_FLOOR = 1.0
 """Below this speed [m/s] the model is meaningless for a fixed-wing; the UAV flies the fallback."""
 SLACK_TOL = 1e-2

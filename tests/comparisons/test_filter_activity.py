@@ -11,7 +11,7 @@ from comparisons import metrics as M
 from fieldctl.output import FILTER_COLUMNS, read_trajectory_csv, write_filter_csv
 from fieldctl.plots import FIGURE_FILES, save_run_figures
 from fieldctl.scenario import SimulationSettings
-from safety_filter.filter import BARRIER_FAMILIES
+from fieldctl.simulator import BARRIER_FAMILIES
 
 from _cases import fly, two_uav_encounter
 
