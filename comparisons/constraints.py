@@ -57,7 +57,7 @@ import numpy as np
 
 from .metrics import MARGIN_LIMITS, MARGIN_NEAR_FRACTION, MARGIN_UNITS
 from .store import atomic_write_text, read_csv
-from .tables import UNDEFINED, _context_lines, _read_sweep, format_value, table_label, tex_escape
+from .tables import FIT_TO_WIDTH, UNDEFINED, _context_lines, _read_sweep, format_value, table_label, tex_escape
 
 MAX_NUMERIC = 8
 """The most numeric columns of one table (a one-column article page)."""
@@ -325,14 +325,14 @@ def _latex(tables: list, summaries: list[dict], sweep: dict, label: str) -> str:
     ctx = " ".join(tex_escape(t) for t in _context_lines(sweep))
     runs = max(s["runs"] for s in summaries)
     seeds = f"{runs} seed" + ("" if runs == 1 else "s")
-    lines = ["% Constraint satisfaction (fieldctl). Requires \\usepackage{booktabs}.",
+    lines = ["% Constraint satisfaction (fieldctl). Requires \\usepackage{booktabs,graphicx}.",
              *[f"% {t}" for t in _context_lines(sweep)]]
     for i, (g, part, cols) in enumerate(tables):
         ncol = 1 + len(cols)
         name = "constraints" if i == 0 else f"constraints-{g.name}" + (f"-{part + 1}" if part else "")
         notes = (tex_escape(_CONVENTIONS).replace("[n/runs]", "{[}n/runs{]}") + " --: not defined. "
                  + "; ".join(f"{c.tex}: {tex_escape(c.meaning)}" for c in cols) + ". ")
-        lines += [r"\begin{table}[htbp]", r"\centering", r"\small", r"\setlength{\tabcolsep}{3pt}",
+        lines += [r"\begin{table}[htbp]", r"\centering", r"\small", r"\setlength{\tabcolsep}{3pt}", FIT_TO_WIDTH[0],
                   r"\begin{tabular}{l" + "r" * len(cols) + "}", r"\toprule",
                   " & ".join(["method", *[c.tex.partition(" [")[0] for c in cols]]) + r" \\",
                   " & ".join(["", *[f"[{c.tex.partition(' [')[2]}" if " [" in c.tex else "" for c in cols]]) + r" \\"]
@@ -340,7 +340,7 @@ def _latex(tables: list, summaries: list[dict], sweep: dict, label: str) -> str:
             lines += [r"\midrule", rf"\multicolumn{{{ncol}}}{{l}}{{\emph{{{tex_escape(sc)}}}}} \\"]
             lines += [" & ".join([tex_escape(s["method"]), *[_tex_cell(cell(s, c)) for c in cols]]) + r" \\"
                       for s in summaries if s["scenario"] == sc]
-        lines += [r"\bottomrule", r"\end{tabular}",
+        lines += [r"\bottomrule", r"\end{tabular}", FIT_TO_WIDTH[1],
                   r"\caption{Constraint satisfaction, " + tex_escape(g.title) + (" (continued)" if part else "")
                   + f": margins, mean (worst) over {seeds}.}}",
                   r"\label{" + table_label(label, name) + "}",

@@ -235,6 +235,10 @@ def _mean_std(values) -> tuple[float, float, int]:
     return float(v.mean()), (float(v.std(ddof=1)) if v.size > 1 else float("nan")), int(v.size)
 
 
+FIT_TO_WIDTH = (r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{%", "}")
+"""Opening and closing of a tabular shrunk to the line width when it is wider (graphicx), left
+at its natural size otherwise: the tables compile in any one-column page without editing."""
+
 UNDEFINED = "\u2013"
 """The cell of a value no run defines: an en dash (``--`` in LaTeX)."""
 
@@ -579,17 +583,17 @@ def _latex(summaries: list[dict], sweep: dict, columns: Sequence[str], label: st
     if any(COLUMNS[k].kind == "runtime" for k in columns):
         notes += (f"Runtime: shifted geometric mean (shift {SHIFT_S:g}\\,s) of the wall time, failed runs at the "
                   "time limit, relative to the best method. ")
-    lines = ["% Method comparison (fieldctl). Requires \\usepackage{booktabs}.",
+    lines = ["% Method comparison (fieldctl). Requires \\usepackage{booktabs,graphicx}.",
              *[f"% {t}" for t in _context_lines(sweep)]]
     for sc in dict.fromkeys(s["scenario"] for s in summaries):
         rows = [s for s in summaries if s["scenario"] == sc]
         runs = max(s["runs"] for s in rows)
-        lines += [r"\begin{table}[htbp]", r"\centering", r"\small", r"\setlength{\tabcolsep}{3pt}",
+        lines += [r"\begin{table}[htbp]", r"\centering", r"\small", r"\setlength{\tabcolsep}{3pt}", FIT_TO_WIDTH[0],
                   r"\begin{tabular}{" + tex_column_spec(columns) + "}", r"\toprule",
                   " & ".join(head) + r" \\", r"\midrule"]
         end = r" \tabularnewline" if "failure" in columns else r" \\"
         lines += [" & ".join([tex_escape(s["method"]), *[_tex_cell(s, k) for k in columns]]) + end for s in rows]
-        lines += [r"\bottomrule", r"\end{tabular}",
+        lines += [r"\bottomrule", r"\end{tabular}", FIT_TO_WIDTH[1],
                   r"\caption{" + tex_escape(sc) + f": mean $\\pm$ standard deviation over {runs} "
                   + ("seed" if runs == 1 else "seeds") + ".}",
                   r"\label{" + table_label(label, sc) + "}",

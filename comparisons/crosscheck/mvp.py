@@ -117,9 +117,14 @@ offsets in zone radii):
   exactly symmetric starts is a knife-edge for MVP, BlueSky's included; the reference run is
   smooth because its layout is exact and BlueSky's geodesy breaks the tie the same way for every
   aircraft.
-* The random pairwise encounters (:func:`pairwise`), where there is no knife-edge, agree encounter
-  by encounter (``fieldctl crosscheck --checks mvp``): heading deviations within a few degrees,
-  no LoS on either side (the first 6 of ``random_pairs(200)``; the 200 are the long form). Two
+* The random pairwise encounters (:func:`pairwise`, ``random_pairs(200)``, 2026-12-17), where
+  there is no knife-edge: flown with BlueSky's speed freedom (:func:`wide_envelope`) ours agrees
+  encounter by encounter, heading deviation within 4.5 deg of BlueSky's in all 200 (median 0.56),
+  LoS in 2 encounters on each side (grazing: closest 0.9995 / 0.9996 zone), every aircraft
+  arrives, closest approach within 0.03 zone (median), delay 2.2 points longer (median). With the
+  scaled band (-3/+7 %): heading within 10 deg in 95 % (max 20.1 deg, all at conflict angles of
+  45-72 deg, where the MVP change is mostly along the track), LoS in 5 (closest 0.9997), closest
+  0.05 zone nearer and delay 2.4 points shorter (medians). On the first 6 encounters: two
   figures differ systematically, both from the speed band: BlueSky's
   A320 slows by 5-9 % in the resolution (ground speed 0.91-1.08 of cruise), our scaled envelope
   keeps -3/+7 % (the band of the reference run), so our MVP flies less of the along-track change:
@@ -201,11 +206,12 @@ class BlueSkySession:
         self.log = io.StringIO()
         with contextlib.redirect_stdout(self.log):
             bs.init(mode="sim", detached=True, workdir=workdir)
+            from bluesky.tools import geo  # announces its implementation on stdout
         from bluesky.core import simtime
         from bluesky.tools import aero
         from bluesky.traffic.asas import ConflictDetection, ConflictResolution
 
-        self.simtime, self.aero = simtime, aero
+        self.geo, self.simtime, self.aero = geo, simtime, aero
         self.cd_cls, self.cr_cls = ConflictDetection, ConflictResolution
 
     def fail(self, what: str):
@@ -345,9 +351,8 @@ def bluesky_super_conflict(n: int = 8, duration: float = DURATION, centre=BS_CEN
     (offsets in zone radii east/north, heading offsets in degrees; the same numbers as given to
     :func:`ours_super_conflict`).
     """
-    from bluesky.tools import geo
-
     s = bluesky_session()
+    geo = s.geo
     radius = BS_CIRCLE_NM * NM
     start, goal = circle(n, radius)
     dpos, dhdg = perturb if perturb is not None else (np.zeros((n, 2)), np.zeros(n))
@@ -610,10 +615,10 @@ def random_pairs(count: int, seed: int = 0) -> list[PairGeometry]:
 
 def bluesky_pair(geom: PairGeometry, centre=BS_CENTRE) -> Tracks:
     """BlueSky's flight of one pairwise encounter (the super conflict's settings, two A320)."""
-    from bluesky.tools import geo
     from bluesky.tools import aero
 
     s = bluesky_session()
+    geo = s.geo
     speed = float(aero.vcas2tas(BS_CAS_KTS * KTS, BS_ALT_FT * FT))
     t_c = BS_CIRCLE_NM * NM / speed
     start, goal, t_goal = geom.layout(BS_ZONE_NM * NM, speed, t_c)
@@ -696,25 +701,45 @@ PAIR_TOLERANCE = {"closest_over_r": 0.05, "heading_dev_max_deg": 10.0, "arrival_
 the closest approach within 5 % of the zone radius)."""
 
 
-def pairwise(count: int = 200, seed: int = 0, progress=None) -> list[tuple[PairGeometry, PairRow, PairRow]]:
-    """The random pairwise encounters (:func:`random_pairs`) flown by BlueSky and by ours."""
+BS_FLOWN_BAND = (-0.22, 0.10)
+"""The speed freedom of BlueSky's A320 in these encounters, as a fraction of cruise: the ground
+speeds it flew in the perturbed super conflicts (226-317 kt around 289 kt), whose top is its
+performance model's ``vmax`` (1.097 of cruise at FL100). Ours flown with it (:func:`wide_envelope`)
+isolates the speed band from the rest of the loop."""
+
+
+def wide_envelope() -> dict:
+    """Our ``[envelope]`` speed band set to :data:`BS_FLOWN_BAND` around our cruise speed."""
+    return dict(v_min=OUR_SPEED * (1.0 + BS_FLOWN_BAND[0]), v_max=OUR_SPEED * (1.0 + BS_FLOWN_BAND[1]))
+
+
+def pairwise(count: int = 200, seed: int = 0, progress=None,
+             bands: tuple[str, ...] = ("scaled", "bluesky")) -> list[tuple[PairGeometry, PairRow, dict]]:
+    """The random pairwise encounters (:func:`random_pairs`) flown by BlueSky and by ours.
+
+    Returns, per encounter, its geometry, BlueSky's row and ours per speed band: ``"scaled"``
+    (the super conflict's -3/+7 %, :func:`scaled_numbers`) and ``"bluesky"`` (BlueSky's speed
+    freedom, :func:`wide_envelope`)."""
+    envelopes = {"scaled": None, "bluesky": wide_envelope()}
     out = []
     for i, g in enumerate(random_pairs(count, seed)):
-        out.append((g, pair_figures(bluesky_pair(g)), pair_figures(ours_pair(g))))
+        out.append((g, pair_figures(bluesky_pair(g)), {b: pair_figures(ours_pair(g, envelopes[b])) for b in bands}))
         if progress is not None:
             progress(i + 1, count)
     return out
 
 
-def pairwise_summary(results) -> dict:
-    """Agreement figures of :func:`pairwise`: per figure the median and max |ours - BlueSky's| and
-    the share within :data:`PAIR_TOLERANCE`; LoS and arrival counts of each side."""
-    out: dict = {"count": len(results)}
+def pairwise_summary(results, band: str = "scaled") -> dict:
+    """Agreement figures of :func:`pairwise` for ours at ``band``: per figure the median and max
+    |ours - BlueSky's| and the share within :data:`PAIR_TOLERANCE`; LoS and arrival counts of
+    each side."""
+    pairs = [(g, b, o[band]) for g, b, o in results]
+    out: dict = {"count": len(pairs), "band": band}
     for key, tol in PAIR_TOLERANCE.items():
-        d = np.array([abs(getattr(o, key) - getattr(b, key)) for _, b, o in results])
+        d = np.array([abs(getattr(o, key) - getattr(b, key)) for _, b, o in pairs])
         out[key] = dict(median=float(np.median(d)), max=float(np.max(d)), within=float(np.mean(d <= tol)), tol=tol)
     for side, k in (("BlueSky", 1), ("ours", 2)):
-        rows = [r[k] for r in results]
+        rows = [r[k] for r in pairs]
         out[side] = dict(los=sum(r.los for r in rows), arrived=sum(r.arrived for r in rows),
                          closest_min=float(min(r.closest_over_r for r in rows)),
                          heading_dev_median=float(np.median([r.heading_dev_max_deg for r in rows])),

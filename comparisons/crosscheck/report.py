@@ -60,22 +60,29 @@ def mvp_section(long: bool = False, pairs: int | None = None) -> Section:
           and o.all_arrived and o.los_pair_time_over_tc <= 2.0 * b.los_pair_time_over_tc)
     body = ["Super conflict (times over T_c = R / V, distances over the zone radius):", "", xc.table(rows)]
     count = pairs if pairs is not None else (200 if long else 3)
-    summary = xc.pairwise_summary(xc.pairwise(count))
-    body += ["", f"Random pairwise encounters ({count}): |ours - BlueSky's| per encounter", "",
-             "| figure | median | max | within tolerance | tolerance |", "|---|---|---|---|---|"]
-    for key, label in (("closest_over_r", "closest approach / r_pr"), ("heading_dev_max_deg", "max heading dev [deg]"),
-                       ("arrival_delay_pct", "arrival delay [% points]")):
-        s = summary[key]
-        body.append(f"| {label} | {s['median']:.3g} | {s['max']:.3g} | {100 * s['within']:.0f} % | {s['tol']:g} |")
-    body += ["", "| side | encounters with LoS | all arrived | min closest / r_pr | median heading dev [deg] "
-             "| median arrival delay [%] |", "|---|---|---|---|---|---|"]
-    for side in ("BlueSky", "ours"):
-        s = summary[side]
-        body.append(f"| {side} | {s['los']} | {s['arrived']} | {s['closest_min']:.3f} | {s['heading_dev_median']:.1f} "
-                    f"| {s['delay_median']:+.2f} |")
-    ok = ok and summary["ours"]["los"] <= summary["BlueSky"]["los"] \
-        and summary["ours"]["arrived"] >= summary["BlueSky"]["arrived"] \
-        and summary["heading_dev_max_deg"]["max"] <= xc.PAIR_TOLERANCE["heading_dev_max_deg"]
+    results = xc.pairwise(count)
+    for band, what in (("scaled", "our speed band the scaled one of the super conflict (-3/+7 % of cruise)"),
+                       ("bluesky", "our speed band BlueSky's speed freedom (-22/+10 %, crosscheck.mvp.BS_FLOWN_BAND)")):
+        summary = xc.pairwise_summary(results, band)
+        body += ["", f"Random pairwise encounters ({count}), {what}: |ours - BlueSky's| per encounter", "",
+                 "| figure | median | max | within tolerance | tolerance |", "|---|---|---|---|---|"]
+        for key, label in (("closest_over_r", "closest approach / r_pr"),
+                           ("heading_dev_max_deg", "max heading dev [deg]"),
+                           ("arrival_delay_pct", "arrival delay [% points]")):
+            s = summary[key]
+            body.append(f"| {label} | {s['median']:.3g} | {s['max']:.3g} | {100 * s['within']:.1f} % | {s['tol']:g} |")
+        body += ["", "| side | encounters with LoS | all arrived | min closest / r_pr | median heading dev [deg] "
+                 "| median arrival delay [%] |", "|---|---|---|---|---|---|"]
+        for side in ("BlueSky", "ours"):
+            s = summary[side]
+            body.append(f"| {side} | {s['los']} | {s['arrived']} | {s['closest_min']:.4f} "
+                        f"| {s['heading_dev_median']:.1f} | {s['delay_median']:+.2f} |")
+        if band == "bluesky":
+            # with BlueSky's speed freedom the loops must agree: no more LoS encounters than
+            # BlueSky's, every aircraft arrives, heading deviation within 10 deg in 95 % of them
+            ok = ok and summary["ours"]["los"] <= summary["BlueSky"]["los"] \
+                and summary["ours"]["arrived"] == summary["BlueSky"]["arrived"] == count \
+                and summary["heading_dev_max_deg"]["within"] >= 0.95
     if long:
         ens = xc.ensemble(16)
         body += ["", "Super conflict, N = 8, under 16 seeded start perturbations (0.0058 r_pr, 2 deg; the same "

@@ -92,14 +92,17 @@ def test_pair_layout_is_the_geometry_asked_for():
 
 
 def test_pairwise_encounters_agree_with_bluesky(pairs):
-    """Random pairwise encounters: no LoS on either side, both arrive, and per encounter ours is
-    within the tolerances of BlueSky's (heading 10 deg, closest approach 0.1 zone radii; the
-    arrival delay differs by the speed band, see the module docstring)."""
-    for _, b, o in pairs:
-        assert not b.los and not o.los
-        assert b.arrived and o.arrived
-        assert abs(o.heading_dev_max_deg - b.heading_dev_max_deg) <= xc.PAIR_TOLERANCE["heading_dev_max_deg"]
-        assert abs(o.closest_over_r - b.closest_over_r) <= 0.1
-        assert 1.0 <= o.closest_over_r <= 1.2
-    s = xc.pairwise_summary(pairs)
-    assert s["count"] == 2 and s["ours"]["los"] == 0
+    """Random pairwise encounters: no LoS on either side, all arrive, and per encounter ours is
+    within the tolerances of BlueSky's (heading 10 deg, closest approach 0.1 zone radii), at both
+    speed bands (the scaled one and BlueSky's speed freedom; see the module docstring)."""
+    for _, b, ours in pairs:
+        assert not b.los and b.arrived
+        for band in ("scaled", "bluesky"):
+            o = ours[band]
+            assert not o.los and o.arrived, band
+            assert abs(o.heading_dev_max_deg - b.heading_dev_max_deg) <= xc.PAIR_TOLERANCE["heading_dev_max_deg"]
+            assert abs(o.closest_over_r - b.closest_over_r) <= 0.1
+            assert 1.0 <= o.closest_over_r <= 1.2
+    for band in ("scaled", "bluesky"):
+        s = xc.pairwise_summary(pairs, band)
+        assert s["count"] == 2 and s["ours"]["los"] == 0 and s["band"] == band

@@ -332,8 +332,7 @@ def test_default_tex_fits_a_one_column_page(tmp_path):
     if engine is None:
         pytest.skip("no LaTeX engine (pdflatex, lualatex, tectonic) installed: the compile check is skipped")
     (tmp_path / "doc.tex").write_text(
-        "\\documentclass{article}\n\\usepackage{booktabs}\n"
-        "\\setlength{\\textwidth}{6.5in}\\setlength{\\oddsidemargin}{0pt}\n"
+        "\\documentclass{article}\n\\usepackage{booktabs,graphicx}\n"  # the default page: 345 pt of text
         "\\begin{document}\n\\input{wide/table.tex}\n\\end{document}\n")
     cmd = ([engine, "--keep-logs", "doc.tex"] if engine == "tectonic"
            else [engine, "-interaction=nonstopmode", "-halt-on-error", "doc.tex"])
