@@ -57,7 +57,8 @@ import numpy as np
 
 from .metrics import MARGIN_LIMITS, MARGIN_NEAR_FRACTION, MARGIN_UNITS
 from .store import atomic_write_text, read_csv
-from .tables import FIT_TO_WIDTH, UNDEFINED, _context_lines, _read_sweep, format_value, table_label, tex_escape
+from .tables import (FIT_TO_WIDTH, UNDEFINED, _context_lines, _read_sweep, format_value, has_filter, table_label,
+                     tex_escape)
 
 MAX_NUMERIC = 8
 """The most numeric columns of one table (a one-column article page)."""
@@ -185,12 +186,6 @@ def run_values(row: dict, col: Col, uav_count: float = float("nan")) -> float:
         denom = steps * uav_count
         return _f(row, "filter_interventions") / denom if denom > 0 else float("nan")
     return _f(row, col.key)
-
-
-def has_filter(rows: Sequence[dict]) -> bool:
-    """A method's runs had a safety filter: some run has a finite filter solve time
-    (``filter_solve_us_p50``) or a filter intervention."""
-    return any(math.isfinite(_f(r, "filter_solve_us_p50")) or _f(r, "filter_interventions") > 0 for r in rows)
 
 
 def summarize_column(values: Sequence[float]) -> tuple[float, float, int]:

@@ -114,6 +114,9 @@ MARGIN_PARTS = ("min", "min_norm", "time_near_s")
 ``_min_norm`` (the same over the limit's range) and ``_time_near_s`` (UAV- or pair-seconds within
 :data:`MARGIN_NEAR_FRACTION` of the range of the limit, or beyond it)."""
 
+MARGIN_SERIES_REACH = 3.0
+"""How far [r_pr] :func:`margin_series` looks for a UAV's nearest co-altitude neighbour."""
+
 MARGIN_UNITS = {"v_min": "m/s", "v_max": "m/s", "climb": "m/s", "descent": "m/s", "alt_floor": "m",
                 "alt_ceiling": "m", "bank": "rad", "load_factor": "g", "thrust": "N", "roll_rate": "rad/s",
                 "separation": "m", "obstacle": "m", "manned": "m"}
@@ -526,7 +529,7 @@ def work(log) -> float:
 
 def filter_change_effort(log) -> float:
     """``sum over UAVs of integral |u - u_ref|^2 dt`` on the virtual controls (V', chi', gamma'):
-    the safety filter's change to the nominal command (``control_effort`` before issue 17).
+    the safety filter's change to the nominal command (named ``control_effort`` in results stored before 2026-12-17).
 
     u_ref is the autopilot's command before the safety filter, u what was flown; zero without
     a filter. Units are mixed as in the filter's QP objective ((m/s^2)^2 + (rad/s)^2 + (rad/s)^2)
@@ -888,25 +891,35 @@ def margin_series(log) -> dict[str, np.ndarray | None]:
     not apply): what ``margins.png`` draws (:func:`fieldctl.plots.plot_margins`).
 
     The flown limits and controls are :func:`flown_margins`; obstacles and manned zones
-    :func:`obstacle_clearances` over r_pr. Separation here is the horizontal distance to the
-    nearest flying neighbour over r_pr, minus 1, at the samples (a vertically separated neighbour
-    counts too), so the curve bounds ``margin_separation_min`` (continuous time, vertical overlap
-    only) from below.
+    :func:`obstacle_clearances` over r_pr. Separation is the horizontal distance to the nearest
+    flying UAV within h_pr vertically (the pairs the metric judges), over r_pr, minus 1, at the
+    samples; a UAV with no such neighbour within :data:`MARGIN_SERIES_REACH` r_pr gets
+    ``MARGIN_SERIES_REACH - 1`` (off the top of the figure). Sampled, so the curve's minimum is
+    at least ``margin_separation_min_norm`` (judged in continuous time, between samples too).
     """
     sc = log.scenario
     ranges = margin_ranges(log)
     out = {lim: None if v is None else v / ranges[lim] for lim, v in flown_margins(log).items()}
-    r_pr = float(sc.protection_radius)
+    r_pr, h_pr = float(sc.protection_radius), float(sc.protection_height)
     s = np.asarray(log.states, float)
     fly = flying(log)
     sep = None
     if s.shape[1] >= 2:
-        sep = np.full(fly.shape, np.nan)
+        reach = MARGIN_SERIES_REACH * r_pr
+        sep = np.where(fly, MARGIN_SERIES_REACH - 1.0, np.nan)
         for k in range(len(s)):
             idx = np.flatnonzero(fly[k])
-            if len(idx) >= 2:
-                d, _ = cKDTree(s[k, idx, :2]).query(s[k, idx, :2], k=2)
-                sep[k, idx] = d[:, 1] / r_pr - 1.0
+            if len(idx) < 2:
+                continue
+            pairs = cKDTree(s[k, idx, :2]).query_pairs(reach, output_type="ndarray")
+            if not len(pairs):
+                continue
+            a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
+            close = np.abs(s[k, a, H] - s[k, b, H]) < h_pr
+            d = np.hypot(*(s[k, a, :2] - s[k, b, :2]).T)[close] / r_pr - 1.0
+            row = sep[k]
+            np.minimum.at(row, a[close], d)
+            np.minimum.at(row, b[close], d)
     out["separation"] = sep
     for lim, manned in (("obstacle", False), ("manned", True)):
         obs = [ob for ob in sc.obstacles if is_manned(ob) == manned]

@@ -436,6 +436,14 @@ def _metric_keys() -> list[str]:
     return [k for k, c in COLUMNS.items() if c.kind in _METRIC_KINDS]
 
 
+def has_filter(rows) -> bool:
+    """A method's runs had a safety filter: some run has a finite filter solve time
+    (``filter_solve_us_p50``) or a filter intervention. Without one, the ``filter_*`` figures
+    (counted 0 in ``results.csv``) are not defined for the method and its cells are "–"."""
+    return any(math.isfinite(_value(r, "filter_solve_us_p50")) or _value(r, "filter_interventions", 0.0) > 0
+               for r in rows)
+
+
 def summarize(rows: list[dict], time_limit_s: float | None) -> list[dict]:
     """One summary per (scenario, method), in the order they first appear in ``rows``.
 
@@ -460,8 +468,10 @@ def summarize(rows: list[dict], time_limit_s: float | None) -> list[dict]:
                              "errors": sum(r.get("error") not in (None, "") for r in rs),
                              "success": sum(is_success(r) for r in rs) / len(rs),
                              "runtime_shgeom_s": shifted_geometric_mean(walls), "failure": failure_reasons(rs)}
+        filtered = has_filter(rs)
         for key in dict.fromkeys([*(k for k, _, _ in MAIN_METRICS), *_metric_keys()]):
-            s[key] = _mean_std([r.get(key) for r in rs])
+            s[key] = _mean_std([r.get(key) for r in rs]) if filtered or not key.startswith("filter_") \
+                else (float("nan"), float("nan"), 0)
         out.append(s)
     for sc in {s["scenario"] for s in out}:
         best = min((s["runtime_shgeom_s"] for s in out if s["scenario"] == sc and math.isfinite(s["runtime_shgeom_s"])),

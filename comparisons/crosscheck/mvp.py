@@ -7,7 +7,7 @@ also used by ``benchmarks/bench_vs_bluesky.py``), N A320 evenly on a 20 NM circl
 detection every 1 s (asas_dt), ``DT 0.05``; BlueSky's default bank limit (25 deg) and
 performance model. The circle is centred at 52 N 4 E (:data:`BS_CENTRE`) and laid out by
 BlueSky's own great-circle ``geo.qdrpos`` (heading: ``geo.qdrdist`` to the antipode): with this
-layout BlueSky reproduces issue 12's reference run (below). Positions in metres come from the
+layout BlueSky reproduces the reference run (below: 25.4 deg, 4.999 NM, +3.4..+4.4 %). Positions in metres come from the
 orthographic map around the centre on the 6,371 km sphere of BlueSky's ``kwikdist`` (distances
 within 40 NM kept to a few parts in 1e5; ``qdrpos`` is WGS84, so the circle's radius reads 20.015
 NM there).
@@ -49,7 +49,7 @@ BlueSky  32 164.3 deg     (none)       0.674    32    20.9         no
 ours     32 136.7 deg     (none)       0.592    32    33.0         no      3.62, 2.31
 ======== == ============= ============ ======== ===== ============ ======= ====================
 
-* N = 8, BlueSky against issue 12's reference (25.4 deg, 4.999 NM, 3 pairs for 7.4 pair-s,
+* N = 8, BlueSky against the reference run (25.4 deg, 4.999 NM, 3 pairs for 7.4 pair-s,
   515.8-520.5 s = +3.4..+4.4 % of 499 s, 281.8-307.3 kt): 24.4 deg, 4.9986 NM, ground speeds
   283.6-307.4 kt, arrivals 515.1-518.4 s (0.01 r_pr = 93 m before the antipode) against 498.8 s;
   BlueSky's own LoS count (``lospairs_all``, at its detection instants) is 3, our continuous-time
@@ -57,7 +57,7 @@ ours     32 136.7 deg     (none)       0.592    32    33.0         no      3.62,
   equator BlueSky gives 19.9 deg, +2.6 %, 8 grazing pairs instead: the reference is not perfectly
   symmetric (the great-circle layout at 52 N breaks the 8-fold symmetry by the meridians'
   convergence), and BlueSky's figures depend on it.
-* N = 8, ours on the same (scaled) encounter already meets issue 12's tolerances: heading
+* N = 8, ours on the same (scaled) encounter already meets the tolerances (docs/design.md): heading
   deviation 3.9 deg below BlueSky's (tolerance 10), arrival delay within 0.4-1.1 points (3),
   every UAV arrives, no LoS (at most twice BlueSky's). The tracks are BlueSky's mirror image:
   exactly antipodal pairs have no miss distance, and the head-on guards choose opposite sides
@@ -69,8 +69,8 @@ ours     32 136.7 deg     (none)       0.592    32    33.0         no      3.62,
   does; there is no smooth
   BlueSky behaviour to track there, so the N = 32 rows compare two failures.
 
-Diagnosis: where the divergence of issue 12 comes from
-------------------------------------------------------
+Diagnosis: where the divergence of the perturbed super conflict comes from
+--------------------------------------------------------------------------
 Experiments (N = 8; ``perturbation(8, pos_std, hdg_std)``, the same seeded numbers to both sides;
 offsets in zone radii):
 
@@ -159,7 +159,7 @@ FT = 0.3048
 KTS = NM / 3600.0
 G0 = 9.80665
 
-# BlueSky's reference encounter (issue 12)
+# BlueSky's reference encounter (the super conflict of the module docstring)
 BS_TYPE = "A320"
 BS_CIRCLE_NM = 20.0
 BS_ALT_FT = 10000.0
@@ -171,11 +171,11 @@ BS_RFACH = 1.05
 BS_ASAS_DT = 1.0
 BS_SIMDT = 0.05
 BS_CENTRE = (52.0, 4.0)
-"""Centre of the circle (lat, lon) [deg]: with it BlueSky's figures reproduce issue 12's reference."""
+"""Centre of the circle (lat, lon) [deg]: with it BlueSky's figures reproduce the reference run."""
 BS_BANK_DEG = 25.0
 """BlueSky's default bank limit (``autopilot.bankdef``), used only for the scaling."""
 BS_SPEED_BAND = (-0.03, 0.07)
-"""A320 at FL100: the speed band around 250 kt CAS, as a fraction of cruise (issue 12)."""
+"""A320 at FL100: the speed band around 250 kt CAS, as a fraction of cruise (the ground speeds of the reference run)."""
 
 # our scaled encounter
 OUR_SPEED = 16.0

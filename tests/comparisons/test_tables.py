@@ -215,13 +215,14 @@ def sweep(path, rows, seeds=3):
 
 
 def filter_sweep(path):
-    """A method with a safety filter (QP infeasible 0, manned clearance defined) and one without."""
+    """A method with a safety filter (QP infeasible 0, manned clearance defined) and one without,
+    whose filter counts are 0 in results.csv as the metrics write them (no solve time)."""
     rows = []
     for seed in range(3):
-        rows.append(row("filtered", seed, 2.0, filter_infeasible=0, filter_barrier_relaxed=0,
+        rows.append(row("filtered", seed, 2.0, filter_infeasible=0, filter_barrier_relaxed=0, filter_solve_us_p50=30.0,
                         min_manned_clearance_m=40.0 + seed, min_obstacle_clearance_m=5.0 + seed))
         rows.append(row("plain", seed, 1.0, los_pairs=2 if seed < 2 else 0, min_manned_clearance_m=30.0 - seed,
-                        min_obstacle_clearance_m=4.0))
+                        min_obstacle_clearance_m=4.0, filter_infeasible=0, filter_barrier_relaxed=0))
     return sweep(path, rows)
 
 

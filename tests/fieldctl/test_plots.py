@@ -388,11 +388,21 @@ def test_margins_from_a_run_every_applicable_limit(log_mixed, tmp_path):
     assert "margins.png" in [f.name for f in files]
     fig = plots.plot_margins(series.t, series.margins, series.ranges, series.units)
     assert len(visible_axes(fig)) == len(applicable)
-    # the separation margin: nearest horizontal neighbour over r_pr, minus 1
-    s0 = log_mixed.states[0]
-    d = np.hypot(*(s0[:, None, :2] - s0[None, :, :2]).transpose(2, 0, 1))
-    np.fill_diagonal(d, np.inf)
-    np.testing.assert_allclose(series.margins["separation"][0], d.min(axis=1) / 3.0 - 1.0)
+    # the separation margin: nearest neighbour within h_pr vertically, horizontal distance over
+    # r_pr, minus 1 (capped at MARGIN_SERIES_REACH - 1), at every sample; as the metric, never below it
+    from comparisons.metrics import MARGIN_SERIES_REACH, compute_metrics
+
+    sc = log_mixed.scenario
+    r_pr, h_pr = sc.protection_radius, sc.protection_height
+    for k in (0, len(log_mixed.t) // 2):
+        s = log_mixed.states[k]
+        d = np.hypot(*(s[:, None, :2] - s[None, :, :2]).transpose(2, 0, 1))
+        d[np.abs(s[:, None, 2] - s[None, :, 2]) >= h_pr] = np.inf
+        np.fill_diagonal(d, np.inf)
+        want = np.minimum(d.min(axis=1) / r_pr - 1.0, MARGIN_SERIES_REACH - 1.0)
+        np.testing.assert_allclose(series.margins["separation"][k], want)
+    m = compute_metrics(log_mixed)
+    assert np.nanmin(series.margins["separation"]) >= m["margin_separation_min_norm"] - 1e-9
 
 
 def test_uavs_numbered_from_0_as_in_the_csv(log_mixed):
