@@ -621,7 +621,7 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
     width = 0.8 / max(1, len(scenarios))
     fig = Figure(figsize=(max(6.0, 1.1 * len(methods) + 3.0), 4.5), layout="constrained")
     ax = fig.add_subplot()
-    runs_label = "runs"  # the legend entry of the dots, once
+    runs_label: str | None = "runs"  # the legend entry of the dots, once
     for si, sc in enumerate(scenarios):
         xs, means, lo, hi = [], [], [], []
         for mi, m in enumerate(methods):
