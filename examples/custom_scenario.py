@@ -4,7 +4,7 @@
 
 Six UAVs in a solid swarm with the right-side rule fly east past a polygonal restricted area
 (a prism), a low building they may overfly, and a bad-weather cell drifting north. The TOML
-below uses the schema of the README's "Scenario files" section; ``scenario_from_dict`` validates
+below uses the schema of docs/scenarios.md; ``scenario_from_dict`` validates
 it exactly as ``fieldctl run my.toml`` would. Three figures of :mod:`fieldctl.plots` go to OUT_DIR
 (default: a fresh temporary folder): ``trajectories_2d.png``, ``trajectories_3d.png`` and
 ``summary.png`` (``save_run_figures`` would write them all).

@@ -272,7 +272,7 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--checks", default=",".join(CROSSCHECKS),
                    help="comma-separated, of " + ", ".join(CROSSCHECKS) + " (default: all)")
     x.add_argument("--long", action="store_true",
-                   help="the long form behind the README's validation table (about an hour on 2 cores)")
+                   help="the long form behind the validation table of docs/results.md (about 1.5 h on 2 cores)")
     x.add_argument("--out", default=None, help="also write crosscheck.md into this folder")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")

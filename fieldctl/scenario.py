@@ -13,7 +13,7 @@ the way up the speed band (:meth:`Scenario.cruise_speeds`). Each value must lie 
 where older files set the default, is still read as that default (giving both is an error).
 ``scenario.json`` records the default and each UAV's effective value.
 
-The TOML schema is documented in the README (section "Scenario files"). Built-in names:
+The TOML schema is documented in docs/scenarios.md. Built-in names:
 ``paper-exp1``, ``paper-exp2``, ``paper-exp3`` (files in ``fieldctl/scenarios/``) and the
 generator ``circle-N`` (N UAVs evenly on a circle, each flying to the antipodal point).
 """

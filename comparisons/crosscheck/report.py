@@ -128,7 +128,7 @@ def run_checks(checks=CHECKS, long: bool = False, progress=None) -> list[Section
     checks : sequence of str
         Which crosschecks, in any order (run in the order of :data:`CHECKS`).
     long : bool
-        The long form (the benchmark behind the README's validation table; about an hour on two
+        The long form (the benchmark behind the validation table of docs/results.md; about 1.5 h on two
         cores, most of it BlueSky) instead of the short one (a few minutes).
     progress : callable or None
         Called with each check's name before it runs.
