@@ -48,7 +48,6 @@ Conventions
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 from typing import NamedTuple, Sequence
@@ -56,9 +55,9 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from .metrics import MARGIN_LIMITS, MARGIN_NEAR_FRACTION, MARGIN_UNITS
-from .store import atomic_write_text, read_csv
-from .tables import (FIT_TO_WIDTH, UNDEFINED, _context_lines, _read_sweep, format_value, has_filter, table_label,
-                     tex_escape)
+from .store import atomic_write_text
+from .tables import (FIT_TO_WIDTH, UNDEFINED, _context_lines, format_value, has_filter, read_sweep_results,
+                     table_label, tex_escape)
 
 MAX_NUMERIC = 8
 """The most numeric columns of one table (a one-column article page)."""
@@ -427,31 +426,15 @@ def write_constraints(out: Path, results: Path | None = None, *, label: str | No
     """
     out = Path(out)
     results = Path(results) if results is not None else out / "results.csv"
-    if not results.is_file():
-        raise FileNotFoundError(f"{results}: no results to tabulate; run the sweep first")
-    try:
-        header, rows = read_csv(results)
-    except (StopIteration, UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{results}: not a sweep's results ({'empty file' if isinstance(exc, StopIteration) else exc})"
-                         ) from None
-    missing = [c for c in ("scenario", "method") if c not in header]
-    if missing:
-        raise ValueError(f"{results}: not a sweep's results (no {' and no '.join(missing)} column)")
-    if not rows:
-        raise ValueError(f"{results}: holds no run")
-    source = results.resolve().parent
-    try:
-        sweep = _read_sweep(source)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{source / 'sweep.json'}: not a sweep's description ({exc})") from None
+    header, rows, sweep = read_sweep_results(results)
     uav_counts = {s["name"]: float(s["uav_count"]) for s in sweep.get("scenarios", [])
                   if isinstance(s, dict) and "name" in s and isinstance(s.get("uav_count"), (int, float))}
     tables = _tables(header, rows)
     summaries = summarize(rows, [c for _, _, cols in tables for c in cols], uav_counts)
     out.mkdir(parents=True, exist_ok=True)
+    label = results.resolve().parent.name if label is None else label
     return [atomic_write_text(out / "constraints.md", _markdown(tables, summaries, sweep)),
-            atomic_write_text(out / "constraints.tex", _latex(tables, summaries, sweep,
-                                                              source.name if label is None else label)),
+            atomic_write_text(out / "constraints.tex", _latex(tables, summaries, sweep, label)),
             _plot(rows, out / "constraints.png")]
 
 

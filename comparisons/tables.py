@@ -662,6 +662,33 @@ def _plot(rows: list[dict], key: str, label: str, path: Path, log_scale: bool, s
     return save_figure(fig, path)
 
 
+def read_sweep_results(results: Path) -> tuple[list[str], list[dict], dict]:
+    """(header, rows, sweep) of a sweep's ``results.csv`` and the ``sweep.json`` beside it.
+
+    Raises :class:`FileNotFoundError` without ``results``, :class:`ValueError` when it holds no
+    run or no ``scenario`` and ``method`` columns, or ``sweep.json`` is not readable (each
+    naming the file), so that ``fieldctl table`` can say what is wrong.
+    """
+    if not results.is_file():
+        raise FileNotFoundError(f"{results}: no results to tabulate; run the sweep first")
+    try:
+        header, rows = read_csv(results)
+    except (StopIteration, UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{results}: not a sweep's results ({'empty file' if isinstance(exc, StopIteration) else exc})"
+                         ) from None
+    missing = [c for c in ("scenario", "method") if c not in header]
+    if missing:
+        raise ValueError(f"{results}: not a sweep's results (no {' and no '.join(missing)} column)")
+    if not rows:
+        raise ValueError(f"{results}: holds no run")
+    source = results.resolve().parent
+    try:
+        sweep = _read_sweep(source)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{source / 'sweep.json'}: not a sweep's description ({exc})") from None
+    return header, rows, sweep
+
+
 def write_tables(out: Path, columns: str | Sequence[str] | None = None, *, label: str | None = None,
                  results: Path | None = None) -> list[Path]:
     """Write ``table.md``, ``table.tex`` and the comparison plots of the sweep in ``out``.
@@ -701,29 +728,13 @@ def write_tables(out: Path, columns: str | Sequence[str] | None = None, *, label
     out = Path(out)
     chosen = resolve_columns(columns)
     results = Path(results) if results is not None else out / "results.csv"
-    if not results.is_file():
-        raise FileNotFoundError(f"{results}: no results to tabulate; run the sweep first")
-    try:
-        header, rows = read_csv(results)
-    except (StopIteration, UnicodeDecodeError, csv.Error) as exc:
-        raise ValueError(f"{results}: not a sweep's results ({'empty file' if isinstance(exc, StopIteration) else exc})"
-                         ) from None
-    missing = [c for c in ("scenario", "method") if c not in header]
-    if missing:
-        raise ValueError(f"{results}: not a sweep's results (no {' and no '.join(missing)} column)")
-    if not rows:
-        raise ValueError(f"{results}: holds no run")
-    source = results.resolve().parent
-    try:
-        sweep = _read_sweep(source)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{source / 'sweep.json'}: not a sweep's description ({exc})") from None
+    header, rows, sweep = read_sweep_results(results)
     summaries = summarize(rows, sweep.get("time_limit_s"))
     keys = chosen if chosen is not None else _default_columns(summaries)
     out.mkdir(parents=True, exist_ok=True)
     paths = [atomic_write_text(out / "table.md", _markdown(summaries, sweep, keys)),
              atomic_write_text(out / "table.tex", _latex(summaries, sweep, keys,
-                                                         source.name if label is None else label))]
+                                                         results.resolve().parent.name if label is None else label))]
     for key, plot_label, name, log_scale in PLOTS:
         paths.append(_plot(rows, key, plot_label, out / name, log_scale, sweep))
     return paths
