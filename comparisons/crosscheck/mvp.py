@@ -267,6 +267,20 @@ class BlueSkySession:
         with contextlib.redirect_stdout(self.log):
             self.bs.sim.step()
 
+    def fly(self, steps: int, centre) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step the simulation ``steps`` times: times (K,), positions (K, N, 3) (:meth:`xyz`), tracks
+        (K, N) [rad, ccw from east] and ground speeds (K, N) [m/s], the set-up state first."""
+        traf = self.bs.traf
+        n = traf.ntraf
+        xyz, trk, gs = np.empty((steps + 1, n, 3)), np.empty((steps + 1, n)), np.empty((steps + 1, n))
+        for k in range(steps + 1):
+            if k:
+                self.step()
+            xyz[k] = self.xyz(centre)
+            trk[k] = np.radians(90.0 - traf.trk)
+            gs[k] = traf.gs
+        return BS_SIMDT * np.arange(steps + 1), xyz, trk, gs
+
     def xyz(self, centre=(0.0, 0.0)) -> np.ndarray:
         """(N, 3) positions [m]: the orthographic map around ``centre`` (lat, lon) [deg] (x east, y north),
         and altitude. Distances within 40 NM of the centre are kept to a few parts in 1e5."""
@@ -378,16 +392,7 @@ def bluesky_super_conflict(n: int = 8, duration: float = DURATION, centre=BS_CEN
             s.fail(what)
     speed = float(np.mean(traf.tas))
     steps = int(math.ceil(duration * 2.0 * radius / speed / BS_SIMDT))
-    xyz = np.empty((steps + 1, n, 3))
-    trk = np.empty((steps + 1, n))
-    gs = np.empty((steps + 1, n))
-    for k in range(steps + 1):
-        if k:
-            s.step()
-        xyz[k] = s.xyz(centre)
-        trk[k] = np.radians(90.0 - traf.trk)
-        gs[k] = traf.gs
-    t = BS_SIMDT * np.arange(steps + 1)
+    t, xyz, trk, gs = s.fly(steps, centre)
     tr = Tracks("BlueSky", t, xyz, trk, start, goal, radius, speed, BS_ZONE_NM * NM, BS_ZONE_FT * FT,
                 course0=trk[0] - np.radians(dhdg))
     tr.extra["gs_kts"] = (float(gs.min() / KTS), float(gs.max() / KTS))
@@ -635,18 +640,8 @@ def bluesky_pair(geom: PairGeometry, centre=BS_CENTRE) -> Tracks:
                              alt_ft=BS_ALT_FT, cas_kts=BS_CAS_KTS, wpt=(ga, go)))
     settings = (f"ZONER {BS_ZONE_NM!r}", f"ZONEDH {BS_ZONE_FT!r}", f"DTLOOK {BS_DTLOOK!r}", f"RFACH {BS_RFACH!r}")
     s.setup(aircraft, settings, BS_ASAS_DT, BS_SIMDT)
-    traf = s.bs.traf
     steps = int(math.ceil(PAIR_RUN * t_goal / BS_SIMDT))
-    xyz = np.empty((steps + 1, 2, 3))
-    trk = np.empty((steps + 1, 2))
-    gs = np.empty((steps + 1, 2))
-    for k in range(steps + 1):
-        if k:
-            s.step()
-        xyz[k] = s.xyz(centre)
-        trk[k] = np.radians(90.0 - traf.trk)
-        gs[k] = traf.gs
-    t = BS_SIMDT * np.arange(steps + 1)
+    t, xyz, trk, gs = s.fly(steps, centre)
     return Tracks("BlueSky", t, xyz, trk, start, goal, BS_CIRCLE_NM * NM, speed, BS_ZONE_NM * NM,
                   BS_ZONE_FT * FT, extra=dict(t_goal=t_goal, speed_range=(float(gs.min() / speed),
                                                                           float(gs.max() / speed))))
