@@ -168,6 +168,12 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
         and the metrics of :data:`comparisons.metrics.METRIC_KEYS`; a failed run has every key,
         NaN, and ``error`` set (:func:`fly` lists the failures). A run the simulator stopped
         (a non-finite state) has its metrics up to the stop and the simulator's ``error``.
+
+    Examples
+    --------
+    >>> log, metrics = run_one("circle-4", "field+cbf", 0, reference=False)
+    >>> metrics["los_pairs"], metrics["arrived_fraction"]
+    (0, 1.0)
     """
     sc = _resolve(scenario)
     get_method(method)
@@ -570,6 +576,14 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     result too and is reused like the others unless ``rerun_errors``. Rows of other
     fingerprints are kept in the store; ``results.csv`` holds this call's. Repeated scenarios
     or methods run once.
+
+    Examples
+    --------
+    >>> import csv, tempfile
+    >>> out = Path(tempfile.mkdtemp())
+    >>> results = run_sweep(["circle-4"], ["field"], 1, out, workers=1, progress=False)
+    >>> [(r["method"], r["seed"]) for r in csv.DictReader(open(results))]
+    [('field', '0')]
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: must be a whole number >= 1, got {seeds!r}")

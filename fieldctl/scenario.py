@@ -953,7 +953,29 @@ def load_scenario(spec: str) -> Scenario:
     """A scenario from a built-in name or a TOML file path, with optional ``+VARIANT`` suffixes.
 
     ``paper-exp1+drop30+latency0.5`` is ``paper-exp1`` with 30 % of messages dropped and 0.5 s of
-    latency (see :func:`apply_variant`). Raises :class:`ScenarioError`.
+    latency (see :func:`apply_variant`; the schema: docs/scenarios.md).
+
+    Parameters
+    ----------
+    spec : str
+        A built-in name (:func:`builtin_names`, or a generator such as ``circle-16``) or the path
+        of a TOML file, each optionally followed by ``+VARIANT`` suffixes.
+
+    Returns
+    -------
+    Scenario
+        Validated, every default filled in.
+
+    Raises
+    ------
+    ScenarioError
+        An unknown name or suffix, or a file that breaks the schema (the message names the key).
+
+    Examples
+    --------
+    >>> sc = load_scenario("paper-exp1+drop30")
+    >>> sc.count, sc.faults.drop_probability
+    (8, 0.3)
     """
     if "+" in spec and not Path(spec).exists():
         base, *tokens = spec.split("+")

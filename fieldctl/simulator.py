@@ -511,7 +511,39 @@ class Simulator:
 
 
 def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "") -> RunLog:
-    """Fly ``scenario`` once (see :class:`Simulator`)."""
+    """Fly ``scenario`` once (see :class:`Simulator`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to fly (:func:`fieldctl.scenario.load_scenario`).
+    controller
+        The method's controller: ``reset(scenario, rng)`` and ``command(view)`` returning the
+        desired velocities (N, 3); the simulator never imports a method.
+    safety_filter : optional
+        ``reset(scenario, rng)`` and ``filter(view, u_ref)`` returning the filtered virtual
+        controls and a :class:`FilterStepReport`; None flies the autopilot's command.
+    seed : int
+        Seeds the initial jitter, the faults and the controller's random generator.
+    method : str
+        The method's name, recorded in the log.
+
+    Returns
+    -------
+    RunLog
+        The logged states, controls and filter reports, the continuous-time separation record
+        and the arrival times; ``error`` set when the run stopped early (a non-finite state).
+
+    Examples
+    --------
+    >>> from fieldctl.scenario import load_scenario
+    >>> from comparisons.methods import build_method
+    >>> sc = load_scenario("circle-4")
+    >>> controller, _ = build_method("field", sc, 0)
+    >>> log = simulate(sc, controller, seed=0, method="field")
+    >>> log.error is None, log.states.shape[1]
+    (True, 4)
+    """
     return Simulator(scenario, controller, safety_filter, seed, method).run()
 
 

@@ -273,6 +273,21 @@ class CBFSafetyFilter:
     Parameters
     ----------
     config : FilterConfig, optional
+        Gains, margins, solver and row caps; the defaults when None (a scenario's
+        ``[methods.cbf]`` table gives them for the ``cbf`` and ``field+cbf`` methods).
+
+    Examples
+    --------
+    The paper's field through the filter on four UAVs swapping places on a circle:
+
+    >>> from fieldctl.scenario import load_scenario
+    >>> from fieldctl.simulator import simulate
+    >>> from comparisons.methods import build_method
+    >>> sc = load_scenario("circle-4")
+    >>> controller, _ = build_method("field", sc, 0)
+    >>> log = simulate(sc, controller, CBFSafetyFilter(), seed=0)
+    >>> bool(log.filter_reports["intervened"].any()), log.separation.los_pairs
+    (True, 0)
     """
 
     def __init__(self, config: FilterConfig | None = None):
