@@ -6,7 +6,7 @@ import importlib
 import pytest
 
 MODULES = ("fieldctl.scenario", "fieldctl.simulator", "comparisons.runner", "safety_filter.filter",
-           "comparisons.tables")
+           "comparisons.tables", "comparisons.methods.options")
 
 
 @pytest.mark.parametrize("name", MODULES)

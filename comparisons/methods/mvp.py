@@ -89,7 +89,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -100,28 +100,11 @@ from fieldctl.vehicle import CHI, wrap_angle, velocity_vectors
 
 from ..conflicts import ZERO_SPEED, ConflictSet, detect_conflicts, pair_keys
 from . import register
+from .options import check_option_number, option_table
 
 RESOLUTION_MODES = ("horizontal", "combined", "vertical")
 BOUNCE_TRACK_DIFF = math.radians(30.0)
 """BlueSky's bouncing-conflict test: tracks within 30 degrees of each other."""
-
-
-def check_option_number(where: str, value, lo=None, hi=None, lo_open=False) -> float:
-    """A finite number within ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``), else :class:`ScenarioError`.
-
-    Shared by the option tables of the ``mvp``, ``tcas`` and ``orca`` baselines; ``where`` names
-    the field (``methods.mvp.lookahead``) in the message.
-    """
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where}: must be a finite number, got {value!r}")
-    if lo is not None and (value < lo or (lo_open and value == lo)):
-        bound = f"> {lo}" if lo_open else f">= {lo}"
-        raise ScenarioError(f"{where}: must be {bound}" + (f" and <= {hi}" if hi is not None else "")
-                            + f", got {value!r}")
-    if hi is not None and value > hi:
-        raise ScenarioError(f"{where}: must be <= {hi}" + (f" and >= {lo}" if lo is not None else "")
-                            + f", got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -173,12 +156,7 @@ class MVPOptions:
     @classmethod
     def from_scenario(cls, scenario) -> "MVPOptions":
         """The options of ``scenario.methods["mvp"]``; unknown keys raise :class:`ScenarioError`."""
-        table = dict(scenario.methods.get("mvp", {}) or {})
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(table) - set(allowed))
-        if unknown:
-            raise ScenarioError(f"methods.mvp.{unknown[0]}: unknown key; allowed keys here: {', '.join(allowed)}")
-        return cls(**table)
+        return cls(**option_table(scenario, "mvp", cls))
 
 
 def envelope_limits(scenario):

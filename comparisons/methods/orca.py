@@ -81,7 +81,7 @@ horizon: the time to turn away from a wall, which a vehicle that cannot stop nee
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -92,7 +92,8 @@ from fieldctl.vehicle import CHI, V, FixedWing, velocity_vectors
 
 from ..conflicts import vertical_window
 from . import register
-from .mvp import check_option_number, sensed_obstacle_discs
+from .mvp import sensed_obstacle_discs
+from .options import check_option_number, option_table
 
 LP_EPSILON = 1e-5
 """RVO2's tolerance for parallel lines (``RVO_EPSILON``)."""
@@ -370,11 +371,7 @@ class ORCAOptions:
     @classmethod
     def from_scenario(cls, scenario) -> "ORCAOptions":
         """The options of ``scenario.methods["orca"]``; unknown keys raise :class:`ScenarioError`."""
-        table = dict(scenario.methods.get("orca", {}) or {})
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(table) - set(allowed))
-        if unknown:
-            raise ScenarioError(f"methods.orca.{unknown[0]}: unknown key; allowed keys here: {', '.join(allowed)}")
+        table = option_table(scenario, "orca", cls)
         opt = cls(**table)
         return cls(**{**table, "max_neighbours": int(opt.max_neighbours)})
 

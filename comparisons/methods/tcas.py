@@ -79,7 +79,7 @@ Obstacles are not avoided (TCAS resolves traffic only).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -89,7 +89,8 @@ from fieldctl.vehicle import velocity_vectors
 
 from ..conflicts import ZERO_SPEED, detect_conflicts
 from . import register
-from .mvp import check_option_number, envelope_limits
+from .mvp import envelope_limits
+from .options import check_option_number, option_table
 
 FT = 0.3048
 NM = 1852.0
@@ -216,11 +217,7 @@ class TCASOptions:
     @classmethod
     def from_scenario(cls, scenario) -> "TCASOptions":
         """The options of ``scenario.methods["tcas"]``; unknown keys raise :class:`ScenarioError`."""
-        table = dict(scenario.methods.get("tcas", {}) or {})
-        allowed = [f.name for f in fields(cls)]
-        unknown = sorted(set(table) - set(allowed))
-        if unknown:
-            raise ScenarioError(f"methods.tcas.{unknown[0]}: unknown key; allowed keys here: {', '.join(allowed)}")
+        table = option_table(scenario, "tcas", cls)
         if "sensitivity_level" in table and isinstance(table["sensitivity_level"], float) \
                 and table["sensitivity_level"].is_integer():
             table["sensitivity_level"] = int(table["sensitivity_level"])
