@@ -157,6 +157,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldctl.autopilot import AutopilotGains
+from fieldctl.errors import UserError
 from fieldctl.field import FieldParams
 from fieldctl.guidance import cruise_speed
 from fieldctl.scenario import Jitter, Scenario, SimulationSettings, UAVSpec
@@ -201,7 +202,7 @@ PER_UAV_OPTIONS = tuple((dchi, dh) for dchi in (0.0, 45.0, -45.0, 90.0, -90.0) f
 altitude offset in units of the escape height (0, up, down)."""
 
 
-class EncounterError(ValueError):
+class EncounterError(UserError):
     """A bad argument of the encounter study; the message names it and the allowed values."""
 
 

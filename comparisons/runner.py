@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fieldctl.errors import RunFailure
 from fieldctl.scenario import Scenario, load_scenario
 from fieldctl.simulator import simulate
 
@@ -55,7 +56,7 @@ RESULTS_NAME = "results.csv"
 SWEEP_NAME = "sweep.json"
 
 
-class RunTimeout(RuntimeError):
+class RunTimeout(RunFailure):
     """A run that went over its wall-time limit."""
 
 

@@ -57,6 +57,8 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
+from fieldctl.errors import UserError
+
 from .store import atomic_write_text, machine_info, read_csv, software_versions
 
 SHIFT_S = 10.0
@@ -366,7 +368,7 @@ def failure_reasons(rows: Sequence[dict]) -> str:
     return "; ".join(f"{short} {n}/{len(rows)}" for short, n in counts.items() if n) or UNDEFINED
 
 
-class UnknownColumnError(ValueError):
+class UnknownColumnError(UserError):
     """A column key that is not one of :data:`COLUMNS` (nor a preset of :data:`COLUMN_PRESETS`)."""
 
 

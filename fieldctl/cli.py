@@ -38,10 +38,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .errors import UserError
 from .scenario import VARIANTS, ScenarioError, builtin_names, load_scenario, override_tables
 
 
-class UsageError(ValueError):
+class UsageError(UserError):
     """A command-line value that is not allowed."""
 
 
@@ -548,12 +549,10 @@ COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "table": _cmd_table, "scal
 
 
 def main(argv: list[str] | None = None) -> int:
-    from comparisons.methods import UnknownMethodError
-
     args = _parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ScenarioError, UnknownMethodError, UsageError) as exc:
+    except UserError as exc:  # ScenarioError, UnknownMethodError, UsageError, ... (fieldctl.errors)
         print(f"fieldctl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -39,6 +39,7 @@ else:  # Python 3.10: the same parser from PyPI (a dependency there, see pyproje
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import UserError
 from .field import PRESETS, SIDE_RULES, FieldParams
 from .guidance import band_cruise_speed
 from .obstacles import Cylinder, Prism, Sphere, obstacle_distances
@@ -49,7 +50,7 @@ BUILTIN_FILES = ("paper-exp1", "paper-exp2", "paper-exp3")
 CIRCLE_RE = re.compile(r"^circle-(\d+)$")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UserError):
     """A scenario that cannot be flown; the message names the field and the allowed values."""
 
 

@@ -42,13 +42,14 @@ from typing import Protocol
 import numpy as np
 
 from .autopilot import autopilot_for
+from .errors import RunFailure
 from .neighbours import NeighbourGraph, edge_keys, find_keys
 from .scenario import Scenario
 from .separation import SeparationMonitor, SeparationSummary, interpolation_error_bound
 from .vehicle import STATE_DIM, FixedWing, Particle, SaturationTally, row_norm, wrap_angle
 
 
-class SimulationError(RuntimeError):
+class SimulationError(RunFailure):
     """A run that cannot go on (a non-finite state, a filter that returned garbage)."""
 
 

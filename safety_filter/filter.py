@@ -155,6 +155,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from fieldctl.errors import UserError
 from fieldctl.obstacles import obstacle_distances
 from fieldctl.simulator import BARRIER_FAMILIES, FilterStepReport
 from fieldctl.vehicle import CHI, GAMMA, H, V
@@ -217,7 +218,7 @@ class LazyTexts(Sequence):
         return repr(list(self))
 
 
-class FilterInputError(ValueError):
+class FilterInputError(UserError):
     """Numbers reaching the filter that it cannot act on (a non-finite state or reference)."""
 
 

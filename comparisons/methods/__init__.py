@@ -20,10 +20,11 @@ import importlib
 from dataclasses import dataclass
 from typing import Callable
 
+from fieldctl.errors import UserError
 from fieldctl.scenario import ScenarioError
 
 
-class UnknownMethodError(ValueError):
+class UnknownMethodError(UserError):
     """A method name that is not registered; the message lists the registered ones."""
 
 
