@@ -5,6 +5,20 @@ simulator is handed what it returns. Register with :func:`register`; the modules
 register themselves when it is imported. Names are those of the table in
 docs/design.md, "Baselines".
 
+Methods from outside the package (plugins), wherever a method name is taken (``run``,
+``compare`` with its process pool or Dask, ``scaling``, ``encounters``):
+
+* an entry point of the group :data:`ENTRY_POINT_GROUP` (``fieldctl.methods``) in the user's
+  installed package, ``social = "mypackage.methods:build"``: registered under its entry-point
+  name when the registry is first read;
+* a name ``package.module:factory``: the module is imported and the factory registered under
+  that name on first use (in every worker too, which imports it the same way; the module must be
+  importable there, e.g. on ``PYTHONPATH``).
+
+The factory's docstring's first line is its description; a ``centralized = True`` attribute
+marks a method that reads the global state. A plugin that cannot be imported, or that is not
+callable, is an :class:`UnknownMethodError` naming it and why.
+
 A scenario's ``[methods.<name>]`` tables hold the options of one method each, and each method
 validates its own table when it is built. The names of the tables are checked here, where the
 registry is known (:func:`check_method_tables`), not in :mod:`fieldctl.scenario`, which may not
@@ -18,6 +32,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from typing import Callable
 
 from fieldctl.errors import UserError
@@ -54,6 +69,54 @@ def register(name: str, description: str, centralized: bool = False):
     return wrap
 
 
+ENTRY_POINT_GROUP = "fieldctl.methods"
+"""The entry-point group through which an installed package adds methods."""
+
+_PLUGIN_ERRORS: dict[str, str] = {}
+_entry_points_loaded = False
+
+
+def _plugin_spec(name: str, factory) -> MethodSpec:
+    if not callable(factory):
+        raise UnknownMethodError(f"method {name!r}: {factory!r} is not callable; a method is a factory "
+                                 "build(scenario, seed) -> (controller, safety_filter or None)")
+    doc = (getattr(factory, "__doc__", None) or "").strip().splitlines()
+    return MethodSpec(name, doc[0] if doc else f"plugin {name}", factory, bool(getattr(factory, "centralized", False)))
+
+
+def _load_entry_points() -> None:
+    """Register the methods of the installed packages' ``fieldctl.methods`` entry points, once;
+    one that fails to load is remembered with its error (reported when it is asked for)."""
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in REGISTRY:
+            continue
+        try:
+            REGISTRY[ep.name] = _plugin_spec(ep.name, ep.load())
+        except Exception as exc:  # a broken plugin must not break the other methods
+            _PLUGIN_ERRORS[ep.name] = f"entry point {ep.value!r} of group {ENTRY_POINT_GROUP!r}: {exc}"
+
+
+def _load_factory(name: str) -> MethodSpec:
+    """Import ``module:factory`` and register the factory under ``name``."""
+    module, _, attr = name.partition(":")
+    if not module or not attr:
+        raise UnknownMethodError(f"method {name!r}: a plugin is named package.module:factory")
+    try:
+        mod = importlib.import_module(module)
+    except Exception as exc:
+        raise UnknownMethodError(f"method {name!r}: cannot import module {module!r} ({type(exc).__name__}: {exc}); "
+                                 "is it on PYTHONPATH or installed?") from None
+    factory = getattr(mod, attr, None)
+    if factory is None:
+        raise UnknownMethodError(f"method {name!r}: module {module!r} has no {attr!r}")
+    REGISTRY[name] = _plugin_spec(name, factory)
+    return REGISTRY[name]
+
+
 def _load_all() -> None:
     for mod in METHOD_MODULES:
         try:
@@ -61,6 +124,7 @@ def _load_all() -> None:
         except ModuleNotFoundError as exc:
             if exc.name != f"{__name__}.{mod}":
                 raise
+    _load_entry_points()
 
 
 def method_names() -> list[str]:
@@ -72,11 +136,17 @@ def method_names() -> list[str]:
 
 
 def get_method(name: str) -> MethodSpec:
-    """The registered method ``name``; :class:`UnknownMethodError` names the allowed ones."""
+    """The registered method ``name`` (or the plugin ``package.module:factory``, imported on first
+    use); :class:`UnknownMethodError` names the allowed ones, or why a plugin did not load."""
     _load_all()
-    if name not in REGISTRY:
-        raise UnknownMethodError(f"unknown method {name!r}; allowed: {', '.join(method_names())}")
-    return REGISTRY[name]
+    if name in REGISTRY:
+        return REGISTRY[name]
+    if name in _PLUGIN_ERRORS:
+        raise UnknownMethodError(f"method {name!r} could not be loaded: {_PLUGIN_ERRORS[name]}")
+    if ":" in name:
+        return _load_factory(name)
+    raise UnknownMethodError(f"unknown method {name!r}; allowed: {', '.join(method_names())} (or a plugin "
+                             "package.module:factory)")
 
 
 def check_method_tables(scenario) -> None:
