@@ -11,7 +11,7 @@ import numpy as np
 
 from comparisons.methods import build_method
 from fieldctl.scenario import Jitter, Scenario, SimulationSettings, UAVSpec, scenario_from_dict
-from fieldctl.simulator import simulate
+from fieldctl.simulator import FilterStepReport, simulate
 
 
 def two_uav_encounter(kind: str, jitter: bool = True, methods=None, altitude=100.0):
@@ -63,3 +63,26 @@ def planner_encounter(kind: str, method: str, short: dict, methods=None, t_max=N
 def min_separation(log):
     """Smallest horizontal distance between two UAVs while vertically within h_pr."""
     return separation(log)[0]
+
+
+class EnvelopeAbuse:
+    """A deliberately bad "filter" that drives the envelope: full thrust (UAV 0), a 90 deg/s turn
+    reversed every 0.5 s (UAV 1), full pull-up (UAV 2), full push-over (UAV 3), and full
+    deceleration for the UAVs in ``decelerate``; the others fly their reference."""
+
+    def __init__(self, decelerate=()):
+        self.decelerate = list(decelerate)
+
+    def reset(self, scenario, vehicle):
+        pass
+
+    def filter(self, view, u_ref):
+        u = u_ref.copy()
+        u[0, 0] = 20.0
+        u[1, 1] = math.radians(90.0) * (1.0 if int(view.t / 0.5) % 2 == 0 else -1.0)
+        u[2, 2] = 1.0
+        u[3, 2] = -1.0
+        u[self.decelerate, 0] = -20.0
+        z = np.zeros(len(u))
+        return u, FilterStepReport(intervened=z > 0, infeasible=z > 0, fallback=z > 0, slack=z,
+                                   solve_time_s=z + 1e-6)

@@ -10,8 +10,10 @@ import pytest
 from comparisons import metrics as M
 from fieldctl.obstacles import Cylinder
 from fieldctl.scenario import scenario_from_dict
-from fieldctl.simulator import FilterStepReport, RunLog, simulate
+from fieldctl.simulator import RunLog, simulate
 from fieldctl.vehicle import velocity_vectors
+
+from _cases import EnvelopeAbuse
 
 NAN = float("nan")
 DT = 0.05
@@ -27,26 +29,6 @@ class Onward:
 
     def command(self, view):
         return velocity_vectors(view.state)
-
-
-class Abuse:
-    """A deliberately bad filter: full thrust (UAV 0), a 90 deg/s turn reversed every 0.5 s (UAV 1),
-    full pull-up near the ceiling (UAV 2), full push-over near the floor (UAV 3), full
-    deceleration (UAV 4); UAVs 5 and 6 fly head-on at each other through a manned zone."""
-
-    def reset(self, scenario, vehicle):
-        pass
-
-    def filter(self, view, u_ref):
-        u = u_ref.copy()
-        u[0, 0] = 20.0
-        u[1, 1] = math.radians(90.0) * (1.0 if int(view.t / 0.5) % 2 == 0 else -1.0)
-        u[2, 2] = 1.0
-        u[3, 2] = -1.0
-        u[4, 0] = -20.0
-        z = np.zeros(len(u))
-        return u, FilterStepReport(intervened=z > 0, infeasible=z > 0, fallback=z > 0, slack=z,
-                                   solve_time_s=z + 1e-6)
 
 
 def cruise_scenario(uavs, t_max=3.0, envelope=None, obstacles=()):
@@ -69,7 +51,8 @@ def abuse():
                  Cylinder(center=(0.0, 1540.0), radius=10.0, base=85.0, height=115.0, velocity=(0.0, -20.0),
                           label="manned-0"))
     sc = cruise_scenario(uavs, envelope={"roll_rate_max_deg": 60.0}, obstacles=obstacles)
-    log = simulate(sc, Onward(), Abuse())
+    # the envelope abuse, UAV 4 decelerating too; UAVs 5 and 6 fly head-on at each other through a manned zone
+    log = simulate(sc, Onward(), EnvelopeAbuse(decelerate=[4]))
     return log, M.compute_metrics(log)
 
 

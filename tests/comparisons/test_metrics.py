@@ -16,6 +16,8 @@ from fieldctl.scenario import Scenario, Separation, UAVSpec
 from fieldctl.simulator import RunLog
 from fieldctl.vehicle import Envelope
 
+from _cases import EnvelopeAbuse
+
 NAN = float("nan")
 
 
@@ -394,25 +396,6 @@ class _Onward:
         return v
 
 
-class _Abuse:
-    """A deliberately aggressive filter: full thrust (UAV 0), a 90 deg/s turn reversed every
-    0.5 s (UAV 1), full pull-up (UAV 2), full push-over near the floor (UAV 3); UAV 4 as piloted."""
-
-    def reset(self, scenario, vehicle):
-        self.t = 0.0
-
-    def filter(self, view, u_ref):
-        from fieldctl.simulator import FilterStepReport
-
-        u = u_ref.copy()
-        u[0, 0] = 20.0
-        u[1, 1] = math.radians(90.0) * (1.0 if int(view.t / 0.5) % 2 == 0 else -1.0)
-        u[2, 2] = 1.0
-        u[3, 2] = -1.0
-        z = np.zeros(len(u))
-        return u, FilterStepReport(intervened=z > 0, infeasible=z > 0, fallback=z > 0, slack=z, solve_time_s=z + 1e-6)
-
-
 def test_every_envelope_key_can_fail():
     """An aggressive filter and controller drive every envelope_* key of METRIC_KEYS above 0."""
     from fieldctl.scenario import scenario_from_dict
@@ -424,7 +407,7 @@ def test_every_envelope_key_can_fail():
                              "envelope": {"roll_rate_max_deg": 60.0},
                              "jitter": {"position_std": 0.0, "heading_std_deg": 0.0},
                              "simulation": {"dt": 0.05, "t_max": 3.0}})
-    m = M.compute_metrics(simulate(sc, _Onward(), _Abuse()))
+    m = M.compute_metrics(simulate(sc, _Onward(), EnvelopeAbuse()))
     keys = [k for k in M.METRIC_KEYS if k.startswith("envelope_")]
     assert len(keys) == 27
     zero = [k for k in keys if not m[k] > 0]
