@@ -100,8 +100,8 @@ def _failure(stage: str, exc: BaseException) -> str:
     return f"{stage}: {type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
-def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None):
-    """Build ``method`` and fly it once.
+def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None, *, progress=None):
+    """Build ``method`` and fly it once (``progress``: the hook of :func:`fieldctl.simulator.simulate`).
 
     Returns ``(log, None, wall_s)``, or ``(None, error text, wall_s)`` on failure, with ``wall_s``
     the wall time spent building and flying. Failures caught: the method cannot be built for the
@@ -123,7 +123,7 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
         if safety_filter is not None:
             safety_filter = _Deadline(safety_filter, deadline, time_limit_s)
     try:
-        log = simulate(scenario, controller, safety_filter, seed=seed, method=method)
+        log = simulate(scenario, controller, safety_filter, seed=seed, method=method, progress=progress)
     except RunTimeout as exc:
         return None, f"timeout: {exc}", time.perf_counter() - start
     except Exception as exc:
@@ -141,7 +141,7 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
 
 
 def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_limit_s: float | None = None,
-            keep_log: bool = True):
+            keep_log: bool = True, progress=None):
     """Fly one method on one scenario with one seed and compute its metrics.
 
     Parameters
@@ -161,6 +161,9 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
         Wall-time limit; a run over it becomes an error row.
     keep_log : bool
         Return the :class:`~fieldctl.simulator.RunLog` (False returns None, for workers).
+    progress : callable, optional
+        ``progress(t, t_max)`` for the run of ``method`` (not the reference run): the hook of
+        :func:`fieldctl.simulator.simulate` (``fieldctl run`` draws its bar with it).
 
     Returns
     -------
@@ -179,7 +182,7 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     sc = _resolve(scenario)
     get_method(method)
     check_method_tables(sc)
-    log, error, wall = fly(sc, method, seed, time_limit_s)
+    log, error, wall = fly(sc, method, seed, time_limit_s, progress=progress)
     if log is None:
         return None, empty_metrics(error, wall_time_s=wall)
     ref = None

@@ -3,6 +3,7 @@
 Sub-commands::
 
     fieldctl run SCENARIO --method NAME --out DIR [--seed S] [--plot [--animate]] [--set KEY=VALUE ...]
+                 [--progress | --no-progress]
     fieldctl compare --scenarios A,B --methods M1,M2 --seeds K --out DIR [--workers W] [--scheduler ADDR]
                      [--time-limit S] [--rerun-errors] [--force] [--set KEY=VALUE ...] [--columns KEY,...]
     fieldctl table RESULTS.csv [--columns KEY,...] [--out DIR] [--label NAME]
@@ -33,9 +34,11 @@ success criteria it failed, those of the comparison tables: :func:`comparisons.t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from .errors import UserError
@@ -208,6 +211,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--animate", action="store_true",
                    help="with --plot, also write an animated GIF (--animate without --plot is a usage error)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help=SET_HELP)
+    r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="a progress bar on stderr over simulated time (t of t_max, steps/s, ETA), redrawn a few "
+                        "times a second (default: on when stderr is a terminal). With the bar or without it, "
+                        "stderr gets one plain last line when the run ends (steps, wall time, steps/s, "
+                        "UAV-steps/s), and one line when the compiled kernels are built on first use; without "
+                        "the bar stderr has no carriage returns")
 
     c = sub.add_parser("compare", help="run a grid of scenarios x methods x seeds and write the tables")
     c.add_argument("--scenarios", required=True)
@@ -281,6 +290,145 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):  # no stream, or a closed one
+        return False
+
+
+class RunProgress:
+    """What ``fieldctl run`` shows of its run on stderr: the ``progress(t, t_max)`` hook of
+    :func:`fieldctl.simulator.simulate`, drawing a tqdm bar (the library of the ``compare`` and
+    ``encounters`` bars) of simulated time out of ``t_max``, steps/s and tqdm's ETA.
+
+    A call costs one clock read and two attribute stores; the bar opens at the first call (the
+    run's start, after the method's build and reset) and is redrawn at most every
+    :attr:`INTERVAL_S` of wall time. Without a bar (``bar=False``) nothing is drawn, but the
+    wall-clock times of the first and last calls (:attr:`first`, :attr:`last`) are kept for the
+    last line (:func:`rate_line`). :meth:`close` draws the final time and clears the bar.
+    """
+
+    INTERVAL_S = 0.25
+    BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| t {n:.1f}/{total:.1f} s [{elapsed}<{remaining}{postfix}]"
+
+    def __init__(self, scenario, bar: bool):
+        self.dt = float(scenario.simulation.dt)
+        self.wants_bar = bar
+        self.first: float | None = None
+        self.last: float | None = None
+        self.t = 0.0
+        self._next = 0.0
+        self._mark: tuple[float, float] | None = None  # (t, wall clock) at the last drawing
+        self.bar = None
+
+    def __call__(self, t: float, t_max: float) -> None:
+        now = time.perf_counter()
+        self.last, self.t = now, t
+        if now < self._next:
+            return
+        self._next = now + self.INTERVAL_S
+        if self.first is None:
+            self.first = now
+            if self.wants_bar:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=float(t_max), desc="run", file=sys.stderr, leave=False, mininterval=0,
+                                miniters=0, dynamic_ncols=True, bar_format=self.BAR_FORMAT)
+        bar = self.bar
+        if bar is not None:
+            if self._mark is not None:
+                t0, w0 = self._mark
+                bar.set_postfix_str(f"{(t - t0) / self.dt / (now - w0):.0f} steps/s", refresh=False)
+            self._mark = (t, now)
+            bar.update(t - bar.n)
+
+    def say(self, text: str) -> None:
+        """One line on stderr, above the bar when there is one."""
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.update(self.t - self.bar.n)  # the final time, drawn once
+            self.bar.close()
+            self.bar = None
+
+
+COMPILE_ESTIMATE = {"plain": "10-20 s", "filter": "1-2 min"}
+"""How long the first build of the compiled (numba) kernels takes, without and with a safety
+filter: ``fieldctl run paper-exp1`` with an empty ``NUMBA_CACHE_DIR`` on the 2-core machine of
+2026-12-17 compiled for 7-11 s (``field``, ``none``) and 52 s (``field+cbf``; 80 s under load)."""
+
+
+class _Compiles:
+    """The wall-clock spans numba spent compiling, for :func:`rate_line`."""
+
+    def __init__(self):
+        self.spans: list[tuple[float, float]] = []
+        self.announced = False
+
+    def seconds_within(self, a: float | None, b: float | None) -> float:
+        if a is None or b is None:
+            return 0.0
+        return sum(max(0.0, min(e, b) - max(s, a)) for s, e in self.spans)
+
+
+@contextlib.contextmanager
+def _compile_notice(say, filtered: bool):
+    """Within the block, ``say`` one line once when numba builds a compiled kernel (``filtered``:
+    the method has a safety filter, whose kernels are most of the build: :data:`COMPILE_ESTIMATE`).
+
+    Every kernel of the project is compiled on first use and cached on disk (``cache=True``),
+    so a build happens once per machine (and after an edit of a kernel's module). numba's
+    ``numba:compile`` event is the reliable sign: ``Dispatcher.compile`` raises it only on a
+    cache miss, around the real compilation, and never for a kernel loaded from its cache; a
+    listener on it prints the notice as the first build starts and nothing on a warm cache.
+    Yields a :class:`_Compiles` with the spans spent compiling.
+    """
+    record = _Compiles()
+    what, estimate = (("simulator and filter", COMPILE_ESTIMATE["filter"]) if filtered
+                      else ("simulator", COMPILE_ESTIMATE["plain"]))
+    try:
+        from numba.core import event
+    except ImportError:  # no event API: say nothing rather than guess
+        yield record
+        return
+
+    class Listener(event.Listener):
+        depth = 0
+        start = 0.0
+
+        def on_start(self, ev):
+            if self.depth == 0:
+                self.start = time.perf_counter()
+                if not record.announced:
+                    record.announced = True
+                    say(f"fieldctl: compiling the {what} kernels (first use, {estimate}; cached on disk for the "
+                        "next runs)...")
+            self.depth += 1
+
+        def on_end(self, ev):
+            self.depth -= 1
+            if self.depth == 0:
+                record.spans.append((self.start, time.perf_counter()))
+
+    with event.install_listener("numba:compile", Listener()):
+        yield record
+
+
+def rate_line(log, compile_s: float = 0.0) -> str:
+    """The last line of ``fieldctl run`` on stderr: ``fieldctl: run: S steps in W s, R steps/s,
+    R*N UAV-steps/s``, W the simulation loop's wall time (``RunLog.wall_time_s``, the summary's
+    ``wall``), and ``(C s of it compiling the kernels, first use)`` when numba compiled during it."""
+    steps, wall = int(log.steps), float(log.wall_time_s)
+    rate = steps / wall if wall > 0 else float("nan")
+    note = f" ({compile_s:.1f} s of it compiling the kernels, first use)" if compile_s >= 0.05 else ""
+    return f"fieldctl: run: {steps} steps in {wall:.2f} s{note}, {rate:.0f} steps/s, {rate * log.count:.0f} UAV-steps/s"
+
+
 def _cmd_run(args) -> int:
     from comparisons.methods import check_method_tables, get_method
     from comparisons.runner import run_one
@@ -295,11 +443,19 @@ def _cmd_run(args) -> int:
     check_method_tables(scenario)  # a [methods.fiedl] table is refused here, not silently ignored
     seed = _int(args.seed, "seed", 0, 2**31 - 1)
     try:
-        spec.build(scenario, seed)  # options are checked here, before anything is written
+        filtered = spec.build(scenario, seed)[1] is not None  # options are checked here, before anything is written
     except ValueError as exc:
         raise UsageError(f"method {args.method!r}: {exc}") from None
     out = _out_dir(args.out)
-    log, metrics = run_one(scenario, args.method, seed)
+    show = args.progress if args.progress is not None else _is_terminal(sys.stderr)
+    display = RunProgress(scenario, bar=show)
+    try:
+        with _compile_notice(display.say, filtered) as built:
+            log, metrics = run_one(scenario, args.method, seed, progress=display)
+    finally:
+        display.close()
+    if log is not None:
+        print(rate_line(log, built.seconds_within(display.first, display.last)), file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     if log is not None:
         write_trajectory_csv(log, out / "trajectory.csv")

@@ -21,6 +21,12 @@ from .vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, X, Y
 
 TRAJECTORY_COLUMNS = ("t", "uav", "x", "y", "h", "V", "chi", "gamma", "phi", "n", "T", "arrived")
 
+TRAJECTORY_DTYPES = {"t": "float64", "uav": "int64", **{c: "float64" for c in TRAJECTORY_COLUMNS[2:-1]},
+                     "arrived": "bool"}
+"""The dtype of each ``trajectory.csv`` column (the file writes ``uav`` as an integer and
+``arrived`` as 0/1): the columns of :func:`trajectory_columns`, :meth:`RunLog.to_dataframe
+<fieldctl.simulator.RunLog.to_dataframe>` and :func:`fieldctl.runs.load_run`."""
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -78,16 +84,38 @@ def write_json(path: Path, obj) -> Path:
     return atomic_write_bytes(path, (text + "\n").encode())
 
 
-def trajectory_table(log) -> np.ndarray:
-    """One row per UAV per logged step, in :data:`TRAJECTORY_COLUMNS` order."""
+def trajectory_columns(log) -> dict[str, np.ndarray]:
+    """The columns of ``trajectory.csv``, one row per UAV per logged step (UAV fastest), by name
+    in :data:`TRAJECTORY_COLUMNS` order, each of its :data:`TRAJECTORY_DTYPES` dtype.
+
+    The one definition of the trajectory table: :func:`write_trajectory_csv` writes it and
+    :meth:`RunLog.to_dataframe <fieldctl.simulator.RunLog.to_dataframe>` holds it. The controls
+    are the flown ones, NaN at t = 0 (none has acted yet); ``arrived`` is True from the UAV's
+    arrival time on.
+    """
     k, n = log.states.shape[:2]
     t = np.repeat(log.t, n)
     uav = np.tile(np.arange(n), k)
     s = log.states.reshape(k * n, -1)
     c = log.controls.reshape(k * n, -1)
     arrived = (np.isfinite(log.arrival_time)[None, :] & (log.arrival_time[None, :] <= log.t[:, None] + 1e-9))
-    return np.column_stack((t, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
-                            c[:, PHI], c[:, N_LOAD], c[:, THRUST], arrived.reshape(-1)))
+    values = (t, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
+              c[:, PHI], c[:, N_LOAD], c[:, THRUST], arrived.reshape(-1))
+    return {name: np.asarray(v, dtype=TRAJECTORY_DTYPES[name]) for name, v in zip(TRAJECTORY_COLUMNS, values)}
+
+
+def trajectory_table(log) -> np.ndarray:
+    """:func:`trajectory_columns` as one float array (``uav`` and ``arrived`` as numbers), one row
+    per UAV per logged step, in :data:`TRAJECTORY_COLUMNS` order."""
+    return np.column_stack(tuple(trajectory_columns(log).values()))
+
+
+def trajectory_frame(log):
+    """:func:`trajectory_columns` as a :class:`pandas.DataFrame` (a copy: changing it leaves the
+    log alone); what :meth:`RunLog.to_dataframe <fieldctl.simulator.RunLog.to_dataframe>` returns."""
+    import pandas as pd   # here, not at the top: importing fieldctl stays cheap
+
+    return pd.DataFrame(trajectory_columns(log), columns=list(TRAJECTORY_COLUMNS), copy=True)
 
 
 def write_trajectory_csv(log, path: Path) -> Path:

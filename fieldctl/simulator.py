@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -294,6 +294,26 @@ class RunLog:
         removed = np.isfinite(self.removal_time)[None, :] & (self.t[:, None] >= self.removal_time[None, :] - 1e-9)
         return ~removed
 
+    def to_dataframe(self):
+        """The trajectory as a :class:`pandas.DataFrame`: the table ``trajectory.csv`` holds.
+
+        One row per UAV per logged step (UAV fastest), the columns of ``trajectory.csv`` in its
+        order, ``t, uav, x, y, h, V, chi, gamma, phi, n, T, arrived`` (SI units, radians; note
+        that :attr:`states` orders its columns (x, y, h, V, gamma, chi)), with the dtypes of
+        :data:`fieldctl.output.TRAJECTORY_DTYPES`: ``uav`` int64, ``arrived`` bool, the others
+        float64. The controls are the flown ones, NaN at t = 0 (the file's empty cells). Full
+        precision (the file keeps 10 significant digits); :func:`fieldctl.load_run` reads a
+        written run back into the same columns and dtypes.
+
+        Returns
+        -------
+        pandas.DataFrame
+            A copy: changing it leaves the log alone.
+        """
+        from .output import trajectory_frame
+
+        return trajectory_frame(self)
+
 
 def make_vehicle(scenario: Scenario):
     """The vehicle a scenario flies."""
@@ -314,10 +334,14 @@ class Simulator:
         Seeds the initial-state jitter and the controller's random stream.
     method : str
         Name recorded in the log.
+    progress : callable, optional
+        ``progress(t, t_max)``, called as the run goes (see :func:`simulate`).
     """
 
-    def __init__(self, scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = ""):
+    def __init__(self, scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "",
+                 progress: Callable[[float, float], object] | None = None):
         self.scenario = scenario
+        self.progress = progress
         self.controller = controller
         self.safety_filter = safety_filter
         self.seed = seed
@@ -372,6 +396,9 @@ class Simulator:
             log_uref.append(ur)
             log_u.append(u)
 
+        progress, t_max = self.progress, float(sim.t_max)
+        if progress is not None:
+            progress(0.0, t_max)
         start = time.perf_counter()
         step = 0
         t = 0.0
@@ -445,6 +472,8 @@ class Simulator:
                 new_state[~active] = state[~active]
             step += 1
             t = step * dt
+            if progress is not None:
+                progress(t, t_max)
             if not math.isfinite(new_state.sum()) and not np.all(np.isfinite(new_state[active])):
                 bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
                 error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
@@ -511,7 +540,8 @@ class Simulator:
         return est
 
 
-def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "") -> RunLog:
+def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "", *,
+             progress: Callable[[float, float], object] | None = None) -> RunLog:
     """Fly ``scenario`` once (see :class:`Simulator`).
 
     Parameters
@@ -528,6 +558,14 @@ def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, 
         Seeds the initial jitter, the faults and the controller's random generator.
     method : str
         The method's name, recorded in the log.
+    progress : callable, optional
+        ``progress(t, t_max)``, a hook for a progress display: called with ``(0.0, t_max)``
+        before the first step and after every step with the simulated time reached ``t`` [s]
+        and the scenario's ``simulation.t_max`` [s]; ``t`` never decreases, and the last call
+        is at the run's final time (also when it stops early: every UAV arrived, or an error).
+        Called from the step loop, so it must be cheap (a caller that draws should throttle
+        itself, e.g. on the wall clock); what it returns is ignored and what it raises
+        propagates. None (the default) calls nothing.
 
     Returns
     -------
@@ -545,7 +583,7 @@ def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, 
     >>> log.error is None, log.states.shape[1]
     (True, 4)
     """
-    return Simulator(scenario, controller, safety_filter, seed, method).run()
+    return Simulator(scenario, controller, safety_filter, seed, method, progress=progress).run()
 
 
 __all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate",

@@ -432,3 +432,74 @@ def test_crosscheck_refuses_an_unknown_check():
     assert r.returncode == 2
     assert "unknown check 'rvo'" in r.stderr and "mvp, orca, tcas, planners" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+RATE_LINE = r"fieldctl: run: (\d+) steps in \d+\.\d\d s( \(\d+\.\d s of it compiling the kernels, first use\))?, " \
+            r"\d+ steps/s, \d+ UAV-steps/s"
+SHORT_RUN = ["run", "circle-4", "--method", "field", "--set", "simulation.t_max=5"]  # 100 steps of 0.05 s
+
+
+@pytest.mark.parametrize("flag", [[], ["--no-progress"]])
+def test_run_progress_off_has_no_carriage_return_and_ends_with_the_rate_line(tmp_path, capsys, flag):
+    import re
+
+    # captured stderr is not a terminal: no bar by default, as with --no-progress
+    assert main([*SHORT_RUN, "--out", str(tmp_path / "run"), *flag]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    last = err.splitlines()[-1]
+    match = re.fullmatch(RATE_LINE, last)
+    assert match and match.group(1) == "100", err
+
+
+def test_run_progress_forced_on_a_pipe_draws_the_bar(tmp_path, capsys):
+    import re
+
+    assert main([*SHORT_RUN, "--out", str(tmp_path / "run"), "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "\r" in err and "t 5.0/5.0 s" in err  # at least one update: the final time, drawn on close
+    assert re.fullmatch(RATE_LINE, err.split("\r")[-1].strip().splitlines()[-1]), err
+
+
+def test_rate_line_format():
+    from types import SimpleNamespace
+
+    from fieldctl.cli import rate_line
+
+    log = SimpleNamespace(steps=200, wall_time_s=0.5, count=4)
+    assert rate_line(log) == "fieldctl: run: 200 steps in 0.50 s, 400 steps/s, 1600 UAV-steps/s"
+    assert rate_line(log, 0.234) == ("fieldctl: run: 200 steps in 0.50 s (0.2 s of it compiling the kernels, "
+                                     "first use), 400 steps/s, 1600 UAV-steps/s")
+
+
+def test_compile_notice_only_when_numba_really_compiles():
+    from numba import njit
+
+    from fieldctl.cli import _compile_notice
+
+    said = []
+
+    @njit
+    def inner(x):
+        return x + 1.0
+
+    @njit
+    def outer(x):
+        return inner(x) * 2.0
+
+    with _compile_notice(said.append, filtered=False) as record:
+        assert outer(1.0) == 4.0  # two compilations, nested: one notice
+    assert len(said) == 1 and said[0].startswith("fieldctl: compiling the simulator kernels (first use")
+    assert record.seconds_within(0.0, float("inf")) > 0.0
+    said.clear()
+    with _compile_notice(said.append, filtered=True):
+        outer(2.0)  # already compiled: no notice
+    assert said == []
+
+
+def test_run_help_documents_progress(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--progress, --no-progress" in text and "on when stderr is a terminal" in text
+    assert "no carriage returns" in text

@@ -191,3 +191,16 @@ def test_sensor_noise_perturbs_the_estimates_only():
     err = np.concatenate([v.state[:, :3] - log.states[k, :, :3] for k, v in enumerate(spy.views)])
     assert err.std() == pytest.approx(0.5, rel=0.1)
     assert abs(err.mean()) < 0.05
+
+
+@pytest.mark.parametrize("name, t_max", [("circle-4", 5.0), ("paper-exp1", None)])
+def test_progress_hook_sees_non_decreasing_time_ending_at_the_final_time(name, t_max):
+    # circle-4 flies to its time limit; paper-exp1 stops early, when every UAV has arrived
+    sc = short(name, t_max) if t_max is not None else load_scenario(name)
+    calls = []
+    log = simulate(sc, field_for(sc), progress=lambda t, limit: calls.append((t, limit)))
+    ts = np.array([t for t, _ in calls])
+    assert calls[0][0] == 0.0 and {limit for _, limit in calls} == {sc.simulation.t_max}
+    assert np.all(np.diff(ts) >= 0) and len(calls) == log.steps + 1  # before the loop, then once a step
+    assert ts[-1] == pytest.approx(log.t[-1])
+    assert (ts[-1] < sc.simulation.t_max) == (t_max is None)
