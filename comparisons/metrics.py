@@ -152,6 +152,7 @@ METRIC_KEYS: tuple[str, ...] = (
     *[f"margin_{lim}_{part}" for lim in MARGIN_LIMITS for part in MARGIN_PARTS],
     "filter_interventions", "filter_infeasible", "filter_inaccurate", "filter_fallbacks",
     "filter_barrier_relaxed", "filter_rows_dropped", "filter_one_way_rows", "filter_slack_max",
+    "filter_outside_safe_set", "filter_certified_relaxed",
     "filter_solve_us_p50", "filter_solve_us_p99",
     *[f"filter_{part}_share_{fam}" for fam in BARRIER_FAMILIES for part in ("active", "relaxed")],
     "filter_change_mean", "filter_change_p99",
@@ -944,6 +945,12 @@ def margin_series(log) -> dict[str, np.ndarray | None]:
 #   filter_barrier_relaxed  possible barrier violations: UAV-steps where a separation, obstacle
 #                           or geofence row was relaxed beyond tolerance (whatever the cause), or
 #                           the fallback was flown;
+#   filter_outside_safe_set UAV-steps that started outside the certified safe set: no backup
+#                           manoeuvre certified every static solid in range (safety_filter/filter.py,
+#                           "Obstacles"); what follows such a step is not covered by the certificate;
+#   filter_certified_relaxed UAV-steps where a certified row (a static solid's) was missed by more
+#                           than the slack tolerance: 0 whenever every step starts inside the safe set
+#                           and nothing else competes for the slack at obstacle_priority;
 #   filter_rows_dropped     sensed neighbours left out by the filter's row cap
 #                           (max_neighbour_rows), summed over UAV-steps;
 #   filter_one_way_rows     separation rows to a cooperative neighbour that had no row back that
@@ -1258,6 +1265,8 @@ def compute_metrics(log, reference=None, lookahead_s: float = CONFLICT_LOOKAHEAD
         "filter_inaccurate": filter_count(log, "inaccurate"),
         "filter_fallbacks": filter_count(log, "fallback"),
         "filter_barrier_relaxed": filter_count(log, "barrier_relaxed"),
+        "filter_outside_safe_set": filter_count(log, "outside_safe_set"),
+        "filter_certified_relaxed": filter_count(log, "certified_relaxed"),
         "filter_rows_dropped": filter_sum(log, "rows_dropped"),
         "filter_one_way_rows": filter_sum(log, "one_way_rows"),
         "filter_slack_max": filter_slack_max(log),

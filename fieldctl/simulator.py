@@ -191,7 +191,11 @@ class FilterStepReport:
     obstacle or geofence row relaxed beyond tolerance, or the fallback flown (a possible barrier
     violation). ``rows_dropped`` (int) counts the sensed neighbours left out by the filter's row
     cap and ``one_way_rows`` (int) the rows to a cooperative neighbour that had no row back this
-    step (full responsibility). A filter that does not report one of these four gets zeros.
+    step (full responsibility). ``outside_safe_set``: the UAV started the step outside its
+    certified safe set (no certified backup manoeuvre clears what it certifies); and
+    ``certified_relaxed``: a certified row (one whose safe set its backup keeps) was missed by
+    more than the tolerance. A filter that does not report one of these six gets zeros (or
+    False).
 
     ``active`` and ``relaxed_family`` (N, F) bool, optional: per barrier family (names in
     ``families``, F of them) whether a row of the family was active at the command flown, and
@@ -211,6 +215,8 @@ class FilterStepReport:
     barrier_relaxed: np.ndarray | None = None
     rows_dropped: np.ndarray | None = None
     one_way_rows: np.ndarray | None = None
+    outside_safe_set: np.ndarray | None = None
+    certified_relaxed: np.ndarray | None = None
     active: np.ndarray | None = None
     relaxed_family: np.ndarray | None = None
     families: tuple = ()
@@ -218,7 +224,7 @@ class FilterStepReport:
     def __post_init__(self):
         n = len(self.intervened)
         for name, dtype in (("inaccurate", bool), ("barrier_relaxed", bool), ("rows_dropped", np.intp),
-                            ("one_way_rows", np.intp)):
+                            ("one_way_rows", np.intp), ("outside_safe_set", bool), ("certified_relaxed", bool)):
             if getattr(self, name) is None:
                 setattr(self, name, np.zeros(n, dtype))
 
@@ -379,7 +385,8 @@ class Simulator:
         log_t, log_s, log_c, log_uref, log_u = [], [], [], [], []
         ctrl_time, filt_time = [], []
         reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": [],
-                   "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": []}
+                   "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": [],
+                   "outside_safe_set": [], "certified_relaxed": []}
         # the filter's change |u - u_ref| (N,) every step, and its per-family activity (N, F) when the
         # filter names its barrier families (``barrier_families``) and reports them
         changes, fam_reports = [], {"active": [], "relaxed_family": []}

@@ -23,8 +23,12 @@ degree one in u and is built from a manoeuvre the rate box of
 
 * collision cones (:func:`collision_cone`, Thontepu et al., "Control barrier functions in UGVs
   for kinematic obstacle avoidance: a collision cone approach", C3BF) for the neighbours, spheres
-  and cylinder sides: the safe set asks that the relative velocity point outside the cone the
+  and moving cylinders: the safe set asks that the relative velocity point outside the cone the
   keep-out ball subtends, which straight flight preserves, so turning alone keeps it;
+* for a static vertical solid, the certificates of two backup manoeuvres: the evasive turning
+  circle (:func:`evasive_circle`, Squires, Pierpaoli and Egerstedt 2018: the circle flown at the
+  guaranteed turn clears the footprint) and straight flight (:func:`straight_clearance`: the ray
+  ahead clears it); each backup holds its own barrier constant or raises it;
 * a turning-distance wall (:func:`turning_wall`), the analogue for a turn-rate-limited vehicle
   of the braking-distance barrier of Wang, Ames and Egerstedt (2017) and an evasive-manoeuvre
   (backup) barrier in the sense of Squires, Pierpaoli and Egerstedt (2018): the UAV must be able
@@ -39,6 +43,7 @@ The speed band and the vertical-rate limits are plain first-order barriers on V 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -334,6 +339,202 @@ def side_tangent(d: np.ndarray, dv: np.ndarray, fr_i: Frame, radius, sigma: floa
 
 
 # ------------------------------------------------------------------------------------------
+# backup manoeuvres for a vertical solid moving at a constant velocity (zero for a static one)
+RAY_GRID, RAY_REFINE = 33, 24
+"""Samples of the coarse search and golden-section steps of :func:`ray_minimum`."""
+
+
+def ray_minimum(origin: np.ndarray, direction: np.ndarray, reach: np.ndarray, distance, disc_centre=None):
+    """``min_{s in [0, reach]} d(origin + s direction)`` per row, its minimiser and gradient there.
+
+    ``origin``, ``direction`` (M, 2) (``direction`` a unit vector, or zero for the point itself);
+    ``reach`` (M,); ``distance(points (K, 2)) -> (d (K,), normal (K, 2 or 3))`` a signed distance
+    and its unit gradient. The minimum is found on ``RAY_GRID`` samples of ``[0, reach]``,
+    refined by ``RAY_REFINE`` golden-section steps between the neighbours of the best sample
+    (exact for a convex footprint, whose distance is convex along a line), and compared with the
+    ray's start. For a disc footprint (``disc_centre`` (2,) given) the minimiser is exact in
+    closed form: the foot of the centre on the ray, ``s* = clip((o - origin) . direction, 0,
+    reach)``. Returns ``d* (M,), g (M, 2), s* (M,)``.
+    """
+    m = len(origin)
+    if not direction.any():     # a point (the evasive circle of a static solid): no search
+        d, g = distance(origin)
+        return d, g[:, :2], np.zeros(m)
+    if disc_centre is not None:
+        s_star = np.clip(np.einsum("mk,mk->m", np.asarray(disc_centre)[None, :2] - origin, direction), 0.0, reach)
+        d, g = distance(origin + s_star[:, None] * direction)
+        return d, g[:, :2], s_star
+
+    def along(t):   # d and gradient at origin + t direction, t (M, K)
+        pts = origin[:, None, :] + t[..., None] * direction[:, None, :]
+        d, g = distance(pts.reshape(-1, 2))
+        return d.reshape(t.shape), g[:, :2].reshape(t.shape + (2,))
+
+    grid = np.linspace(0.0, 1.0, RAY_GRID)[None, :] * reach[:, None]
+    d_grid, _ = along(grid)
+    best = grid[np.arange(m), np.argmin(d_grid, axis=1)]
+    step = reach / (RAY_GRID - 1)
+    lo, hi = np.maximum(best - step, 0.0), best + step
+    ratio = 0.5 * (math.sqrt(5.0) - 1.0)
+    for _ in range(RAY_REFINE):
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        d_ab, _ = along(np.stack((a, b), axis=1))
+        left = d_ab[:, 0] <= d_ab[:, 1]
+        hi, lo = np.where(left, b, hi), np.where(left, lo, a)
+    s_star = 0.5 * (lo + hi)
+    both, g = along(np.stack((np.zeros(m), s_star), axis=1))
+    start = both[:, 0] <= both[:, 1]    # a minimum at the start: the distance grows along the ray
+    pick = np.where(start, 0, 1)
+    ar = np.arange(m)
+    return both[ar, pick], g[ar, pick], np.where(start, 0.0, s_star)
+
+
+def _unit(v: np.ndarray):
+    norm = np.hypot(v[:, 0], v[:, 1])
+    return np.where(norm[:, None] > 1e-9, v / np.maximum(norm, 1e-9)[:, None], 0.0), norm
+
+
+def evasive_circle_centres(position: np.ndarray, fr_i: Frame, turn_accel: float, side: np.ndarray):
+    """Centres (M, 2) and radii (M,) of the evasive turning circles of :func:`evasive_circle`.
+
+    ``side`` (M,): ``+1`` the left turn, ``-1`` the right turn. The radius is
+    ``rho = (V cos g)^2 / turn_accel``; the centre ``p + side rho e_chi`` (``e_chi`` is the
+    horizontal left normal of the flight direction).
+    """
+    v_h = fr_i.speed * fr_i.cos_gamma
+    rho = v_h * v_h / turn_accel
+    return position[:, :2] + (side * rho)[:, None] * fr_i.e_chi[:, :2], rho
+
+
+def evasive_circle(position: np.ndarray, fr_i: Frame, distance, solid_velocity: np.ndarray, reach: np.ndarray,
+                   turn_accel: float, side: np.ndarray, margin, disc_centre=None) -> BarrierRows:
+    """Keep-out of a vertical solid by the evasive turning circle (a certified backup).
+
+    Parameters
+    ----------
+    position : (M, 3)
+    fr_i : Frame
+    distance : callable
+        ``distance(points (K, 2)) -> (d (K,), normal (K, 2 or 3))``: the horizontal signed
+        distance to the solid's footprint now, and its unit gradient.
+    solid_velocity : (M, 2)
+        ``w``, the solid's constant horizontal velocity (zero for a static solid).
+    reach : (M,)
+        How far along its track the solid is followed [m] (beyond, its distance only grows).
+    turn_accel : float
+        ``a``: the lateral acceleration the rate box guarantees at every speed of the envelope
+        (the filter's ``turn_accel``).
+    side : (M,)
+        ``s``: ``+1`` the left turn, ``-1`` the right one.
+    margin : float or (M,)
+        Keep-out margin [m] beyond the footprint (protection radius and sampled-data margin).
+    disc_centre : (2,), optional
+        The footprint's centre when it is a disc (a cylinder): the minimum along the solid's
+        track in closed form (:func:`ray_minimum`).
+
+    Returns
+    -------
+    BarrierRows
+
+    Notes
+    -----
+    The backup manoeuvre (Squires, Pierpaoli and Egerstedt 2018, constructive barrier
+    certificates for fixed-wing vehicles): turn towards ``s`` at the lateral acceleration ``a``
+    at constant speed. Its path is the circle of radius ``rho = v_h^2 / a`` (``v_h = V cos g``)
+    about ``c = p + s rho e_chi``, which stays fixed while the manoeuvre is flown. The solid's
+    footprint ``F`` moves on ``F + w tau``; the circle keeps it (grown by ``margin``) clear for
+    ever iff the distance from ``c`` to every future footprint is at least ``rho``, i.e. in the
+    solid's frame the ray ``c - w tau`` (``tau >= 0``) stays ``rho`` away from ``F``::
+
+        h = min_{tau >= 0} d(c - w tau) - rho - margin        (static: h = d(c) - rho - margin).
+
+    Lie derivative along eq. 1 (``e_h = (cos chi, sin chi)``, ``e_chi`` the left normal,
+    ``de_chi/dt = -chi' e_h``, ``g`` the unit gradient of ``d`` at the minimiser; the envelope
+    theorem): ``c' = v_h e_h - s rho chi' e_h + s rho' e_chi`` relative to the solid's
+    ``w``, with ``rho' = 2 v_h (V' cos g - V sin g gamma') / a``, so::
+
+        dh/dt = g . (v_h e_h - w) - s rho (g . e_h) chi' + (s g . e_chi - 1) rho'.
+
+    The backup flies ``chi' = s a / v_h`` (the lateral acceleration ``V cos(g) chi' = a``) at
+    ``V' = gamma' = 0`` and gives ``dh/dt = -g . w``: zero at an interior minimum along the ray
+    ``-w``, ``>= 0`` at its start (the distance grows along it). On the boundary the CBF
+    condition is met by a command inside the rate box, so ``h >= 0`` is control-invariant under
+    the envelope. Slowing down (``rho' < 0``) only helps, as ``s g . e_chi - 1 <= 0``.
+    """
+    centres, rho = evasive_circle_centres(position, fr_i, turn_accel, side)
+    back, _ = _unit(-solid_velocity)
+    dist, g, _ = ray_minimum(centres, back, reach, distance, disc_centre)
+    v_h = fr_i.speed * fr_i.cos_gamma
+    e_h = np.stack((fr_i.e_chi[:, 1], -fr_i.e_chi[:, 0]), axis=1)
+    g_e = np.einsum("mk,mk->m", g, e_h)
+    radial = side * np.einsum("mk,mk->m", g, fr_i.e_chi[:, :2]) - 1.0
+    d_rho = 2.0 * v_h / turn_accel      # d rho / d v_h
+    gain = np.stack((radial * d_rho * fr_i.cos_gamma, -side * rho * g_e,
+                     -radial * d_rho * fr_i.speed * fr_i.sin_gamma), axis=1)
+    return BarrierRows(dist - rho - margin, v_h * g_e - np.einsum("mk,mk->m", g, solid_velocity), gain)
+
+
+def straight_clearance(position: np.ndarray, fr_i: Frame, distance, solid_velocity: np.ndarray,
+                       reach: np.ndarray, margin, disc_centre=None) -> BarrierRows:
+    """Keep-out of a vertical solid by straight flight (the other certified backup).
+
+    Parameters
+    ----------
+    position : (M, 3)
+    fr_i : Frame
+    distance : callable
+        As :func:`evasive_circle`.
+    solid_velocity : (M, 2)
+        ``w``, the solid's constant horizontal velocity (zero for a static solid).
+    reach : (M,)
+        Length [m] of the relative path searched, beyond which the distance only grows.
+    margin : float or (M,)
+        Keep-out margin [m] beyond the footprint.
+    disc_centre : (2,), optional
+        As :func:`evasive_circle`.
+
+    Returns
+    -------
+    BarrierRows
+
+    Notes
+    -----
+    The backup holds course and speed. In the solid's frame the UAV then moves on the ray
+    ``q(s) = p + s u_hat``, ``s >= 0``, along its relative horizontal velocity
+    ``u = v_h e_h - w`` (``u_hat = u / |u|``; for a static solid ``u_hat = e_h``), and keeps the
+    solid clear iff ``h >= 0`` with::
+
+        h = min_{s >= 0} d(p + s u_hat) - margin
+
+    (for a disc this is the collision cone's safe set, measured in metres). With ``s*`` the
+    minimiser and ``g`` the unit gradient of ``d`` at ``q(s*)``, the envelope theorem gives
+    ``dh/dp = g`` and ``dh/du_hat = s* g``; ``u_hat' = P u' / |u|`` (``P = I - u_hat u_hat'``)
+    and ``u' = v_h' e_h + v_h chi' e_chi``, ``v_h' = V' cos g - V sin g gamma'``::
+
+        dh/dt = g . u + (s* / |u|) (g . P e_h) v_h' + (s* v_h / |u|) (g . P e_chi) chi'.
+
+    Straight flight (``u' = 0``) gives ``g . u``: zero at an interior minimum, ``>= 0`` at
+    ``s* = 0`` (the distance grows along the ray), so ``h >= 0`` is invariant under the
+    backup, which the rate box always contains.
+    """
+    v_h = fr_i.speed * fr_i.cos_gamma
+    e_h = np.stack((fr_i.e_chi[:, 1], -fr_i.e_chi[:, 0]), axis=1)
+    rel = v_h[:, None] * e_h - solid_velocity
+    u_hat, speed = _unit(rel)
+    dist, g, s_star = ray_minimum(position[:, :2], u_hat, reach, distance, disc_centre)
+    g_u = np.einsum("mk,mk->m", g, u_hat)
+
+    def projected(x):   # g . P x
+        return np.einsum("mk,mk->m", g, x) - g_u * np.einsum("mk,mk->m", u_hat, x)
+
+    k = s_star / np.maximum(speed, 1e-9)
+    along = k * projected(e_h)
+    gain = np.stack((along * fr_i.cos_gamma, k * v_h * projected(fr_i.e_chi[:, :2]),
+                     -along * fr_i.speed * fr_i.sin_gamma), axis=1)
+    return BarrierRows(dist - margin, np.einsum("mk,mk->m", g, rel), gain)
+
+
+# ------------------------------------------------------------------------------------------
 # turning-distance wall (a backup manoeuvre for a vehicle that cannot stop)
 WALL_ALLOWANCE = 0.04
 """``q0`` of :func:`turning_wall`: the approach sine below which a flight is not yet counted as departing."""
@@ -502,4 +703,6 @@ def loiter_keep_in(position: np.ndarray, fr_i: Frame, normals: np.ndarray, offse
 
 __all__ = ["BarrierRows", "Frame", "frame", "acceleration_gain", "speed_min", "speed_max", "climb_rate",
            "descent_rate", "altitude_floor", "altitude_ceiling", "collision_cone", "separation",
-           "cone_obstacle", "turning_wall", "WALL_ALLOWANCE", "loiter_keep_in"]
+           "cone_obstacle", "evasive_circle_centres", "evasive_circle", "straight_clearance", "side_tangent",
+           "turning_wall",
+           "WALL_ALLOWANCE", "loiter_keep_in"]

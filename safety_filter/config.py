@@ -44,6 +44,12 @@ class FilterConfig:
     turn_fraction : float
         Share of the bank-limited turn (and pull-up, push-over) acceleration that the
         manoeuvre-based barriers assume; the rest is authority left for the QP.
+    separation_barrier : str
+        ``"cone"`` (the default): the collision cone on the keep-out ellipsoid, with the
+        right-hand offset and the look-ahead phase-in; ``"turn"``: the common-turn certificate
+        (:func:`safety_filter.kernels.turn_row`, horizontal, every sensed neighbour treated as
+        co-altitude), whose safe set the pair's right turns at one rate keep (see
+        :mod:`safety_filter.filter`, "Separation certified by a common turn"). Experimental.
     weight_speed, weight_turn, weight_climb : float
         Weights of the along-track, lateral and normal acceleration changes in the cost
         ``sum w_k (a_k - a_ref,k)^2``.
@@ -53,6 +59,12 @@ class FilterConfig:
     envelope_priority : float
         Factor >= 1 on ``rho1`` for the envelope rows' slack: when not everything can hold, the
         flight envelope (speed band, vertical rates, altitude) gives way last.
+    obstacle_priority : float
+        Factor >= 1 by which a static solid's row (the certified evasive circle, see
+        :mod:`safety_filter.filter`, "Obstacles") is weighted against the keep-out slack it shares
+        with the separation and moving-obstacle rows: missing it by ``d`` costs the slack of
+        missing those by ``obstacle_priority * d``, so an uncertified row that cannot hold (a fast
+        manned intruder already inside its cone) is not traded for entering a building.
     look_ahead : float or None
         Conflict look-ahead T [s]. A neighbour whose time to reach the keep-out at the current
         closing speed (at least 1 m/s) is below T is held to the full collision-cone condition;
@@ -90,12 +102,14 @@ class FilterConfig:
     obstacle_margin: float | None = None
     obstacle_vertical_margin: float | None = None
     turn_fraction: float = 0.9
+    separation_barrier: str = "cone"
     weight_speed: float = 1.0
     weight_turn: float = 1.0
     weight_climb: float = 1.0
     slack_linear: float = 300.0
     slack_quadratic: float = 100.0
     envelope_priority: float = 10.0
+    obstacle_priority: float = 10.0
     look_ahead: float | None = 5.0
     cooperative: tuple | None = None
     geofence: tuple | None = None
@@ -133,6 +147,8 @@ class FilterConfig:
             raise ValueError(msg) from None
 
 
+SEPARATION_BARRIERS = ("cone", "turn")
+"""The values of ``separation_barrier``."""
 _POSITIVE = ("separation_gain", "obstacle_gain", "envelope_gain", "weight_speed", "weight_turn", "weight_climb",
              "slack_linear", "intervention_tol", "eps_abs", "eps_rel")
 _NONNEG = ("slack_quadratic",)
@@ -164,10 +180,14 @@ def _validate(cfg: FilterConfig, where: str) -> None:
             raise ValueError(f"{where}.{key}: must be >= 0, got {getattr(cfg, key)!r}")
     if _num(cfg.horizontal_inflation, where, "horizontal_inflation") <= 1.0 or cfg.horizontal_inflation > 3.0:
         raise ValueError(f"{where}.horizontal_inflation: must be in (1, 3], got {cfg.horizontal_inflation!r}")
-    if _num(cfg.envelope_priority, where, "envelope_priority") < 1.0:
-        raise ValueError(f"{where}.envelope_priority: must be >= 1, got {cfg.envelope_priority!r}")
+    for key in ("envelope_priority", "obstacle_priority"):
+        if _num(getattr(cfg, key), where, key) < 1.0:
+            raise ValueError(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)!r}")
     if not 0.0 <= _num(cfg.head_on_offset, where, "head_on_offset") <= 1.0:
         raise ValueError(f"{where}.head_on_offset: must be in [0, 1], got {cfg.head_on_offset!r}")
+    if cfg.separation_barrier not in SEPARATION_BARRIERS:
+        raise ValueError(f"{where}.separation_barrier: must be one of {', '.join(SEPARATION_BARRIERS)}, "
+                         f"got {cfg.separation_barrier!r}")
     if not 0.0 < _num(cfg.turn_fraction, where, "turn_fraction") <= 1.0:
         raise ValueError(f"{where}.turn_fraction: must be in (0, 1], got {cfg.turn_fraction!r}")
     if cfg.look_ahead is not None and _num(cfg.look_ahead, where, "look_ahead") <= 0.0:

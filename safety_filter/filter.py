@@ -25,40 +25,35 @@ are enforced exactly by the rate box; the barriers are
   from its keep-out is phased in between ``T`` and ``2T`` (the rows are relaxed towards the
   bound the rate box implies), as conflict detection does with its look-ahead;
 * obstacles (the nearest ``max_obstacle_rows`` within the sensing range): the maximum of one
-  barrier per piece of the solid (Glotfelter, Cortés and Egerstedt 2017): a collision cone on a
-  sphere or on a cylinder's cross-section (under a side rule, the tangent half-plane of that
-  side; see "Side rule" below), a turning-distance wall on a prism's nearest side,
+  barrier per piece of the solid (Glotfelter, Cortés and Egerstedt 2017): for a cylinder or
+  prism, static or slower than ``v_min``, the certified pieces of
+  :mod:`safety_filter.obstacle_rows`; a collision cone on a sphere or on a faster cylinder's
+  cross-section (a manned aircraft), a turning-distance wall on a faster prism's nearest side;
   and braking distances over the top and under the base; any other solid with a
   ``signed_distance`` gets the turning-distance wall of its tangent plane;
 * geofence (optional box): the loiter-circle keep-in of
   :func:`safety_filter.barriers.loiter_keep_in`, which also holds in the corners.
 
-Side rule. With the scenario's ``side_rule`` (``[field]``, "left" or "right"), the collision cone of
-a static cylinder whose top is above the UAV (the obstacles the field turns around horizontally) is
-replaced by the tangent half-plane of :func:`safety_filter.barriers.side_tangent` on the
-prescribed side. Why: a cone admits both sides, and the QP's minimal change keeps the relative
-velocity on the side of the cone it is on, so a UAV whose velocity lies right of the cone when
-the obstacle is sensed stays right of it (the left tangent can only be reached through the
-cone, which the cone row forbids) even while the field turns it left: with the left rule UAVs
-passed on both sides, or all south. The half-plane ``h = |w| sin(theta - alpha) >= 0``
-(velocity relative to the disc on the prescribed side of the prescribed tangent) is a subset
-of the cone's safe set, of relative degree one, kept by straight flight (zero drift on its
-boundary), on the same keep-out radius with the same sampled-data margin. Per UAV and step:
+Obstacles and the side rule: :mod:`safety_filter.obstacle_rows` (the certified pieces of solids
+that are static or slower than ``v_min``, one backup manoeuvre per UAV for all of them, their
+``obstacle_priority`` in the keep-out slack, and the side rule's half-plane).
 
-* compliant (``h >= 0``): the half-plane row, with the usual condition;
-* recovering (``h < 0``, the disc ahead, and the backup of :meth:`CBFSafetyFilter._side_backup`
-  clears the keep-out: a turn towards the prescribed side at ``SIDE_BACKUP_SHARE`` of the
-  guaranteed turn while slowing, until compliant): the half-plane row with its demand capped
-  at the lateral acceleration ``SIDE_TURN_SHARE`` times the guaranteed turn, so a recovery asks
-  for a turn the rate box can fly rather than the whole deficit at once (the row then counts as
-  violated in ``violated_barriers`` until compliant);
-* otherwise (the prescribed side can no longer be reached safely, or the disc is passed): the
-  collision cone as without a side rule.
-
-The switch between pieces is from the state alone (no memory); each piece is a valid barrier
-and the cone's set contains the half-plane's, so a UAV that loses its backup falls back on the
-cone. With ``side_rule = "none"`` nothing changes. Prisms, spheres and moving cylinders keep
-their rows.
+Separation certified by a common turn (``separation_barrier = "turn"``, experimental). The
+collision cone is the pair's straight-flight certificate, which a turn-rate bound does not keep.
+The alternative row of :func:`safety_filter.kernels.turn_row` rests on one backup for every UAV:
+the right turn at the common rate ``omega = turn_accel / v_max`` (flyable at every speed of the
+envelope). Under it each UAV flies a circle of radius ``v_h / omega`` about a fixed centre and
+the pair's relative position turns rigidly about the centres' difference, so the closest
+approach is known in closed form and ``h`` (closest approach minus the keep-out) is constant
+under both backups. Because the backup is the same for every pair, the rows of all of a UAV's
+neighbours are met at once by its backup: with mutual links each UAV's row asks its own part of
+``dh/dt`` to do no worse than its own backup part, minus half of ``k h``, which its backup meets
+with equality, so the pairwise certificates are jointly feasible. Assumptions: every sensed
+neighbour is co-altitude (conservative: no vertical pass); a one-way link or a non-cooperative
+neighbour (flying straight) is not covered. Measured on circle-16/32/100 and paper-exp1..3 (seeds
+0-2, no LoS either way) it needs the QP's slack more often than the cone on all but circle-16
+and slows the formations (paper-exp1: about twice the time to the destination), so the cone
+stays the default.
 
 Sampled data. The simulator holds (phi, n, T) over a step of ``dt``. For an envelope barrier
 with ``|h''| <= c`` over a hold, ``k dt <= 1`` gives
@@ -163,6 +158,7 @@ from fieldctl.vehicle import CHI, GAMMA, H, V
 from . import barriers as bar
 from . import kernels as kern
 from .config import FilterConfig
+from .obstacle_rows import ObstacleRows
 from .qp import OSQPBank, QPLayout, QpsolversBank, check_solver
 
 ENV_NAMES = ("speed_min", "speed_max", "climb_rate", "descent_rate", "altitude_floor", "altitude_ceiling")
@@ -179,12 +175,6 @@ SLACK_TOL = 1e-2
 """Slack [m/s^2] above which a step counts as infeasible (ten times OSQP's default tolerance here)."""
 ACTIVE_TOL = 1e-2
 """Relative tolerance [m/s^2] within which a row or a box bound counts as active."""
-SIDE_TURN_SHARE = 1.0
-"""Share of the guaranteed turn acceleration a side-rule recovery asks for (see "Side rule")."""
-SIDE_BACKUP_SHARE = 0.9
-"""Share of the guaranteed turn acceleration the recovery's backup is checked with (below what it asks for)."""
-SIDE_BACKUP_DT, SIDE_BACKUP_STEPS = 0.1, 80
-"""Step [s] and number of steps of the side-rule recovery's backup (see ``_side_backup``)."""
 
 
 class LazyTexts(Sequence):
@@ -340,17 +330,16 @@ class CBFSafetyFilter:
         self.vertical_scale = self.sep_radius / self.sep_height
         self.sep_offset = cfg.head_on_offset * self.sep_radius
         self.margin_obs = 0.5 * a_max * dt * (dt + 1.0 / cfg.obstacle_gain)
+        # the evasive circle's centre accelerates by at most about twice a_max over a hold
+        self.margin_circle = 2.0 * self.margin_obs
         self.obs_margin = scenario.protection_radius if cfg.obstacle_margin is None else cfg.obstacle_margin
         self.obs_vmargin = (scenario.protection_height if cfg.obstacle_vertical_margin is None
                             else cfg.obstacle_vertical_margin)
         self.obstacles = tuple(scenario.obstacles)
-        rule = getattr(scenario.field_params, "side_rule", "none")
-        self.side_sign = {"left": 1.0, "right": -1.0}.get(rule, 0.0)
-        if self.side_sign:
-            grid = np.linspace(env.v_min, env.v_max, 16)
-            mid = np.full(16, 0.5 * (env.h_min + env.h_max))
-            lvl = np.column_stack((np.zeros((16, 2)), mid, grid, np.zeros((16, 2))))
-            self._side_decel = (grid, 0.9 * np.maximum(-vehicle.rate_bounds(lvl)[0][:, 0], 0.0))
+        self.obstacle_rows = ObstacleRows(
+            self.obstacles, cfg, env, vehicle, getattr(scenario.field_params, "side_rule", "none"), self.turn_accel,
+            self.pull_up, self.push_over, self.obs_margin, self.obs_vmargin, self.margin_obs, self.margin_alt,
+            self.margin_circle, dt)
         # A moving obstacle (a manned aircraft) is sensed from further away, as on a cooperative
         # surveillance picture (ADS-B): the sensing range plus what it covers in 2 look-aheads.
         speeds = np.array([float(np.hypot(*ob.velocity[:2])) for ob in self.obstacles])
@@ -391,160 +380,32 @@ class CBFSafetyFilter:
         look_ahead = 0.0 if cfg.look_ahead is None else float(cfg.look_ahead)
         # a neighbour's deviation from its dead-reckoned message, in the ball's coordinates (x, y, s h)
         self.age_accel = max(1.0, self.vertical_scale) * a_max
-        self._row_params = np.array([*env_bounds, self.pull_up, self.push_over, cfg.envelope_gain,
-                                     cfg.separation_gain, self.vertical_scale, self.sep_radius, self.sep_offset,
-                                     look_ahead, SPEED_FLOOR, self.age_accel])
+        # the common turn of the separation certificate: a rate every UAV of the envelope can fly
+        # (a lateral acceleration v_h omega <= v_max omega = turn_accel)
+        self.turn_rate = self.turn_accel / env.v_max if cfg.separation_barrier == "turn" else 0.0
+        self._env_bounds = np.array(env_bounds)
+        self._row_params = kern.RowParams(
+            pull_up=self.pull_up, push_over=self.push_over, envelope_gain=float(cfg.envelope_gain),
+            separation_gain=float(cfg.separation_gain), vertical_scale=self.vertical_scale, sep_radius=self.sep_radius,
+            sep_offset=self.sep_offset, look_ahead=look_ahead, speed_floor=SPEED_FLOOR, age_accel=self.age_accel,
+            turn_rate=self.turn_rate)
         self._tols = np.array([cfg.intervention_tol, SLACK_TOL, ACTIVE_TOL])
         self._none, self._no_command, self._no_codes = np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0, np.int64)
         nb = self.layout.n_barrier
         # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
         shapes = {"st": (n, 6), "frames": (n, 8), "gain": (n, nb, 3), "b": (n, nb), "relax": (n, nb),
+                  "priority": (n, nb),
                   "rows_z": (n, nb, 3), "b_req": (n, nb), "b_qp": (n, nb), "scale": (n, 3), "z_lo": (n, 3),
                   "z_hi": (n, 3), "q": (n, 5), "lower": (n, 5 + nb), "upper": (n, 5 + nb),
                   "csc": (n, self.layout.pattern().nnz), "rows": (n, nb, 3)}
         flags = {"finite": (n,), "filtered": (n,), "ok": (n,), "nonfinite": (n,), "keep_row": (n, nb),
-                 "capped": (n, nb), "uncontrollable": (n, nb)}
+                 "capped": (n, nb), "uncontrollable": (n, nb), "certified": (n, nb)}
         self._work = {**{k: np.empty(v) for k, v in shapes.items()},
                       **{k: np.empty(v, bool) for k, v in flags.items()},
                       **{k: np.empty(n, np.intp) for k in ("fb_code", "fb_arg", "solve")}}
         self.last = {}
 
     # ------------------------------------------------------------------------------------
-    def _obstacle_piece_rows(self, ob, idx, state, fr_i, t):
-        """Rows (value, drift, gain) of obstacle ``ob`` for UAVs ``idx``: the max-composition of its pieces.
-
-        The keep-out of a solid whose safe side is the union of "beside", "above" and "below"
-        is the maximum of one barrier per piece (Glotfelter, Cortés and Egerstedt 2017,
-        nonsmooth barrier functions); the CBF condition is imposed on the piece of largest value,
-        compared in metres (a cone value divided by the relative speed).
-        """
-        pos = state[idx, :3]
-        m = len(idx)
-        kind = getattr(ob, "kind", "")
-        vel = fr_i.velocity
-        margin = self.obs_margin + self.margin_obs
-        offset_frac = self.config.head_on_offset
-        pieces = []
-        if kind == "sphere":
-            c = ob.center_at(t)
-            vo = np.asarray(ob.velocity, float)
-            r = ob.radius + margin
-            rows = bar.cone_obstacle(c - pos, vo - vel, fr_i, r, offset_frac * r, horizontal=False)
-            return rows
-        if kind in ("cylinder", "prism"):
-            vo2 = np.asarray(ob.velocity, float)[:2]
-            vo = np.array([vo2[0], vo2[1], 0.0])
-            if kind == "cylinder":
-                c = np.append(ob.center_at(t), 0.0)
-                r = ob.radius + margin
-                side = bar.cone_obstacle(c - pos, vo - vel, fr_i, r, offset_frac * r, horizontal=True)
-                rel = (vo - vel)[:, :2]
-                rel_speed = np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-6)
-                score = side.value / rel_speed
-                if self.side_sign != 0.0 and not vo2.any():
-                    side, score = self._side_rule_rows(side, score, c - pos, vo - vel, fr_i, r, pos[:, 2] < ob.height)
-                pieces.append((side, score))
-            else:
-                mid = np.column_stack((pos[:, :2], np.full(m, 0.5 * (ob.base + ob.height))))
-                dist, normal = ob.signed_distance(mid, t)
-                normal = normal.copy()
-                normal[:, 2] = 0.0
-                nn = np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-                side = bar.turning_wall(dist - margin, normal / nn, np.tile(vo, (m, 1)), fr_i,
-                                        np.full(m, self.turn_accel), hold=self.dt)
-                pieces.append((side, side.value))
-            vm = self.obs_vmargin + self.margin_alt
-            top = bar.altitude_floor(pos[:, 2], fr_i, ob.height + vm, self.pull_up)
-            pieces.append((top, top.value))
-            if ob.base > self.envelope.h_min:
-                below = bar.altitude_ceiling(pos[:, 2], fr_i, ob.base - vm, self.push_over)
-                pieces.append((below, below.value))
-            score = np.stack([p[1] for p in pieces], axis=1)
-            pick = np.argmax(score, axis=1)
-            ar = np.arange(m)
-            value = np.stack([p[0].value for p in pieces], axis=1)[ar, pick]
-            drift = np.stack([p[0].drift for p in pieces], axis=1)[ar, pick]
-            gain = np.stack([p[0].gain for p in pieces], axis=1)[ar, pick]
-            return bar.BarrierRows(value, drift, gain)
-        # any other solid: its tangent plane (convex solids), with the weaker of turn and push-over
-        dist, normal = ob.signed_distance(pos, t)
-        vo = np.zeros(3)
-        if hasattr(ob, "velocity"):
-            vv = np.asarray(ob.velocity, float)
-            vo[:len(vv)] = vv
-        return bar.turning_wall(dist - margin, normal, np.tile(vo, (m, 1)), fr_i,
-                                np.full(m, min(self.turn_accel, self.push_over)), horizontal=False, hold=self.dt)
-
-    def _side_rule_rows(self, cone, score, d, dv, fr_i, r, tall):
-        """The side piece of a cylinder under the scenario's side rule (see "Side rule" in the module docstring).
-
-        ``cone``/``score``: the collision-cone piece and its score; ``tall`` (M,): the UAV is below
-        the top. Returns the piece and score to use: per UAV the tangent half-plane of
-        :func:`safety_filter.barriers.side_tangent` (compliant, or recovering with its demand
-        capped), or the cone where the prescribed side can no longer be reached.
-        """
-        rows, deficit, _ = bar.side_tangent(d, dv, fr_i, r, self.side_sign)
-        w = np.hypot(dv[:, 0], dv[:, 1])
-        ahead = np.einsum("mk,mk->m", d[:, :2], -dv[:, :2]) > 0.0
-        v_t = np.maximum(fr_i.speed * fr_i.cos_gamma, 1e-6)
-        compliant = deficit <= 0.0
-        reachable = np.zeros(len(w), bool)
-        try_idx = np.flatnonzero(tall & ahead & ~compliant & (w > 1e-6))
-        if len(try_idx):
-            r_all = np.broadcast_to(r, (len(w),))
-            reachable[try_idx] = self._side_backup(d[try_idx], fr_i.take(try_idx), r_all[try_idx])
-        use = tall & (w > 1e-6) & (compliant | reachable)
-        if not use.any():
-            return cone, score
-        recovering = use & ~compliant
-        drift = rows.drift.copy()
-        if recovering.any():
-            # ask for the turn towards the prescribed side at SIDE_TURN_SHARE of the guaranteed turn
-            cap = SIDE_TURN_SHARE * self.turn_accel * np.abs(rows.gain[:, 1]) / v_t
-            need = -(self.config.obstacle_gain * rows.value + rows.drift)
-            drift = np.where(recovering & (need > cap), -(self.config.obstacle_gain * rows.value + cap), drift)
-        m = use[:, None]
-        out = bar.BarrierRows(np.where(use, rows.value, cone.value), np.where(use, drift, cone.drift),
-                              np.where(m, rows.gain, cone.gain))
-        return out, np.where(use, np.inf, score)
-
-    def _side_backup(self, d, fr_i, r):
-        """Whether the side-rule recovery's backup clears the keep-out disc, per UAV (M,) bool.
-
-        The backup: turn towards the prescribed side at ``SIDE_TURN_SHARE`` of the guaranteed turn
-        acceleration while slowing at 0.9 of the level-flight deceleration of the rate box (to
-        ``v_min``), flown forward in steps of ``SIDE_BACKUP_DT`` until the velocity lies on the
-        prescribed side of the prescribed tangent (then straight flight keeps the half-plane). It
-        clears when the path stays outside the disc of radius ``r`` (margins included) until then;
-        a path that has not arrived within ``SIDE_BACKUP_STEPS`` does not clear. Relative to a
-        static disc (the obstacle's own motion is ignored: the side rule is applied to static
-        cylinders only).
-        """
-        env = self.envelope
-        sig = self.side_sign
-        p = -d[:, :2].copy()                 # the UAV relative to the centre
-        v = fr_i.speed * fr_i.cos_gamma
-        head = np.arctan2(-fr_i.e_chi[:, 0], fr_i.e_chi[:, 1])
-        ok = np.zeros(len(v), bool)
-        alive = np.ones(len(v), bool)
-        a_turn = SIDE_BACKUP_SHARE * self.turn_accel
-        dt = SIDE_BACKUP_DT
-        for _ in range(SIDE_BACKUP_STEPS):
-            ch, sh = np.cos(head), np.sin(head)
-            rho2 = p[:, 0] ** 2 + p[:, 1] ** 2
-            alive &= rho2 > r * r
-            # compliant: the velocity on the prescribed side of the prescribed tangent (w = v e_h, centre at -p)
-            cross = -p[:, 0] * sh + p[:, 1] * ch       # (J(-p)) . e_h
-            dot = -(p[:, 0] * ch + p[:, 1] * sh)       # (-p) . e_h
-            length = np.sqrt(np.maximum(rho2 - r * r, 0.0))
-            ok |= alive & (sig * length * cross - r * dot >= 0.0)
-            if (ok | ~alive).all():
-                break
-            v = np.maximum(env.v_min, v - dt * np.interp(v, self._side_decel[0], self._side_decel[1]))
-            head = head + sig * a_turn / v * dt
-            p = p + dt * v[:, None] * np.stack((np.cos(head), np.sin(head)), axis=1)
-        return ok
-
     @staticmethod
     def _messages(graph, n_edges: int):
         """The graph's per-edge messages as the kernels take them: ``heard`` (E, 6), ``age`` (E,), ``mutual`` (E,).
@@ -579,6 +440,9 @@ class CBFSafetyFilter:
         state = np.asarray(view.state, float)
         u_ref = np.asarray(u_ref, float)
         n = len(state)
+        if state.shape != (self.count, 6):
+            raise FilterInputError(f"state must have shape ({self.count}, 6) (the UAVs of the scenario the filter "
+                                   f"was reset for), got {state.shape}")
         if u_ref.shape != (n, 3):
             raise FilterInputError(f"u_ref must have shape ({n}, 3), got {u_ref.shape}")
         active = np.asarray(view.active, bool)
@@ -605,7 +469,8 @@ class CBFSafetyFilter:
         scaled, radius = np.empty((2, n_edges))
         neighbour = np.empty((n_edges, 6))
         bad_state, bad_ref, dropped, m, n_fb = kern.envelope_and_separation_rows(
-            state, u_ref, active, self.cooperative, src, dst, heard, age, mutual, self._row_params, lay.n_sep, st,
+            state, u_ref, active, self.cooperative, src, dst, heard, age, mutual, self._env_bounds, self._row_params,
+            lay.n_sep, st,
             finite, filtered, frames, value, gain, b, used, ids, relax, fb_code, fb_arg, force_fb, solve_all, kept,
             scaled, np.empty(n_edges, np.intp), neighbour, radius, row, rows_dropped, one_way)
         if bad_state >= 0:
@@ -620,6 +485,10 @@ class CBFSafetyFilter:
 
         # obstacle rows: the nearest sensed obstacles
         base_obs = lay.n_env + lay.n_sep
+        priority, certified = ws["priority"], ws["certified"]
+        priority[:] = 1.0
+        certified[:] = False
+        outside = np.zeros(n, bool)
         if lay.n_obs and self.obstacles:
             dist_all, _ = obstacle_distances(self.obstacles, st[:, :3], view.t)
             sensed = (dist_all < self.sensing_range + self._obstacle_reach[None, :]) & filtered[:, None]
@@ -629,18 +498,8 @@ class CBFSafetyFilter:
                 pick = np.argpartition(masked, lay.n_obs - 1, axis=1)[:, :lay.n_obs]
             else:
                 pick = np.tile(np.arange(k_all), (n, 1))
-            for slot in range(pick.shape[1]):
-                kk = pick[:, slot]
-                ok = np.isfinite(masked[np.arange(n), kk])
-                for k in np.unique(kk[ok]):
-                    idx = np.flatnonzero(ok & (kk == k))
-                    rows = self._obstacle_piece_rows(self.obstacles[k], idx, st, fr.take(idx), view.t)
-                    col = base_obs + slot
-                    value[idx, col] = rows.value
-                    gain[idx, col] = rows.gain
-                    b[idx, col] = -(cfg.obstacle_gain * rows.value + rows.drift)
-                    used[idx, col] = True
-                    ids[idx, col] = k
+            outside = self.obstacle_rows.write(pick, masked, st, fr, u_ref, view.t, base_obs, value, gain, b, used,
+                                               ids, priority, certified)
             self._obstacle_distances = dist_all
             self._t = view.t
         else:
@@ -668,7 +527,7 @@ class CBFSafetyFilter:
             ws["scale"], ws["z_lo"], ws["z_hi"], ws["q"], ws["lower"], ws["upper"],
             ws["csc" if self.bank.wants_csc else "rows"])
         wants_csc = self.bank.wants_csc
-        kern.qp_rows(gain, b, used, relax, lo, hi, u_ref, frames, self.weights_sqrt, SPEED_FLOOR, solve_idx,
+        kern.qp_rows(gain, b, used, relax, priority, lo, hi, u_ref, frames, self.weights_sqrt, SPEED_FLOOR, solve_idx,
                      cfg.slack_linear, cfg.envelope_priority, lay.n_env, wants_csc, scale, rows_z, b_hat, b_req,
                      b_qp, keep_row, capped, uncontrollable, z_lo, z_hi, z_ref, q, lower, upper, data)
         q, lower, upper, data = q[:m], lower[:m], upper[:m], data[:m]
@@ -746,8 +605,9 @@ class CBFSafetyFilter:
                                   active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
                                   violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)),
                                   inaccurate=inaccurate, barrier_relaxed=relaxed, rows_dropped=rows_dropped,
-                                  one_way_rows=one_way, active=fam_active, relaxed_family=fam_relaxed,
-                                  families=BARRIER_FAMILIES)
+                                  one_way_rows=one_way, outside_safe_set=outside & filtered_now,
+                                  certified_relaxed=(row_relaxed & certified).any(axis=1),
+                                  active=fam_active, relaxed_family=fam_relaxed, families=BARRIER_FAMILIES)
         return u, report
 
     def _per_family(self, rows: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ are cached on disk after their first compilation.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -124,6 +125,66 @@ def envelope_rows(kind, speed, cos_g, sin_g, altitude, bound, accel):
 
 
 @njit(**_JIT)
+def turn_row(d0, d1, vi, ci, si, vx, vy, omega, radius, soft):
+    """The common-turn separation certificate for one pair (see :mod:`safety_filter.filter`,
+    "Separation certified by a common turn"), horizontal.
+
+    ``d = p_j - p_i`` (the dead-reckoned neighbour relative to the UAV), ``vi``, ``(ci, si)`` the
+    UAV's horizontal speed and heading's cosine and sine, ``(vx, vy)`` the neighbour's horizontal
+    velocity, ``omega`` the common turn rate, ``radius`` the keep-out ``D``, ``soft`` the
+    regularisation ``eps`` [m] of the smaller norm. Each UAV's backup is the right turn at
+    ``omega``: its circle of radius ``rho = v_h / omega`` about ``c = p - rho n`` (``n`` the left
+    normal), with ``q = p - c = rho n``. With ``Dc = c_i - c_j`` and ``Dq = q_i - q_j``, the
+    relative position ``Dc + Dq`` turns about ``Dc`` with ``Dq`` rotating rigidly, so the pair's
+    closest approach under both backups is ``| |Dc| - |Dq| |`` and::
+
+        h = |Dc| - sqrt(|Dq|^2 + eps^2) - D        (|Dc| >= |Dq|; the mirror image otherwise).
+
+    Returns ``(h, own, own_backup, other, g_vh, g_chi)``: ``dh/dt`` is ``own + other`` with both
+    UAVs flying straight; ``own_backup`` is the UAV's part when it flies its backup (``dh/dt`` =
+    ``own_backup`` + the neighbour's backup part, which sum to 0); ``g_vh``, ``g_chi`` the gains of
+    the UAV's horizontal-speed rate and turn rate.
+    """
+    ni0, ni1 = -si, ci
+    rho_i = vi / omega
+    vj = math.sqrt(vx * vx + vy * vy)
+    if vj > 1e-9:
+        ej0, ej1 = vx / vj, vy / vj
+    else:
+        ej0, ej1 = ci, si
+    nj0, nj1 = -ej1, ej0
+    rho_j = vj / omega
+    # c = p - rho n, q = rho n; Dc = c_i - c_j = -d - rho_i n_i + rho_j n_j
+    dc0 = -d0 - rho_i * ni0 + rho_j * nj0
+    dc1 = -d1 - rho_i * ni1 + rho_j * nj1
+    dq0 = rho_i * ni0 - rho_j * nj0
+    dq1 = rho_i * ni1 - rho_j * nj1
+    a_c = math.sqrt(dc0 * dc0 + dc1 * dc1)
+    a_q = math.sqrt(dq0 * dq0 + dq1 * dq1)
+    if a_c >= a_q:      # the relative circle leaves the origin outside: h = |Dc| - |Dq|_eps - D
+        sign = 1.0
+        big, small = a_c, math.sqrt(a_q * a_q + soft * soft)
+        gc0, gc1 = dc0 / max(a_c, 1e-12), dc1 / max(a_c, 1e-12)
+        gq0, gq1 = dq0 / small, dq1 / small
+    else:               # it encloses it: h = |Dq| - |Dc|_eps - D
+        sign = -1.0
+        big, small = a_q, math.sqrt(a_c * a_c + soft * soft)
+        gc0, gc1 = dc0 / small, dc1 / small
+        gq0, gq1 = dq0 / max(a_q, 1e-12), dq1 / max(a_q, 1e-12)
+    h = big - small - radius
+    ei0, ei1 = ci, si
+    # straight flight: c' = v e, q' = 0; the backup: c' = 0, q' = v e
+    own = sign * vi * (gc0 * ei0 + gc1 * ei1)
+    own_backup = -sign * vi * (gq0 * ei0 + gq1 * ei1)
+    other = -sign * vj * (gc0 * ej0 + gc1 * ej1)
+    # c_i' = (v + rho chi') e - rho' n, q_i' = rho' n - rho chi' e, rho' = v_h' / omega
+    gs0, gs1 = gc0 + gq0, gc1 + gq1
+    g_chi = sign * rho_i * (gs0 * ei0 + gs1 * ei1)
+    g_vh = -sign * (gs0 * ni0 + gs1 * ni1) / omega
+    return h, own, own_backup, other, g_vh, g_chi
+
+
+@njit(**_JIT)
 def cone_rows(d, dd, radius, offset, soft):
     """:func:`cone_row` over M rows: ``value, drift, dh_dv (M, 3), length``; radius, offset (M,)."""
     m = d.shape[0]
@@ -151,14 +212,37 @@ def frames(st, out):
         out[i, 5], out[i, 6], out[i, 7] = v * cg * cc, v * cg * sc, v * sg
 
 
-ROW_PARAMS = ("v_min", "v_max", "climb", "descent", "floor", "ceiling", "pull_up", "push_over", "envelope_gain",
-              "separation_gain", "vertical_scale", "sep_radius", "sep_offset", "look_ahead", "speed_floor",
-              "age_accel")
-"""Order of the scalars in the ``params`` argument of :func:`envelope_and_separation_rows`."""
+class RowParams(NamedTuple):
+    """The scalars of :func:`envelope_and_separation_rows` (numba takes it as a named tuple)."""
+
+    pull_up: float
+    """Guaranteed pull-up acceleration of the altitude floor's braking distance [m/s^2]."""
+    push_over: float
+    """Guaranteed push-over acceleration of the altitude ceiling's braking distance [m/s^2]."""
+    envelope_gain: float
+    """Class-K gain ``k`` of the envelope rows [1/s]."""
+    separation_gain: float
+    """Class-K gain ``k`` of the separation rows [1/s]."""
+    vertical_scale: float
+    """``s`` of the separation ellipsoid as a ball in ``(x, y, s h)``."""
+    sep_radius: float
+    """Radius of that ball (margins included) [m]."""
+    sep_offset: float
+    """The right-hand-rule offset of the ball's centre [m]."""
+    look_ahead: float
+    """Conflict look-ahead [s] of the phase-in (``<= 0``: none)."""
+    speed_floor: float
+    """Speed [m/s] below which a UAV flies the fallback."""
+    age_accel: float
+    """Acceleration bound [m/s^2] of a neighbour in the ball's coordinates that widens the ball
+    with the message's age (``max(1, s) a_max``)."""
+    turn_rate: float
+    """Common turn rate [rad/s] of the separation certificate (:func:`turn_row`; ``0``: the cone)."""
 
 
 @njit(**_JIT)
-def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, heard, age, mutual, params, n_sep,
+def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, heard, age, mutual, env_bounds, params,
+                                 n_sep,
                                  st, finite, filtered, fr, value, gain, b, used, ids, relax, fb_code, fb_arg,
                                  force_fb, solve, kept, scaled, order, nb, radius, row, rows_dropped, one_way):
     """Envelope and separation rows of every UAV, and the reasons for a forced fallback.
@@ -185,15 +269,11 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, he
         Seconds since that message was sent.
     mutual : (E,) bool
         The reverse edge ``dst[e] -> src[e]`` exists this step.
-    params : (16,)
-        In :data:`ROW_PARAMS` order: the envelope rows' bounds with their sampled-data margins
-        (``v_min + m_V, v_max - m_V, climb - m_w, descent - m_w, h_min + m_h, h_max - m_h``), the
-        guaranteed pull-up and push-over of the braking distances, the class-K gains ``k`` of the
-        envelope and separation conditions, the separation ellipsoid as a ball in ``(x, y, s h)``
-        (``s``, radius) with the right-hand-rule offset, the conflict look-ahead [s] (``<= 0``:
-        none), the speed below which a UAV flies the fallback, and the acceleration bound
-        [m/s^2] of a neighbour in the ball's coordinates (``max(1, s) a_max``) that widens the
-        ball with the message's age.
+    env_bounds : (6,)
+        The envelope rows' bounds with their sampled-data margins, in the order of
+        ``safety_filter.filter.ENV_NAMES``: ``v_min + m_V, v_max - m_V, climb - m_w, descent - m_w,
+        h_min + m_h, h_max - m_h``.
+    params : RowParams
     n_sep : int
         Separation rows per UAV.
 
@@ -262,9 +342,10 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, he
                 bad_ref = i
     frames(st, fr)
     n_env = 6
-    pull_up, push_over, k_env, k_sep = params[6], params[7], params[8], params[9]
-    vscale, sep_radius, sep_offset, look_ahead = params[10], params[11], params[12], params[13]
-    age_accel = params[15]
+    pull_up, push_over, k_env, k_sep = params.pull_up, params.push_over, params.envelope_gain, params.separation_gain
+    vscale, sep_radius, sep_offset, look_ahead = params.vertical_scale, params.sep_radius, params.sep_offset, \
+        params.look_ahead
+    age_accel, turn_rate = params.age_accel, params.turn_rate
     value[:] = np.inf
     gain[:] = 0.0
     b[:] = -np.inf
@@ -276,7 +357,7 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, he
     for i in range(n):
         for r in range(n_env):
             accel = pull_up if r == ENV_FLOOR else (push_over if r == ENV_CEILING else 1.0)
-            h, drift, g0, g2 = envelope_row(r, fr[i, 0], fr[i, 1], fr[i, 2], st[i, 2], params[r], accel)
+            h, drift, g0, g2 = envelope_row(r, fr[i, 0], fr[i, 1], fr[i, 2], st[i, 2], env_bounds[r], accel)
             value[i, r] = h
             b[i, r] = -(k_env * h + drift)
             gain[i, r, 0], gain[i, r, 2] = g0, g2
@@ -410,22 +491,32 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, he
             d2 = vscale * (nb[e, 2] - st[i, 2])
             dv0, dv1 = nb[e, 3] - fr[i, 5], nb[e, 4] - fr[i, 6]
             dv2 = vscale * (nb[e, 5] - fr[i, 7])
+            col = n_env + slot
+            used[i, col] = True
+            ids[i, col] = j
+            if turn_rate > 0.0:
+                # the common-turn certificate: own part against own backup part when both act
+                h, own, own_b, other, g_vh, g_chi = turn_row(d0, d1, v * cg, cc, sc, dv0 + fr[i, 5], dv1 + fr[i, 6],
+                                                             turn_rate, radius[e], 0.5)
+                value[i, col] = h
+                gain[i, col, 0] = g_vh * cg
+                gain[i, col, 1] = g_chi
+                gain[i, col, 2] = -g_vh * v * sg
+                b[i, col] = -(0.5 * k_sep * h + own - own_b) if both else -(k_sep * h + own + other)
+                continue
             h, drift, s0, s1, s2, _ = cone_row(d0, d1, d2, dv0, dv1, dv2, radius[e], sep_offset, 0.05)
             # the relative velocity's rate is -S a_i: the sensitivity to the UAV's own acceleration
             c0, c1, c2 = -s0, -s1, -vscale * s2
-            col = n_env + slot
             value[i, col] = h
             gain[i, col, 0] = c0 * ev0 + c1 * ev1 + c2 * ev2
             gain[i, col, 1] = v * cg * (c0 * ec0 + c1 * ec1)
             gain[i, col, 2] = v * (c0 * eg0 + c1 * eg1 + c2 * eg2)
             b[i, col] = -share * (k_sep * h + drift)
-            used[i, col] = True
-            ids[i, col] = j
             if look_ahead > 0.0:
                 relax[i, col] = min(max((slot_urgency[i, slot] - look_ahead) / look_ahead, 0.0), 1.0)
     m, n_fb = 0, 0
     for i in range(n):
-        force_fb[i] = filtered[i] and (st[i, V] < params[14] or fb_code[i] > 0)
+        force_fb[i] = filtered[i] and (st[i, V] < params.speed_floor or fb_code[i] > 0)
         n_fb += force_fb[i]
         if filtered[i] and not force_fb[i]:
             solve[m] = i
@@ -435,14 +526,15 @@ def envelope_and_separation_rows(state, u_ref, active, cooperative, src, dst, he
 
 # ------------------------------------------------------------------------------------------
 @njit(**_JIT)
-def qp_rows(gain, b, used, relax, lo, hi, u_ref, fr, weights_sqrt, speed_floor, solve, slack_linear,
+def qp_rows(gain, b, used, relax, priority, lo, hi, u_ref, fr, weights_sqrt, speed_floor, solve, slack_linear,
             envelope_priority, n_env, osqp_values, scale, rows_z, b_hat, b_req, b_qp, keep_row, capped,
             uncontrollable, z_lo, z_hi, z_ref, q, lower, upper, data):
     """The QP data of every UAV in the weighted coordinates ``z = scale * u``.
 
-    Each row ``gain . u >= b`` becomes ``a . z >= b_hat`` with ``a`` of unit norm (slack in
-    m/s^2); a row is left out when the rate box implies it, phased in towards the box's
-    bound by its look-ahead ``relax``, and capped at what the box can reach.
+    Each row ``gain . u >= b`` becomes ``a . z >= b_hat`` with ``a`` of norm ``priority`` (N, R)
+    (1: slack in m/s^2; a row of priority ``p`` is missed by ``d`` m/s^2 for a slack of ``p d``);
+    a row is left out when the rate box implies it, phased in towards the box's bound by its
+    look-ahead ``relax``, and capped at what the box can reach.
 
     Writes (every entry)
     --------------------
@@ -477,6 +569,7 @@ def qp_rows(gain, b, used, relax, lo, hi, u_ref, fr, weights_sqrt, speed_floor, 
             if not norm > 1e-9:
                 uncontrollable[i, r] = b[i, r] > 1e-9
                 continue
+            norm /= priority[i, r]
             a0, a1, a2 = a0 / norm, a1 / norm, a2 / norm
             rows_z[i, r, 0], rows_z[i, r, 1], rows_z[i, r, 2] = a0, a1, a2
             bh = b[i, r] / norm
@@ -852,7 +945,9 @@ def settle(x, status, times, ok_codes, solve, fb, u_fb, u_ref, rows_z, z_ref, z_
         for r in range(nr):
             lhs = rows_z[i, r, 0] * z[i, 0] + rows_z[i, r, 1] * z[i, 1] + rows_z[i, r, 2] * z[i, 2]
             if keep_row[i, r]:
-                deficit[i, r] = b_req[i, r] - lhs
+                # in m/s^2 whatever the row's priority (the norm of its row, see qp_rows)
+                weight = math.sqrt(rows_z[i, r, 0] ** 2 + rows_z[i, r, 1] ** 2 + rows_z[i, r, 2] ** 2)
+                deficit[i, r] = (b_req[i, r] - lhs) / (weight if weight > 0.0 else 1.0)
                 worst = max(worst, deficit[i, r])
                 hard = hard or capped[i, r]
                 hard_rows = hard_rows or capped[i, r]

@@ -100,7 +100,10 @@ def test_assembled_separation_rows_equal_the_barrier_function():
     graph = NeighbourGraph.from_states(st, 80.0)
     n_sep, vs, radius, offset = 16, 1.3, 4.0, 0.6
     nb = 6 + n_sep
-    params = np.array([10.2, 24.8, 4.9, 4.9, 20.0, 300.0, 2.0, 2.0, 2.0, 1.0, vs, radius, offset, 0.0, 1.0, 13.0])
+    env_bounds = np.array([10.2, 24.8, 4.9, 4.9, 20.0, 300.0])
+    params = K.RowParams(pull_up=2.0, push_over=2.0, envelope_gain=2.0, separation_gain=1.0, vertical_scale=vs,
+                         sep_radius=radius, sep_offset=offset, look_ahead=0.0, speed_floor=1.0, age_accel=13.0,
+                         turn_rate=0.0)
     out = dict(st=np.empty((n, 6)), finite=np.empty(n, bool), filtered=np.empty(n, bool), fr=np.empty((n, 8)),
                value=np.empty((n, nb)), gain=np.empty((n, nb, 3)), b=np.empty((n, nb)), used=np.empty((n, nb), bool),
                ids=np.empty((n, nb), np.intp), relax=np.empty((n, nb)), fb_code=np.empty(n, np.intp),
@@ -109,7 +112,8 @@ def test_assembled_separation_rows_equal_the_barrier_function():
     coop = np.ones(n, bool)
     coop[3] = False                              # a non-cooperative neighbour takes the whole share
     res = K.envelope_and_separation_rows(st, np.zeros((n, 3)), np.ones(n, bool), coop, graph.src, graph.dst,
-                                         graph.heard, graph.age, graph.mutual, params, n_sep, *out.values(),
+                                         graph.heard, graph.age, graph.mutual, env_bounds, params, n_sep,
+                                         *out.values(),
                                          np.empty(e, bool), np.empty(e), np.empty(e, np.intp), np.empty((e, 6)),
                                          np.empty(e), np.empty(e, bool), np.empty(n, np.intp), np.empty(n, np.intp))
     bad_state, bad_ref, dropped, m, n_fb = res

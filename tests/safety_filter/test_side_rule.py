@@ -1,20 +1,26 @@
-"""The side rule in the safety filter's obstacle rows (safety_filter/filter.py, "Side rule").
+"""The side rule in the safety filter's obstacle rows (safety_filter/filter.py, "Side rule", "Obstacles").
 
-The tangent half-plane of :func:`safety_filter.barriers.side_tangent`: its Lie derivative along
-eq. 1, its sign on each side, its zero drift on the boundary; and a run without a side rule
-(paper-exp1) that is bit-identical to the filter before the side rule was added. The paper runs
-with ``field+cbf`` (the sides themselves) are in tests/fieldctl/test_paper_experiments.py.
+Under a side rule a static cylinder gets the tangent half-plane of the prescribed side where it is
+usable, and otherwise the certified pieces, whose backup is the turn towards the prescribed side
+while its evasive circle is clear; without one, the first clear backup the reference meets, else
+the one of largest value. The half-plane itself: its Lie derivative along eq. 1, its sign on each
+side, its zero drift on the boundary. The paper runs with ``field+cbf`` (the sides themselves) are in
+tests/fieldctl/test_paper_experiments.py.
 """
-
 
 import numpy as np
 import pytest
 
-from comparisons.methods import build_method
 from fieldctl.scenario import load_scenario
-from fieldctl.simulator import simulate
-from fieldctl.vehicle import CHI, GAMMA, V
+from fieldctl.simulator import make_vehicle
+from safety_filter import CBFSafetyFilter
+from safety_filter.obstacle_rows import BACKUPS
+
 from safety_filter import barriers as bar
+from fieldctl.vehicle import CHI, GAMMA, V
+
+from .test_filter_unit import view_of
+
 
 CENTRE = np.array([30.0, 5.0, 0.0])
 RADIUS = 9.0
@@ -72,16 +78,53 @@ def test_drift_is_zero_on_the_tangent():
     assert abs(rows.drift[0]) < 1e-9
 
 
-def test_no_side_rule_takes_the_unchanged_cone_path(monkeypatch):
-    """Without a side rule the side rows are never built: paper-exp1's filter is the plain cone's."""
-    from safety_filter.filter import CBFSafetyFilter
+def filter_for(name):
+    sc = load_scenario(name)
+    f = CBFSafetyFilter()
+    f.reset(sc, make_vehicle(sc))
+    return sc, f
 
-    def refuse(*args, **kwargs):
-        raise AssertionError("side rows built without a side rule")
 
-    monkeypatch.setattr(CBFSafetyFilter, "_side_rule_rows", refuse)
-    sc = load_scenario("paper-exp1")
-    assert sc.field_params.side_rule == "none" and sc.obstacles
-    ctrl, filt = build_method("field+cbf", sc, 0)
-    log = simulate(sc, ctrl, filt, seed=0, method="field+cbf")
-    assert log.error is None and np.isfinite(log.arrival_time).all()  # flown past both obstacles
+@pytest.mark.parametrize("name, side", [("paper-exp2", 1.0), ("paper-exp3", -1.0)])
+def test_the_prescribed_turn_is_kept_while_clear(name, side):
+    sc, f = filter_for(name)
+    assert f.obstacle_rows.side_sign == side
+    # both turns clear (far from every solid): the prescribed one, whatever the reference does
+    worst = np.array([[8.0, 3.0, 3.0]])
+    for free in ([True, True, True], [True, False, False]):
+        choice, safest = f.obstacle_rows.choose_backups(worst, np.array([free]))
+        assert BACKUPS[choice[0]] == side and not safest[0]   # a preference: straight has the largest value
+    # the prescribed turn blocked: the largest value (no clear backup the reference meets)
+    blocked = np.array([[2.0, -1.0, -1.0]])
+    blocked[0, BACKUPS.index(side)] = -1.0
+    blocked[0, BACKUPS.index(-side)] = 4.0
+    choice, safest = f.obstacle_rows.choose_backups(blocked, np.zeros((1, 3), bool))
+    assert BACKUPS[choice[0]] == -side and safest[0]
+
+
+def test_without_a_side_rule_the_reference_decides_among_clear_backups():
+    sc, f = filter_for("paper-exp1")
+    assert f.obstacle_rows.side_sign == 0.0
+    worst = np.array([[1.0, 6.0, 3.0], [1.0, 6.0, 3.0], [-1.0, -2.0, -0.5]])
+    free = np.array([[False, False, True], [True, True, True], [True, True, True]])
+    choice = [BACKUPS[c] for c in f.obstacle_rows.choose_backups(worst, free)[0]]
+    # the right turn (the only clear one the reference meets); straight (first of those met);
+    # none clear: the largest value
+    assert choice == [-1.0, 0.0, -1.0]
+
+
+def test_paper_exp2_passes_the_first_obstacle_by_the_half_plane():
+    # the left rule: a UAV heading for the first cylinder from its south side (the field turns it
+    # north) gets the half-plane of the prescribed side while its recovery clears the disc
+    sc, f = filter_for("paper-exp2")
+    state = np.array([[u.position[0], u.position[1], u.position[2], u.speed, 0.0, 0.0] for u in sc.uavs])
+    cx, cy = sc.obstacles[0].center
+    state[0, :2] = (cx - 60.0, cy - 4.0)
+    f.filter(view_of(sc, state), np.zeros((len(state), 3)))
+    assert f.obstacle_rows.last_side_rule[0]
+
+
+def test_a_state_of_another_size_is_refused():
+    sc, f = filter_for("paper-exp2")
+    with pytest.raises(ValueError, match=r"state must have shape \(8, 6\)"):
+        f.filter(view_of(sc, np.zeros((1, 6))), np.zeros((1, 3)))
