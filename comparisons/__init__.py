@@ -17,7 +17,7 @@ fingerprints follow the import statements of the project's modules
 
 from __future__ import annotations
 
-import importlib
+from fieldctl.lazy import lazy_exports
 
 _EXPORTS = {
     "run_one": "runner", "run_sweep": "runner", "RunTimeout": "runner",
@@ -34,14 +34,4 @@ _EXPORTS = {
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value  # once imported, an ordinary attribute
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

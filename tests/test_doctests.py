@@ -6,7 +6,7 @@ import importlib
 import pytest
 
 MODULES = ("fieldctl.scenario", "fieldctl.simulator", "comparisons.runner", "safety_filter.filter",
-           "comparisons.tables", "comparisons.methods.options", "fieldctl.runs")
+           "comparisons.tables", "comparisons.methods.options", "fieldctl.runs", "fieldctl.lazy")
 
 
 @pytest.mark.parametrize("name", MODULES)
