@@ -344,7 +344,8 @@ class Simulator:
         ``progress(t, t_max)``, called as the run goes (see :func:`simulate`).
     """
 
-    def __init__(self, scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "",
+    def __init__(self, scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None,
+                 seed: int = 0, method: str = "",
                  progress: Callable[[float, float], object] | None = None):
         self.scenario = scenario
         self.progress = progress
@@ -547,7 +548,8 @@ class Simulator:
         return est
 
 
-def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, method: str = "", *,
+def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None, seed: int = 0,
+             method: str = "", *,
              progress: Callable[[float, float], object] | None = None) -> RunLog:
     """Fly ``scenario`` once (see :class:`Simulator`).
 
@@ -555,12 +557,14 @@ def simulate(scenario: Scenario, controller, safety_filter=None, seed: int = 0, 
     ----------
     scenario : Scenario
         What to fly (:func:`fieldctl.scenario.load_scenario`).
-    controller
-        The method's controller: ``reset(scenario, rng)`` and ``command(view)`` returning the
-        desired velocities (N, 3); the simulator never imports a method.
-    safety_filter : optional
-        ``reset(scenario, rng)`` and ``filter(view, u_ref)`` returning the filtered virtual
-        controls and a :class:`FilterStepReport`; None flies the autopilot's command.
+    controller : Controller
+        The method's controller (the :class:`Controller` protocol): ``reset(scenario, rng)`` and
+        ``command(view)`` returning the desired velocities (N, 3); the simulator never imports a
+        method.
+    safety_filter : SafetyFilter, optional
+        The :class:`SafetyFilter` protocol: ``reset(scenario, vehicle)`` and ``filter(view,
+        u_ref)`` returning the filtered virtual controls and a :class:`FilterStepReport`; None
+        flies the autopilot's command.
     seed : int
         Seeds the initial jitter, the faults and the controller's random generator.
     method : str
