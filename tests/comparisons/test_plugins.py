@@ -91,3 +91,20 @@ def test_a_plugin_that_does_not_load_is_a_clear_error(plugin_path, tmp_path, nam
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_a_module_factory_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypatch):
+    # worker processes of a local cluster, spawned with the plugin on their path, as on a real
+    # cluster whose workers have the user's package installed; the client is the command line
+    distributed = pytest.importorskip("distributed")
+    # (multiprocessing's spawn gives a worker its parent's sys.path, not PYTHONPATH)
+    monkeypatch.syspath_prepend(str(plugin_path))
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        r = fieldctl(plugin_path, "compare", "--scenarios", "circle-4", "--methods", "field,slowed_field:build",
+                     "--seeds", "1", "--scheduler", cluster.scheduler_address, "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    rows = {row["method"]: row for row in csv.DictReader(open(out / "results.csv"))}
+    assert not rows["slowed_field:build"]["error"], rows["slowed_field:build"]["error"]
+    assert float(rows["slowed_field:build"]["time_to_destination_s"]) > float(rows["field"]["time_to_destination_s"])
