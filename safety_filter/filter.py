@@ -104,7 +104,9 @@ counted per UAV (``one_way_rows``).
 Infeasibility is never silent: every soft row carries a slack with an exact (linear) plus a
 quadratic penalty (the envelope's slack ``envelope_priority`` times dearer than separation's);
 a row that no command in the rate box can satisfy is capped at the best the box can do and
-reported; a solver failure, a UAV below 1 m/s or a neighbour at the same position triggers the
+reported; a QP that OSQP leaves unfinished is solved exactly by the dual active set of
+:func:`safety_filter.kernels.solve_batch` (status ``"exact active set (OSQP: ...)"``); a solve
+that fails there too, a UAV below 1 m/s or a neighbour at the same position triggers the
 fallback manoeuvre (maximum-bank turn away from the nearest threat and a climb or descent,
 inside the envelope). Every call returns a :class:`fieldctl.simulator.FilterStepReport`:
 ``intervened`` (the weighted acceleration changed by more than ``intervention_tol``),
@@ -304,6 +306,8 @@ class CBFSafetyFilter:
             raise ValueError(f"cooperative: needs one flag per UAV ({n}), got {len(cfg.cooperative)}")
         self.vehicle = vehicle
         self.scenario = scenario
+        self.rescued_total = 0
+        """QPs OSQP left unfinished and the exact solver answered, since the reset (``_rescue_unfinished``)."""
         self.dt = dt
         self.count = n
         self.cooperative = np.ones(n, bool) if cfg.cooperative is None else np.array(cfg.cooperative, bool)
@@ -534,6 +538,7 @@ class CBFSafetyFilter:
         if wants_csc:   # OSQP is handed its QPs equilibrated, as OSQPBank.solver_data makes them
             kern.equilibrate(q, lower, upper, data, *self._qp_scales)
         x, status, times = self.bank.solve(solve_idx, q, lower, upper, data)
+        rescued = self._rescue_unfinished(solve_idx, x, status, ws, z_ref) if wants_csc else {}
         ok, codes, nonfinite = ws["ok"][:m], np.empty(n, np.int64), ws["nonfinite"]
         slack, solve_time = np.empty((2, n))
         box_tight = np.empty((n, 3), bool)
@@ -590,6 +595,8 @@ class CBFSafetyFilter:
                 why = "; the exact re-solve meets every row (solver inaccuracy)" if inaccurate[i] else ""
                 return f"fallback: {reasons[i]}{why}"
             text = texts(codes[i])
+            if i in rescued:
+                text = f"exact active set (OSQP: {texts(rescued[i])})"
             if inaccurate[i]:
                 return text + f", slack {slack[i]:.3g} m/s^2 (solver inaccuracy: the exact re-solve meets every row)"
             return text + f", slack {slack[i]:.3g} m/s^2" if infeasible[i] else text
@@ -621,6 +628,29 @@ class CBFSafetyFilter:
         for f, cols in self._family_rows:
             np.logical_or.reduce(by_row[cols], axis=0, out=out[f])
         return out.T
+
+    def _rescue_unfinished(self, solve_idx, x, status, ws, z_ref) -> dict:
+        """The QPs OSQP left unfinished (a status it does not vouch for, or a non-finite answer),
+        solved exactly by :func:`safety_filter.kernels.solve_batch` instead of flying the fallback.
+
+        ``x`` and ``status`` are replaced in place where the exact solve succeeds (status 1).
+        Returns ``{uav: OSQP's status}`` of the rescued QPs, for the report's status text.
+        """
+        bad = np.flatnonzero(~self.bank.ok(status) | ~np.isfinite(x).all(axis=1))
+        if not len(bad):
+            return {}
+        cfg, lay = self.config, self.layout
+        idx = solve_idx[bad]
+        lower, upper = lay.bounds(ws["z_lo"][idx], ws["z_hi"][idx], ws["b_qp"][idx])
+        q = lay.linear_cost(z_ref[idx], cfg.slack_linear, cfg.envelope_priority)
+        exact, code = kern.solve_batch(np.ascontiguousarray(ws["rows_z"][idx]), lower, upper, q,
+                                       cfg.slack_quadratic, lay.n_env, 200)
+        good = (code == 1) & np.isfinite(exact).all(axis=1)
+        rescued = {int(i): int(c) for i, c in zip(idx[good], status[bad[good]])}
+        x[bad[good]] = exact[good]
+        status[bad[good]] = 1
+        self.rescued_total += len(rescued)
+        return rescued
 
     def _judge(self, suspect, infeasible, z_ref):
         """Slack judged: real infeasibility apart from solver inaccuracy (see the module docstring).

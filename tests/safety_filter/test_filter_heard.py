@@ -271,30 +271,44 @@ def test_an_envelope_row_relaxed_is_infeasible_but_not_a_barrier_relaxation():
     assert rep.infeasible[0] and not rep.barrier_relaxed[0] and not rep.inaccurate[0]
 
 
-@pytest.mark.parametrize("options, fallback", [(dict(eps_abs=1.0, eps_rel=1.0), False),
-                                               (dict(max_iter=10), True)], ids=["loose-tolerance", "iteration-cap"])
-def test_solver_inaccuracy_is_not_infeasibility(options, fallback):
-    """OSQP at a loose tolerance returns "solved" with slack on a feasible QP, or fails at its
-    iteration cap (the fallback is flown): inaccurate, not infeasible, since the exact re-solve
-    needs no slack. The infeasible close encounter stays infeasible under the same settings."""
+def test_solver_inaccuracy_is_not_infeasibility():
+    """OSQP at a loose tolerance returns "solved" with slack on a feasible QP: inaccurate, not
+    infeasible, since the exact re-solve needs no slack. The infeasible close encounter stays
+    infeasible under the same settings."""
     sc = scenario([[0, 0, 100], [70, 2, 100]], [0, 180])
     veh, st = states(sc)
-    loose = make_filter(sc, veh, **options)
+    loose = make_filter(sc, veh, eps_abs=1.0, eps_rel=1.0)
     exact = make_filter(sc, veh, solver="daqp")
     u_ref = np.zeros((2, 3))
     _, rep_exact = exact.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
     assert not rep_exact.infeasible.any() and rep_exact.intervened.all()
     _, rep = loose.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
     assert rep.inaccurate.all(), [rep.status[i] for i in range(2)]
-    assert not rep.infeasible.any()
-    assert (rep.fallback == fallback).all() and (rep.barrier_relaxed == fallback).all()
+    assert not rep.infeasible.any() and not rep.fallback.any() and not rep.barrier_relaxed.any()
     for i in range(2):
-        assert rep.slack[i] > SLACK_TOL or rep.fallback[i]
+        assert rep.slack[i] > SLACK_TOL
         assert "solver inaccuracy" in rep.status[i]
     # really infeasible: judged so whatever the solver's accuracy
     veh, st2 = close_head_on(sc)
     _, rep = loose.filter(fresh(sc, st2, [0, 1], [1, 0]), u_ref)
     assert rep.infeasible.all() and not rep.inaccurate.any() and rep.barrier_relaxed.all()
+
+
+def test_a_qp_osqp_leaves_unfinished_flies_the_exact_solution():
+    """At its iteration cap OSQP gives no usable answer: the exact active-set solution is flown
+    (no fallback, nothing relaxed), and its status says where it came from."""
+    sc = scenario([[0, 0, 100], [70, 2, 100]], [0, 180])
+    veh, st = states(sc)
+    capped = make_filter(sc, veh, max_iter=10)
+    exact = make_filter(sc, veh, solver="daqp")
+    u_ref = np.zeros((2, 3))
+    u_exact, _ = exact.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
+    u, rep = capped.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
+    assert not rep.fallback.any() and not rep.infeasible.any() and not rep.barrier_relaxed.any()
+    assert capped.rescued_total == 2
+    for i in range(2):
+        assert rep.status[i] == "exact active set (OSQP: maximum iterations reached)"
+    np.testing.assert_allclose(u, u_exact, atol=1e-4)
 
 
 def test_judged_figures_reach_the_run_metrics():

@@ -236,3 +236,21 @@ def test_osqp_bank_is_handed_the_equilibrated_qp_the_filter_builds():
     f.reset, f.filter = reset_and_record, step_and_check
     Simulator(sc, controller, f, seed=0, method="cbf").run()
     assert len(rows_used) > 50 and sum(rows_used) > 0   # steps with barrier rows in their QPs
+
+
+def test_qps_osqp_leaves_unfinished_are_solved_exactly_not_flown_as_fallbacks():
+    # at 25 ADMM iterations OSQP leaves most of circle-8's QPs unfinished: each is answered by
+    # the exact active-set solver (its status says so), none flies the fallback
+    from dataclasses import replace
+
+    from comparisons.methods import build_method
+    from fieldctl.scenario import load_scenario
+    from fieldctl.simulator import simulate
+
+    sc = load_scenario("circle-8").with_overrides(simulation={"t_max": 8.0})
+    controller, filt = build_method("field+cbf", sc, 0)
+    filt.config = replace(filt.config, max_iter=25)
+    log = simulate(sc, controller, filt, seed=0)
+    assert filt.rescued_total > 100
+    assert not log.filter_reports["fallback"].any()
+    assert log.separation.los_pairs == 0
