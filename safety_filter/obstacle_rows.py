@@ -128,7 +128,8 @@ class ObstacleRows:
                 idx = np.flatnonzero(ok & (kk == k))
                 ob, fr_k = self.obstacles[k], fr.take(idx)
                 if self.static_solid(ob):
-                    pieces = tuple(self.piece_rows(ob, idx, st, fr_k, t, code) for code in BACKUPS)
+                    vertical = self.vertical_pieces(ob, st[idx, :3], fr_k)   # shared by the backups' pieces
+                    pieces = tuple(self.piece_rows(ob, idx, st, fr_k, t, code, vertical) for code in BACKUPS)
                     use = np.zeros(len(idx), bool)
                     if self.side_sign and ob.kind == "cylinder" and not np.any(ob.velocity):
                         # the side rule's half-plane where it is in use, whatever the backup
@@ -175,7 +176,26 @@ class ObstacleRows:
         return (getattr(ob, "kind", "") in ("cylinder", "prism")
                 and float(np.hypot(*ob.velocity[:2])) < self.envelope.v_min)
 
-    def piece_rows(self, ob, idx, state, fr_i, t, backup=None):
+    def vertical_pieces(self, ob, pos, fr_i) -> list:
+        """The over-the-top and (for a raised base) under-the-base pieces of a vertical solid, scored in metres."""
+        vm = self.obs_vmargin + self.margin_alt
+        top = bar.altitude_floor(pos[:, 2], fr_i, ob.height + vm, self.pull_up)
+        pieces = [(top, top.value)]
+        if ob.base > self.envelope.h_min:
+            below = bar.altitude_ceiling(pos[:, 2], fr_i, ob.base - vm, self.push_over)
+            pieces.append((below, below.value))
+        return pieces
+
+    @staticmethod
+    def compose(pieces) -> bar.BarrierRows:
+        """The max-composition of ``(rows, score)`` pieces: per UAV the rows of the piece of largest score."""
+        pick = np.argmax(np.stack([p[1] for p in pieces], axis=1), axis=1)
+        ar = np.arange(len(pick))
+        return bar.BarrierRows(np.stack([p[0].value for p in pieces], axis=1)[ar, pick],
+                               np.stack([p[0].drift for p in pieces], axis=1)[ar, pick],
+                               np.stack([p[0].gain for p in pieces], axis=1)[ar, pick])
+
+    def piece_rows(self, ob, idx, state, fr_i, t, backup=None, vertical=None):
         """Rows (value, drift, gain) of obstacle ``ob`` for UAVs ``idx``: the max-composition of its pieces.
 
         The keep-out of a solid whose safe side is the union of "beside", "above" and "below"
@@ -184,7 +204,8 @@ class ObstacleRows:
         compared in metres (a cone value divided by the relative speed). ``backup`` of a
         static solid (:meth:`static_solid`): ``BACKUPS`` code of the backup manoeuvre whose
         certificate is its "beside" piece (+1 the left evasive circle, -1 the right one, 0
-        straight flight).
+        straight flight); ``vertical``: its :meth:`vertical_pieces`, when already made for the
+        other backups.
         """
         pos = state[idx, :3]
         m = len(idx)
@@ -237,19 +258,7 @@ class ObstacleRows:
                 side = bar.turning_wall(dist - margin, normal / nn, np.tile(vo, (m, 1)), fr_i,
                                         np.full(m, self.turn_accel), hold=self.dt)
                 pieces.append((side, side.value))
-            vm = self.obs_vmargin + self.margin_alt
-            top = bar.altitude_floor(pos[:, 2], fr_i, ob.height + vm, self.pull_up)
-            pieces.append((top, top.value))
-            if ob.base > self.envelope.h_min:
-                below = bar.altitude_ceiling(pos[:, 2], fr_i, ob.base - vm, self.push_over)
-                pieces.append((below, below.value))
-            score = np.stack([p[1] for p in pieces], axis=1)
-            pick = np.argmax(score, axis=1)
-            ar = np.arange(m)
-            value = np.stack([p[0].value for p in pieces], axis=1)[ar, pick]
-            drift = np.stack([p[0].drift for p in pieces], axis=1)[ar, pick]
-            gain = np.stack([p[0].gain for p in pieces], axis=1)[ar, pick]
-            return bar.BarrierRows(value, drift, gain)
+            return self.compose(pieces + (vertical if vertical is not None else self.vertical_pieces(ob, pos, fr_i)))
         # any other solid: its tangent plane (convex solids), with the weaker of turn and push-over
         dist, normal = ob.signed_distance(pos, t)
         vo = np.zeros(3)
