@@ -290,7 +290,7 @@ class CBFSafetyFilter:
         self.last = {}
 
     # ------------------------------------------------------------------------------------
-    def reset(self, scenario, vehicle) -> None:
+    def reset(self, scenario, vehicle) -> None:  # long: the margins derived one after another, each named once
         """Derive the barrier geometry and margins for ``scenario`` and set up one QP per UAV."""
         cfg = self.config
         if not hasattr(vehicle, "rate_bounds"):
@@ -387,13 +387,12 @@ class CBFSafetyFilter:
         # the common turn of the separation certificate: a rate every UAV of the envelope can fly
         # (a lateral acceleration v_h omega <= v_max omega = turn_accel)
         self.turn_rate = self.turn_accel / env.v_max if cfg.separation_barrier == "turn" else 0.0
-        self._env_bounds = np.array(env_bounds)
+        self._env_bounds = kern.EnvelopeBounds(*(float(v) for v in env_bounds))
         self._row_params = kern.RowParams(
             pull_up=self.pull_up, push_over=self.push_over, envelope_gain=float(cfg.envelope_gain),
             separation_gain=float(cfg.separation_gain), vertical_scale=self.vertical_scale, sep_radius=self.sep_radius,
             sep_offset=self.sep_offset, look_ahead=look_ahead, speed_floor=SPEED_FLOOR, age_accel=self.age_accel,
             turn_rate=self.turn_rate)
-        self._tols = np.array([cfg.intervention_tol, SLACK_TOL, ACTIVE_TOL])
         self._none, self._no_command, self._no_codes = np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0, np.int64)
         nb = self.layout.n_barrier
         # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
@@ -440,9 +439,8 @@ class CBFSafetyFilter:
         """
         if self.vehicle is None:
             raise RuntimeError("CBFSafetyFilter.filter called before reset(scenario, vehicle)")
-        cfg, lay = self.config, self.layout
-        state = np.asarray(view.state, float)
-        u_ref = np.asarray(u_ref, float)
+        lay = self.layout
+        state, u_ref = np.asarray(view.state, float), np.asarray(u_ref, float)
         n = len(state)
         if state.shape != (self.count, 6):
             raise FilterInputError(f"state must have shape ({self.count}, 6) (the UAVs of the scenario the filter "
@@ -453,48 +451,62 @@ class CBFSafetyFilter:
         graph = view.neighbours
         src, dst = np.asarray(graph.src, np.intp), np.asarray(graph.dst, np.intp)
         heard, age, mutual = self._messages(graph, len(src))
-        ws = self._work
-        nb = lay.n_barrier
-        st, finite, filtered, frames = ws["st"], ws["finite"], ws["filtered"], ws["frames"]
-        gain, b, relax, fb_code, fb_arg, solve_all = (ws["gain"], ws["b"], ws["relax"], ws["fb_code"], ws["fb_arg"],
-                                                      ws["solve"])
-        # what the report and self.last hand out is fresh each step (a few blocks: an allocation
-        # costs about as much as the rows of a UAV); the rest is reused scratch
-        real_nb, bool_nb, real_n3, bool_n = (np.empty((3, n, nb)), np.empty((3, n, nb), bool), np.empty((3, n, 3)),
-                                             np.empty((5, n), bool))
-        value, b_hat, deficit = real_nb
-        used, tight, violated = bool_nb
-        z_ref, u, z = real_n3
-        force_fb, infeasible, intervened, relaxed, suspect = bool_n
-        ids = np.empty((n, nb), np.intp)
-        rows_dropped, one_way = np.empty((2, n), np.intp)
-        n_edges = len(src)
-        kept, row = np.empty((2, n_edges), bool)
-        scaled, radius = np.empty((2, n_edges))
-        neighbour = np.empty((n_edges, 6))
-        bad_state, bad_ref, dropped, m, n_fb = kern.envelope_and_separation_rows(
-            state, u_ref, active, self.cooperative, src, dst, heard, age, mutual, self._env_bounds, self._row_params,
-            lay.n_sep, st,
-            finite, filtered, frames, value, gain, b, used, ids, relax, fb_code, fb_arg, force_fb, solve_all, kept,
-            scaled, np.empty(n_edges, np.intp), neighbour, radius, row, rows_dropped, one_way)
+        inp = kern.UavInputs(state=state, u_ref=u_ref, active=active, cooperative=self.cooperative)
+        uav, rows_out, edges = self._row_scratch(n, len(src))
+        bad_state, bad_ref, dropped, m, n_fb = kern.uav_rows(
+            inp, kern.Messages(src=src, dst=dst, heard=heard, age=age, mutual=mutual), self._env_bounds,
+            self._row_params, lay.n_sep, uav, rows_out, edges)
         if bad_state >= 0:
             raise FilterInputError(f"safety filter: UAV {bad_state} has a non-finite state {state[bad_state].tolist()} "
                                    f"at t = {view.t:.2f} s; the filter cannot act on it")
         if bad_ref >= 0:
             raise FilterInputError(f"safety filter: the reference command of UAV {bad_ref} is non-finite "
                                    f"{u_ref[bad_ref].tolist()} at t = {view.t:.2f} s")
-        lo, hi = self.vehicle.rate_bounds(st)
-        self._edges = (src, dst, scaled, kept, neighbour)
-        fr = bar.frame(st) if (self.obstacles or self.geofence is not None) else None
+        lo, hi = self.vehicle.rate_bounds(uav.st)
+        self._edges = (src, dst, edges.scaled, edges.kept, edges.nb)
+        outside = self._keep_out_rows(view.t, uav.st, uav.filtered, u_ref, rows_out)
+        qp, x, status, times, rescued = self._solve(inp, uav, rows_out, lo, hi, m)
+        report_out, reasons = self._settle(inp, uav, rows_out, qp, kern.Solutions(x=x, status=status, times=times),
+                                           m, n_fb, lo, hi)
+        # the step's scratch, one object (for diagnosis; the kernels take its groups)
+        self._scratch = kern.Scratch(uav=uav, rows=rows_out, edges=edges, qp=qp, report=report_out)
+        # the last step's rows, for diagnosis: barrier values, neighbour/obstacle ids, normalised bounds and
+        # deficits (m/s^2), the weighted accelerations, the neighbours left out, and per edge the dead-reckoned
+        # neighbour (position, velocity), its widened keep-out radius, its scaled distance, whether it was used
+        # and whether it got a row
+        self.last = {"value": rows_out.value, "used": rows_out.used, "ids": rows_out.ids, "b": qp.b_hat,
+                     "deficit": report_out.deficit, "z": report_out.z, "z_ref": qp.z_ref,
+                     "dropped_neighbours": int(dropped), "solved": m,
+                     "edges": {"src": src, "dst": dst, "kept": edges.kept, "row": edges.row, "neighbour": edges.nb,
+                               "radius": edges.radius, "scaled": edges.scaled}}
+        return report_out.u, self._step_report(active, self._scratch, reasons, rescued, outside)
 
-        # obstacle rows: the nearest sensed obstacles
+    def _row_scratch(self, n: int, n_edges: int):
+        """The scratch of :func:`safety_filter.kernels.uav_rows`: ``(UavScratch, RowScratch, EdgeScratch)``."""
+        # what the report and self.last hand out is fresh each step; the rest is reused (self._work)
+        ws, nb = self._work, self.layout.n_barrier
+        value, used = np.empty((n, nb)), np.empty((n, nb), bool)
+        rows_dropped, one_way = np.empty((2, n), np.intp)
+        (kept, row), (scaled, radius) = np.empty((2, n_edges), bool), np.empty((2, n_edges))
+        uav = kern.UavScratch(st=ws["st"], finite=ws["finite"], filtered=ws["filtered"], fr=ws["frames"],
+                              fb_code=ws["fb_code"], fb_arg=ws["fb_arg"], force_fb=np.empty(n, bool),
+                              solve=ws["solve"], rows_dropped=rows_dropped, one_way=one_way)
+        rows_out = kern.RowScratch(value=value, gain=ws["gain"], b=ws["b"], used=used, ids=np.empty((n, nb), np.intp),
+                                   relax=ws["relax"], priority=ws["priority"], certified=ws["certified"])
+        edges = kern.EdgeScratch(kept=kept, scaled=scaled, order=np.empty(n_edges, np.intp), nb=np.empty((n_edges, 6)),
+                                 radius=radius, row=row)
+        return uav, rows_out, edges
+
+    def _keep_out_rows(self, t: float, st, filtered, u_ref, rows_out) -> np.ndarray:
+        """The rows of the nearest sensed obstacles and the geofence into ``rows_out``; returns ``outside_safe_set``."""
+        cfg, lay, n = self.config, self.layout, len(st)
+        fr = bar.frame(st) if (self.obstacles or self.geofence is not None) else None
         base_obs = lay.n_env + lay.n_sep
-        priority, certified = ws["priority"], ws["certified"]
-        priority[:] = 1.0
-        certified[:] = False
+        rows_out.priority[:] = 1.0
+        rows_out.certified[:] = False
         outside = np.zeros(n, bool)
         if lay.n_obs and self.obstacles:
-            dist_all, _ = obstacle_distances(self.obstacles, st[:, :3], view.t)
+            dist_all, _ = obstacle_distances(self.obstacles, st[:, :3], t)
             sensed = (dist_all < self.sensing_range + self._obstacle_reach[None, :]) & filtered[:, None]
             k_all = dist_all.shape[1]
             masked = np.where(sensed, dist_all, np.inf)
@@ -502,13 +514,11 @@ class CBFSafetyFilter:
                 pick = np.argpartition(masked, lay.n_obs - 1, axis=1)[:, :lay.n_obs]
             else:
                 pick = np.tile(np.arange(k_all), (n, 1))
-            outside = self.obstacle_rows.write(pick, masked, st, fr, u_ref, view.t, base_obs, value, gain, b, used,
-                                               ids, priority, certified)
+            outside = self.obstacle_rows.write(pick, masked, st, fr, u_ref, t, base_obs, rows_out)
             self._obstacle_distances = dist_all
-            self._t = view.t
+            self._t = t
         else:
             self._obstacle_distances = None
-
         # geofence rows: the loiter-circle keep-in
         if self.geofence is not None:
             x0, x1, y0, y1 = self.geofence
@@ -518,33 +528,50 @@ class CBFSafetyFilter:
             rows, _ = bar.loiter_keep_in(st[:, :3], fr, normals, offsets, self.turn_accel,
                                          self.obs_margin + self.margin_obs, hold=self.dt)
             cols = slice(base_geo, base_geo + 4)
-            value[:, cols] = rows.value
-            gain[:, cols] = rows.gain
-            b[:, cols] = -(cfg.obstacle_gain * rows.value + rows.drift)
-            used[:, cols] = filtered[:, None]
+            rows_out.value[:, cols] = rows.value
+            rows_out.gain[:, cols] = rows.gain
+            rows_out.b[:, cols] = -(cfg.obstacle_gain * rows.value + rows.drift)
+            rows_out.used[:, cols] = filtered[:, None]
+        return outside
 
-        # to the QP's coordinates, and the QPs of the UAVs to solve
-        solve_idx = solve_all[:m]
-        rows_z, b_req, b_qp, keep_row, capped, uncontrollable = (
-            ws["rows_z"], ws["b_req"], ws["b_qp"], ws["keep_row"], ws["capped"], ws["uncontrollable"])
-        scale, z_lo, z_hi, q, lower, upper, data = (
-            ws["scale"], ws["z_lo"], ws["z_hi"], ws["q"], ws["lower"], ws["upper"],
-            ws["csc" if self.bank.wants_csc else "rows"])
-        wants_csc = self.bank.wants_csc
-        kern.qp_rows(gain, b, used, relax, priority, lo, hi, u_ref, frames, self.weights_sqrt, SPEED_FLOOR, solve_idx,
-                     cfg.slack_linear, cfg.envelope_priority, lay.n_env, wants_csc, scale, rows_z, b_hat, b_req,
-                     b_qp, keep_row, capped, uncontrollable, z_lo, z_hi, z_ref, q, lower, upper, data)
-        q, lower, upper, data = q[:m], lower[:m], upper[:m], data[:m]
+    def _solve(self, inp, uav, rows_out, lo, hi, m: int):
+        """The QPs of the ``m`` UAVs ``uav.solve[:m]``, solved: ``(QPScratch, x, status, times, rescued)``."""
+        cfg, lay, ws, n = self.config, self.layout, self._work, len(lo)
+        z_ref = np.empty((n, 3))
+        qp = kern.QPScratch(lo=lo, hi=hi, scale=ws["scale"], rows_z=ws["rows_z"], b_hat=np.empty((n, lay.n_barrier)),
+                            b_req=ws["b_req"], b_qp=ws["b_qp"], keep_row=ws["keep_row"], capped=ws["capped"],
+                            uncontrollable=ws["uncontrollable"], z_lo=ws["z_lo"], z_hi=ws["z_hi"], z_ref=z_ref,
+                            q=ws["q"], lower=ws["lower"], upper=ws["upper"])
+        wants_csc, weights = self.bank.wants_csc, self.weights_sqrt
+        qp_params = kern.QPParams(weight_speed=float(weights[0]), weight_turn=float(weights[1]),
+                                  weight_climb=float(weights[2]), speed_floor=SPEED_FLOOR,
+                                  slack_linear=float(cfg.slack_linear), envelope_priority=float(cfg.envelope_priority),
+                                  n_env=lay.n_env, osqp_values=wants_csc)
+        solve_idx = uav.solve[:m]
+        data = ws["csc" if wants_csc else "rows"]
+        kern.qp_rows(inp, uav, rows_out, qp, solve_idx, data, qp_params)
+        q, lower, upper, data = qp.q[:m], qp.lower[:m], qp.upper[:m], data[:m]
         if wants_csc:   # OSQP is handed its QPs equilibrated, as OSQPBank.solver_data makes them
             kern.equilibrate(q, lower, upper, data, *self._qp_scales)
         x, status, times = self.bank.solve(solve_idx, q, lower, upper, data)
         rescued = self._rescue_unfinished(solve_idx, x, status, ws, z_ref) if wants_csc else {}
-        ok, codes, nonfinite = ws["ok"][:m], np.empty(n, np.int64), ws["nonfinite"]
-        slack, solve_time = np.empty((2, n))
-        box_tight = np.empty((n, 3), bool)
-        reasons = {}
-        speed = st[:, V]
-        exact_codes = getattr(self.bank, "exact_codes", self._no_codes)
+        return qp, x, status, times, rescued
+
+    def _settle(self, inp, uav, rows_out, qp, solutions, m: int, n_fb: int, lo, hi):
+        """The commands and the report's figures with the fallback: ``(ReportScratch, {uav: fallback reason})``."""
+        cfg, lay, ws, n, nb = self.config, self.layout, self._work, len(lo), self.layout.n_barrier
+        st, force_fb, fb_code, fb_arg, solve_idx = uav.st, uav.force_fb, uav.fb_code, uav.fb_arg, uav.solve[:m]
+        (tight, violated), (u, z) = np.empty((2, n, nb), bool), np.empty((2, n, 3))
+        (infeasible, intervened, relaxed, suspect), (slack, solve_time) = np.empty((4, n), bool), np.empty((2, n))
+        report_out = kern.ReportScratch(ok=ws["ok"][:m], solve_time=solve_time, codes=np.empty(n, np.int64), u=u, z=z,
+                                        slack=slack, infeasible=infeasible, intervened=intervened, tight=tight,
+                                        violated=violated, box_tight=np.empty((n, 3), bool),
+                                        deficit=np.empty((n, nb)), nonfinite=ws["nonfinite"], suspect=suspect,
+                                        relaxed=relaxed)
+        settle_params = kern.SettleParams(
+            intervention_tol=float(cfg.intervention_tol), slack_tol=SLACK_TOL, active_tol=ACTIVE_TOL, n_env=lay.n_env,
+            ok_codes=self.bank.ok_codes, exact_codes=getattr(self.bank, "exact_codes", self._no_codes))
+        reasons, speed = {}, st[:, V]
         for _ in range(2):  # twice only when a QP failed: its UAV then flies the fallback
             fb = np.flatnonzero(force_fb) if n_fb else self._none
             for i in fb.tolist():
@@ -557,36 +584,31 @@ class CBFSafetyFilter:
                 elif fb_code[i] == 2:
                     reasons[i] = f"neighbour {int(fb_arg[i])} at the same position"
                 else:
-                    reasons[i] = f"QP failed ({self.bank.status_text(codes[i])})"
+                    reasons[i] = f"QP failed ({self.bank.status_text(report_out.codes[i])})"
             u_fb = self._fallback(fb, st, lo, hi) if len(fb) else self._no_command
-            failed, n_nonfinite = kern.settle(
-                x, status, times, self.bank.ok_codes, solve_idx, fb, u_fb, u_ref, rows_z, z_ref, z_lo, z_hi, lo, hi,
-                scale, b_req, b_qp, keep_row, capped, uncontrollable, used, value, relax, filtered, force_fb,
-                self._tols, ok, solve_time, codes, u, z, slack, infeasible, intervened, tight, violated, box_tight,
-                deficit, nonfinite, exact_codes, lay.n_env, suspect, relaxed)
+            failed, n_nonfinite = kern.settle(solutions, solve_idx, kern.Fallback(idx=fb, u=u_fb), inp, uav, rows_out,
+                                              qp, report_out, settle_params)
             if not failed:
                 break
-            force_fb[solve_idx[~ok]] = True
+            force_fb[solve_idx[~report_out.ok]] = True
             n_fb = int(np.count_nonzero(force_fb))
         if n_nonfinite:  # defensive: never hand back a non-finite command
-            bad = np.flatnonzero(nonfinite)
+            bad = np.flatnonzero(report_out.nonfinite)
             u[bad] = self._fallback(bad, st, lo, hi)
             for i in bad.tolist():
                 reasons[i] = "non-finite solution"
             force_fb[bad] = True
             relaxed[bad] = True
-        inaccurate = self._judge(suspect, infeasible, z_ref)
-        # the last step's rows, for diagnosis: barrier values, neighbour/obstacle ids, normalised
-        # bounds and deficits (m/s^2), the weighted accelerations, the neighbours left out, and per
-        # edge the dead-reckoned neighbour (position, velocity), its widened keep-out radius, its
-        # scaled distance, whether it was used and whether it got a row
-        self.last = {"value": value, "used": used, "ids": ids, "b": b_hat, "deficit": deficit, "z": z,
-                     "z_ref": z_ref, "dropped_neighbours": int(dropped), "solved": m,
-                     "edges": {"src": src, "dst": dst, "kept": kept, "row": row, "neighbour": neighbour,
-                               "radius": radius, "scaled": scaled}}
+        return report_out, reasons
+
+    def _step_report(self, active, sc, reasons: dict, rescued: dict, outside) -> FilterStepReport:
+        """The step's :class:`fieldctl.simulator.FilterStepReport` from its scratch ``sc`` (after the slack judge)."""
+        rep, qp, uav, ids, n = sc.report, sc.qp, sc.uav, sc.rows.ids, len(active)
+        force_fb, slack, infeasible, codes, tight = uav.force_fb, rep.slack, rep.infeasible, rep.codes, rep.tight
+        inaccurate = self._judge(rep.suspect, infeasible, qp.z_ref)
         texts = self.bank.status_text
         # the texts are made when read, perhaps steps later: keep this step's masks, not the scratch
-        filtered_now, active_now = filtered.copy(), active.copy()
+        filtered_now, active_now = uav.filtered.copy(), active.copy()
 
         def status_of(i: int) -> str:
             if not filtered_now[i]:
@@ -604,18 +626,17 @@ class CBFSafetyFilter:
         # per barrier family (BARRIER_FAMILIES): relaxed = a row missed by more than SLACK_TOL,
         # capped at what the rate box reaches, or uncontrollable while violated; active = a row
         # tight at the command flown (as active_barriers) or relaxed (so relaxed implies active)
-        row_relaxed = ((deficit > SLACK_TOL) | (ws["capped"] & ws["keep_row"]) | ws["uncontrollable"]) \
-            & filtered_now[:, None]
+        row_relaxed = (rep.deficit > SLACK_TOL) | (qp.capped & qp.keep_row) | qp.uncontrollable
+        row_relaxed &= filtered_now[:, None]
         fam_active, fam_relaxed = self._per_family(tight | row_relaxed), self._per_family(row_relaxed)
-        report = FilterStepReport(intervened=intervened, infeasible=infeasible, fallback=force_fb & filtered_now,
-                                  slack=slack, solve_time_s=solve_time, status=LazyTexts(n, status_of),
-                                  active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, box_tight)),
-                                  violated_barriers=LazyTexts(n, lambda i: self._names(i, violated, ids)),
-                                  inaccurate=inaccurate, barrier_relaxed=relaxed, rows_dropped=rows_dropped,
-                                  one_way_rows=one_way, outside_safe_set=outside & filtered_now,
-                                  certified_relaxed=(row_relaxed & certified).any(axis=1),
-                                  active=fam_active, relaxed_family=fam_relaxed, families=BARRIER_FAMILIES)
-        return u, report
+        return FilterStepReport(intervened=rep.intervened, infeasible=infeasible, fallback=force_fb & filtered_now,
+                                slack=slack, solve_time_s=rep.solve_time, status=LazyTexts(n, status_of),
+                                active_barriers=LazyTexts(n, lambda i: self._names(i, tight, ids, rep.box_tight)),
+                                violated_barriers=LazyTexts(n, lambda i: self._names(i, rep.violated, ids)),
+                                inaccurate=inaccurate, barrier_relaxed=rep.relaxed, rows_dropped=uav.rows_dropped,
+                                one_way_rows=uav.one_way, outside_safe_set=outside & filtered_now,
+                                certified_relaxed=(row_relaxed & sc.rows.certified).any(axis=1),
+                                active=fam_active, relaxed_family=fam_relaxed, families=BARRIER_FAMILIES)
 
     def _per_family(self, rows: np.ndarray) -> np.ndarray:
         """(N, F) bool: any row of each family of ``BARRIER_FAMILIES`` set in ``rows`` (N, n_barrier).

@@ -87,6 +87,7 @@ class ObstacleRows:
         The simulation step [s].
     """
 
+    # fourteen arguments: the geometry and margins the filter derived at its reset, each named above
     def __init__(self, obstacles, config, envelope, vehicle, side_rule: str, turn_accel: float, pull_up: float,
                  push_over: float, obs_margin: float, obs_vmargin: float, margin_obs: float, margin_alt: float,
                  margin_circle: float, dt: float):
@@ -106,14 +107,17 @@ class ObstacleRows:
         """The last :meth:`write`: each UAV's backup (a ``BACKUPS`` value, NaN without a certified
         solid), the backups' values (N, B) and where the side rule's half-plane was used (N,)."""
 
-    def write(self, pick, masked, st, fr, u_ref, t, first_col, value, gain, b, used, ids, priority, certified):
-        """Write the obstacle rows of every UAV into the filter's row arrays; returns ``outside_safe_set`` (N,).
+    def write(self, pick, masked, st, fr, u_ref, t, first_col, out):
+        """Write the obstacle rows of every UAV into the filter's rows ``out``; returns ``outside_safe_set`` (N,).
 
         ``pick`` (N, slots): the obstacle of each row slot (its ``masked`` distance finite when
         sensed); ``st``, ``fr``: the states and their frames; ``first_col``: the first obstacle
-        column. Writes ``value``, ``gain``, ``b``, ``used``, ``ids``, ``priority`` (the rows of the
-        largest backup: ``obstacle_priority``) and ``certified`` (the certified pieces' rows).
+        column; ``out``: the filter's :class:`safety_filter.kernels.RowScratch`. Writes its
+        ``value``, ``gain``, ``b``, ``used``, ``ids``, ``priority`` (the rows of the largest
+        backup: ``obstacle_priority``) and ``certified`` (the certified pieces' rows).
         """
+        value, gain, b, used, ids, priority, certified = (out.value, out.gain, out.b, out.used, out.ids, out.priority,
+                                                          out.certified)
         n = len(st)
         # every piece first: a static solid's rows for each backup manoeuvre, whose common
         # choice per UAV (choose_backups) clears all its static solids at once
