@@ -93,14 +93,24 @@ def trajectory_columns(log) -> dict[str, np.ndarray]:
     are the flown ones, NaN at t = 0 (none has acted yet); ``arrived`` is True from the UAV's
     arrival time on.
     """
-    k, n = log.states.shape[:2]
-    t = np.repeat(log.t, n)
-    uav = np.tile(np.arange(n), k)
-    s = log.states.reshape(k * n, -1)
-    c = log.controls.reshape(k * n, -1)
     arrived = (np.isfinite(log.arrival_time)[None, :] & (log.arrival_time[None, :] <= log.t[:, None] + 1e-9))
-    values = (t, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
-              c[:, PHI], c[:, N_LOAD], c[:, THRUST], arrived.reshape(-1))
+    return trajectory_rows(log.t, log.states, log.controls, arrived)
+
+
+def trajectory_rows(t: np.ndarray, states: np.ndarray, controls: np.ndarray,
+                    arrived: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`trajectory_columns` of some logged steps: times (K,), states (K, N, 6), flown
+    controls (K, N, 3) and arrival flags (K, N); the rows of a streamed chunk
+    (:class:`fieldctl.stream.RunFiles`) and of the whole log alike."""
+    t = np.asarray(t, float)
+    states, controls = np.asarray(states), np.asarray(controls)
+    k, n = states.shape[:2]
+    tt = np.repeat(t, n)
+    uav = np.tile(np.arange(n), k)
+    s = states.reshape(k * n, -1)
+    c = controls.reshape(k * n, -1)
+    values = (tt, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
+              c[:, PHI], c[:, N_LOAD], c[:, THRUST], np.asarray(arrived).reshape(-1))
     return {name: np.asarray(v, dtype=TRAJECTORY_DTYPES[name]) for name, v in zip(TRAJECTORY_COLUMNS, values)}
 
 
@@ -142,17 +152,25 @@ def filter_table(log) -> tuple[tuple[str, ...], np.ndarray] | None:
         return None
     change = np.asarray(rep["change"], float)
     k, n = change.shape
-    t = np.repeat(np.arange(k) * float(log.scenario.simulation.dt), n)
-    uav = np.tile(np.arange(n), k)
-    cols = [t, uav] + [np.asarray(rep[c], float).reshape(-1) for c in FILTER_COLUMNS[2:]]
+    cols = [np.asarray(rep[c], float) for c in FILTER_COLUMNS[2:]]
     names = list(FILTER_COLUMNS)
     families = tuple(log.extra.get("filter_families", ())) if isinstance(log.extra, dict) else ()
     if families and "active" in rep and "relaxed_family" in rep:
         for key, prefix in (("active", "active_"), ("relaxed_family", "relaxed_")):
-            arr = np.asarray(rep[key], float).reshape(k * n, len(families))
-            cols += list(arr.T)
+            arr = np.asarray(rep[key], float).reshape(k, n, len(families))
+            cols += [arr[:, :, f] for f in range(len(families))]
             names += [prefix + f for f in families]
+    cols = filter_rows(np.arange(k) * float(log.scenario.simulation.dt), n, cols)
     return tuple(names), np.column_stack(cols)
+
+
+def filter_rows(times: np.ndarray, n: int, cols) -> list[np.ndarray]:
+    """The columns of :func:`filter_table` for some filter steps: their times (K,) and the
+    report columns after ``t, uav`` as (K, N) arrays, flattened UAV fastest."""
+    k = len(times)
+    t = np.repeat(np.asarray(times, float), n)
+    uav = np.tile(np.arange(n), k)
+    return [t, uav] + [np.asarray(c, float).reshape(-1) for c in cols]
 
 
 def write_filter_csv(log, path: Path) -> Path | None:

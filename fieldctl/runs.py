@@ -1,12 +1,13 @@
 """Reading a run folder back: :func:`load_run` and the :class:`Run` it returns.
 
 A run folder is what ``fieldctl run SCENARIO --method NAME --out DIR`` writes
-(docs/data-contracts.md): ``trajectory.csv``, ``metrics.json``, ``scenario.json`` and, for a
-filtered method, ``filter.csv``, with the figures of ``--plot``. :func:`load_run` gives the
+(docs/data-contracts.md): ``trajectory.parquet`` (``trajectory.csv`` with ``--format csv``),
+``metrics.json``, ``scenario.json`` and, for a filtered method, ``filter.parquet`` (or
+``filter.csv``), with the figures of ``--plot``. :func:`load_run` gives the
 trajectory the columns and dtypes of :meth:`RunLog.to_dataframe
 <fieldctl.simulator.RunLog.to_dataframe>` (:data:`fieldctl.output.TRAJECTORY_DTYPES`), so that
-a run flown in Python and one read from disk are analysed by the same code. A Parquet file of the
-same table (``trajectory.parquet``, ``filter.parquet``) is read instead of the CSV when present.
+a run flown in Python and one read from disk are analysed by the same code. The Parquet file of a
+table (``trajectory.parquet``, ``filter.parquet``) is read instead of the CSV when present.
 
 pandas is imported when a run is loaded, never when :mod:`fieldctl` is.
 """
@@ -14,7 +15,7 @@ pandas is imported when a run is loaded, never when :mod:`fieldctl` is.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,9 @@ class Run:
         without a safety filter.
     figures : tuple of Path
         The figures ``--plot`` wrote (``summary.png``, ..., ``flight.gif``), sorted by name.
+    metadata : dict of str
+        The run's metadata stored in ``trajectory.parquet`` (``scenario``, ``scenario_hash``,
+        ``method``, ``seed``, ``versions``: :func:`fieldctl.stream.run_metadata`); {} for a CSV.
     """
 
     path: Path
@@ -68,6 +72,7 @@ class Run:
     scenario: dict | None = None
     filter: Any = None
     figures: tuple[Path, ...] = ()
+    metadata: dict = field(default_factory=dict)
 
     @property
     def error(self) -> str | None:
@@ -136,7 +141,15 @@ def _trajectory(pd, folder: Path):
             why += "; this is a sweep's folder (results.csv): read it with comparisons.read_sweep_results"
         raise _fail(folder, why)
     frame, path = _read_table(pd, found[0], folder / "trajectory.csv")
-    return _typed(frame, TRAJECTORY_DTYPES, path, ", ".join(TRAJECTORY_COLUMNS))
+    metadata = {}
+    if path.suffix == ".parquet":
+        from .stream import read_metadata
+
+        try:
+            metadata = read_metadata(path)
+        except Exception:  # a table read by another engine (fastparquet), or a file without our metadata
+            metadata = {}
+    return _typed(frame, TRAJECTORY_DTYPES, path, ", ".join(TRAJECTORY_COLUMNS)), metadata
 
 
 def _filter(pd, folder: Path):
@@ -186,7 +199,7 @@ def load_run(path) -> Run:
         <fieldctl.simulator.RunLog.to_dataframe>`, from ``trajectory.parquet`` when the folder has
         one, else ``trajectory.csv``), ``metrics`` (``metrics.json``), ``scenario``
         (``scenario.json`` or None), ``filter`` (``filter.parquet`` or ``filter.csv`` as a
-        DataFrame, None without a filter) and ``figures``.
+        DataFrame, None without a filter), ``figures`` and ``metadata`` (the Parquet file's).
 
     Raises
     ------
@@ -215,6 +228,8 @@ def load_run(path) -> Run:
     [dtype('int64'), dtype('float64'), dtype('bool')]
     >>> run.metrics["los_pairs"], run.scenario["seed"], run.filter is None
     (0, 0, True)
+    >>> run.metadata["method"], run.metadata["seed"], sorted(run.metadata)
+    ('field', '0', ['method', 'scenario', 'scenario_hash', 'seed', 'versions'])
     """
     folder = Path(path)
     if not folder.exists():
@@ -224,12 +239,12 @@ def load_run(path) -> Run:
                             "holding trajectory.csv and metrics.json")
     import pandas as pd   # here, not at the top: importing fieldctl stays cheap
 
-    trajectory = _trajectory(pd, folder)
+    trajectory, metadata = _trajectory(pd, folder)
     metrics = _json(folder, "metrics.json", required=True)
     assert metrics is not None
     scenario = _json(folder, "scenario.json", required=False)
     figures = tuple(sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in FIGURE_SUFFIXES))
-    return Run(folder, trajectory, metrics, scenario, _filter(pd, folder), figures)
+    return Run(folder, trajectory, metrics, scenario, _filter(pd, folder), figures, metadata)
 
 
 __all__ = ["Run", "RunFolderError", "load_run", "TRAJECTORY_FILES", "FILTER_FILES"]

@@ -46,6 +46,7 @@ from .errors import RunFailure
 from .neighbours import NeighbourGraph, edge_keys, find_keys
 from .scenario import Scenario
 from .separation import SeparationMonitor, SeparationSummary, interpolation_error_bound
+from .stream import FilterTally
 from .vehicle import STATE_DIM, FixedWing, Particle, SaturationTally, row_norm, wrap_angle
 
 
@@ -229,6 +230,46 @@ class FilterStepReport:
                 setattr(self, name, np.zeros(n, dtype))
 
 
+class _Rows:
+    """The logged rows, written in place into arrays that grow by doubling (``ndarray.resize``:
+    a ``realloc``, which for large blocks remaps the pages rather than copying them), trimmed to
+    the rows logged at the end (:meth:`trimmed`): no list of per-step arrays to stack at the end,
+    which held the log twice. At most ``capacity`` rows are ever needed."""
+
+    NAMES = ("t", "states", "controls", "rates_ref", "rates")
+
+    def __init__(self, capacity: int, n: int):
+        self.k = 0
+        self.capacity = max(1, int(capacity))
+        rows = min(self.capacity, max(16, (1 << 24) // max(1, n * 120)))  # some 16 MB to begin with
+        self.t = np.empty(rows)
+        self.states = np.empty((rows, n, STATE_DIM))
+        self.controls = np.empty((rows, n, 3))
+        self.rates_ref = np.empty((rows, n, 3))
+        self.rates = np.empty((rows, n, 3))
+
+    def _resize(self, rows: int) -> None:
+        for name in self.NAMES:
+            a = getattr(self, name)
+            a.resize((rows,) + a.shape[1:], refcheck=False)  # no view of these arrays exists
+
+    def add(self, t, s, c, ur, u):
+        k = self.k
+        if k == len(self.t):
+            self._resize(max(2 * k, min(self.capacity, k + 16)) if k < self.capacity else 2 * k)
+        self.t[k] = t
+        self.states[k] = s
+        self.controls[k] = c
+        self.rates_ref[k] = ur
+        self.rates[k] = u
+        self.k = k + 1
+
+    def trimmed(self) -> tuple[np.ndarray, ...]:
+        """The arrays of the rows logged, (t, states, controls, rates_ref, rates)."""
+        self._resize(self.k)
+        return tuple(getattr(self, name) for name in self.NAMES)
+
+
 class Controller(Protocol):
     name: str
 
@@ -266,6 +307,11 @@ class RunLog:
     (Euclidean norm of (V', chi', gamma'), mixed units m/s^2 and rad/s as in the filter's QP);
     and, when the filter names its families (``barrier_families``), ``active`` and
     ``relaxed_family`` (steps, N, F) bool with the names in ``extra["filter_families"]``.
+
+    ``filter_summary`` replaces ``filter_reports`` (then empty) in a run streamed to a sink that
+    does not keep them (``fieldctl run``, :class:`fieldctl.stream.RunFiles`): the running figures
+    of the same reports over the flying UAV-steps (:class:`fieldctl.stream.FilterTally`), from
+    which :mod:`comparisons.metrics` computes the same ``filter_*`` values; None otherwise.
     """
 
     scenario: Scenario
@@ -284,6 +330,7 @@ class RunLog:
     filter_time_s: np.ndarray
     filter_reports: dict = field(default_factory=dict)
     error: str | None = None
+    filter_summary: dict | None = None
     separation: SeparationSummary | None = None
     separation_interp_bound_m: float = float("nan")
     extra: dict = field(default_factory=dict)
@@ -342,12 +389,22 @@ class Simulator:
         Name recorded in the log.
     progress : callable, optional
         ``progress(t, t_max)``, called as the run goes (see :func:`simulate`).
+    sink : object, optional
+        Streams the run as it goes (:class:`fieldctl.stream.RunFiles` is one):
+        ``start(scenario, n, families, filtered)`` before the first step,
+        ``log(t, state, controls, arrival_time)`` at every logged step (what :attr:`RunLog.states`
+        and :attr:`RunLog.controls` get; the arrays are the simulator's, to copy if kept),
+        ``filter(step, report, change)`` at every step the filter ran, ``close(log)`` when the
+        run ended (also with an ``error``) and ``abort()`` when it raised. A sink whose
+        ``keep_filter_reports`` is False makes the log keep the filter's running figures
+        (:attr:`RunLog.filter_summary`) instead of its (steps, N) reports. None: nothing streamed.
     """
 
     def __init__(self, scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None,
                  seed: int = 0, method: str = "",
-                 progress: Callable[[float, float], object] | None = None):
+                 progress: Callable[[float, float], object] | None = None, sink=None):
         self.scenario = scenario
+        self.sink = sink
         self.progress = progress
         self.controller = controller
         self.safety_filter = safety_filter
@@ -360,6 +417,18 @@ class Simulator:
                                   "needs the fixed-wing vehicle")
 
     def run(self) -> RunLog:
+        sink = self.sink
+        if sink is None:
+            return self._run(None)
+        try:
+            log = self._run(sink)
+        except BaseException:
+            sink.abort()
+            raise
+        sink.close(log)
+        return log
+
+    def _run(self, sink) -> RunLog:
         sc = self.scenario
         sim = sc.simulation
         dt = sim.dt
@@ -383,7 +452,8 @@ class Simulator:
         lag_steps = int(round(faults.latency_s / dt))
         history = [state] * (lag_steps + 1)
 
-        log_t, log_s, log_c, log_uref, log_u = [], [], [], [], []
+        log_every = sim.log_every
+        rows = _Rows(n_steps // log_every + 2, n)  # the logged rows, filled in place (no list to stack)
         ctrl_time, filt_time = [], []
         reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": [],
                    "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": [],
@@ -392,17 +462,19 @@ class Simulator:
         # filter names its barrier families (``barrier_families``) and reports them
         changes, fam_reports = [], {"active": [], "relaxed_family": []}
         families = tuple(getattr(self.safety_filter, "barrier_families", ()) or ())
+        keep_reports = sink is None or bool(getattr(sink, "keep_filter_reports", True))
+        tally = None if keep_reports or self.safety_filter is None else FilterTally(n, families)
+        if sink is not None:
+            sink.start(sc, n, families, self.safety_filter is not None)
         zeros3 = np.zeros((n, 3))
         error = None
         # the referee: every pair's closest approach inside every step, whatever is logged
         separation = SeparationMonitor(n, sc.protection_radius, sc.protection_height)
 
         def record(t, s, c, ur, u):
-            log_t.append(t)
-            log_s.append(s.copy())
-            log_c.append(c)
-            log_uref.append(ur)
-            log_u.append(u)
+            rows.add(t, s, c, ur, u)
+            if sink is not None:
+                sink.log(t, s, c, arrival_time)
 
         progress, t_max = self.progress, float(sim.t_max)
         if progress is not None:
@@ -422,11 +494,10 @@ class Simulator:
         heard_age = lag_steps * dt
         messages = _Messages(n, dt, lag_steps, faults.stale_after_s)
         centralized = bool(getattr(controller, "centralized", False))
-        log_every = sim.log_every
         # the commands the vehicle had to saturate, counted at every step, and the flown bank
         # (rate-limited when the envelope sets roll_rate_max_deg): fixed-wing only
-        tally = SaturationTally(vehicle, n, dt) if isinstance(vehicle, FixedWing) else None
-        pilot_excess = None if tally is None else tally.pilot_excess
+        saturation = SaturationTally(vehicle, n, dt) if isinstance(vehicle, FixedWing) else None
+        pilot_excess = None if saturation is None else saturation.pilot_excess
         perf = time.perf_counter
         all_active = n > 0  # no UAV lost yet: skips the masks below
         check_done = False
@@ -461,20 +532,26 @@ class Simulator:
                 t1 = perf()
                 u, rep = safety_filter.filter(view, u_ref)
                 filt_time.append(perf() - t1)
-                for k in reports:
-                    reports[k].append(np.asarray(getattr(rep, k)))
-                changes.append(row_norm(u - u_ref))
-                if families:
-                    for k, v in fam_reports.items():
-                        v.append(getattr(rep, k, None))
+                change = row_norm(u - u_ref)
+                if tally is not None:
+                    tally.add(rep, change, None if all_active else np.flatnonzero(active))
+                else:
+                    for k in reports:
+                        reports[k].append(np.asarray(getattr(rep, k)))
+                    changes.append(change)
+                    if families:
+                        for k, v in fam_reports.items():
+                            v.append(getattr(rep, k, None))
+                if sink is not None:
+                    sink.filter(len(filt_time) - 1, rep, change)
                 if not np.all(np.isfinite(u[active])):
                     bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
                     error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
                     break
-            if tally is None:
+            if saturation is None:
                 controls = vehicle.controls_for_rates(state, u)
             else:
-                controls = tally.fly(state, u, None if all_active else active)
+                controls = saturation.fly(state, u, None if all_active else active)
             new_state = vehicle.step(state, controls, dt)
             if not all_active:
                 new_state[~active] = state[~active]
@@ -507,11 +584,15 @@ class Simulator:
                     break
                 check_done = False
         wall = time.perf_counter() - start
-        if log_t[-1] != t and error is None:
+        if rows.t[rows.k - 1] != t and error is None:
             record(t, state, controls, u_ref, u)
         rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
         extra = {}
-        if safety_filter is not None:
+        if tally is not None:
+            rep_arrays = {}
+            if tally.family_ok:
+                extra["filter_families"] = families
+        elif safety_filter is not None:
             rep_arrays["change"] = np.stack(changes) if changes else np.zeros((0, n))
             if families and all(a is not None for v in fam_reports.values() for a in v):
                 for k, v in fam_reports.items():
@@ -521,14 +602,16 @@ class Simulator:
         stats = getattr(self.controller, "stats", None)
         if isinstance(stats, dict):
             extra["controller_stats"] = dict(stats)
-        if tally is not None:
-            extra["saturation"] = tally.totals()  # SaturationTally.totals; read by comparisons.metrics
-        return RunLog(scenario=sc, seed=self.seed, method=self.method, t=np.array(log_t),
-                      states=np.stack(log_s), controls=np.stack(log_c), rates_ref=np.stack(log_uref),
-                      rates=np.stack(log_u), arrival_time=arrival_time, active=active.copy(),
+        if saturation is not None:
+            extra["saturation"] = saturation.totals()  # SaturationTally.totals; read by comparisons.metrics
+        log_t, log_s, log_c, log_uref, log_u = rows.trimmed()
+        return RunLog(scenario=sc, seed=self.seed, method=self.method, t=log_t,
+                      states=log_s, controls=log_c, rates_ref=log_uref,
+                      rates=log_u, arrival_time=arrival_time, active=active.copy(),
                       removal_time=removal_time, steps=step,
                       wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
                       filter_reports=rep_arrays, error=error, extra=extra,
+                      filter_summary=None if tally is None else tally.summary(),
                       separation=separation.summary(),
                       separation_interp_bound_m=interpolation_error_bound(vehicle.acceleration_bound(), dt))
 
@@ -550,7 +633,7 @@ class Simulator:
 
 def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None, seed: int = 0,
              method: str = "", *,
-             progress: Callable[[float, float], object] | None = None) -> RunLog:
+             progress: Callable[[float, float], object] | None = None, sink=None) -> RunLog:
     """Fly ``scenario`` once (see :class:`Simulator`).
 
     Parameters
@@ -577,6 +660,9 @@ def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFi
         Called from the step loop, so it must be cheap (a caller that draws should throttle
         itself, e.g. on the wall clock); what it returns is ignored and what it raises
         propagates. None (the default) calls nothing.
+    sink : object, optional
+        Streams the run's rows as it goes (the ``sink`` of :class:`Simulator`; e.g.
+        :class:`fieldctl.stream.RunFiles`, which writes ``trajectory.parquet`` in chunks).
 
     Returns
     -------
@@ -594,7 +680,7 @@ def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFi
     >>> log.error is None, log.states.shape[1]
     (True, 4)
     """
-    return Simulator(scenario, controller, safety_filter, seed, method, progress=progress).run()
+    return Simulator(scenario, controller, safety_filter, seed, method, progress=progress, sink=sink).run()
 
 
 __all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate",

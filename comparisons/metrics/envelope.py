@@ -25,26 +25,32 @@ def envelope_excess(log) -> dict[str, np.ndarray | None]:
     load factor and thrust are not here: they are clipped before they act (see
     :func:`envelope_saturations` for the commands that had to be).
     """
+    mask = flying(log)
+    return {lim: limit_excess(log, lim, mask) for lim in ENVELOPE_LIMITS}
+
+
+def limit_excess(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | None:
+    """One limit's array of :func:`envelope_excess` (one (K, N) array at a time:
+    :func:`envelope_violations` holds a single limit's temporaries); ``mask`` is :func:`flying`
+    if known."""
     sc = log.scenario
     env = sc.envelope
     s = np.asarray(log.states)
-    out: dict[str, np.ndarray | None] = {}
-    speed, h = s[:, :, V], s[:, :, H]
-    out["h"] = np.maximum(env.h_min - h, h - env.h_max)
-    if sc.vehicle == "particle":
-        out["V"] = speed - sc.particle.speed_max
-        out["climb_rate"] = out["descent_rate"] = None
-        return _mask_excess(log, out)
-    out["V"] = np.maximum(env.v_min - speed, speed - env.v_max)
-    vs = speed * np.sin(s[:, :, GAMMA])
-    out["climb_rate"] = vs - env.climb_rate_max
-    out["descent_rate"] = -vs - env.descent_rate_max
-    return _mask_excess(log, out)
-
-
-def _mask_excess(log, out: dict) -> dict:
-    mask = flying(log)
-    return {k: (None if out[k] is None else np.where(mask, out[k], -np.inf)) for k in ENVELOPE_LIMITS}
+    ex: np.ndarray | None
+    if lim == "h":
+        h = s[:, :, H]
+        ex = np.maximum(env.h_min - h, h - env.h_max)
+    elif sc.vehicle == "particle":
+        ex = s[:, :, V] - sc.particle.speed_max if lim == "V" else None
+    elif lim == "V":
+        speed = s[:, :, V]
+        ex = np.maximum(env.v_min - speed, speed - env.v_max)
+    else:
+        vs = s[:, :, V] * np.sin(s[:, :, GAMMA])
+        ex = vs - env.climb_rate_max if lim == "climb_rate" else -vs - env.descent_rate_max
+    if ex is None:
+        return None
+    return np.where(flying(log) if mask is None else mask, ex, -np.inf)
 
 
 def _limit_scale(log, lim: str) -> float:
@@ -68,7 +74,9 @@ def envelope_violations(log) -> dict[str, float]:
     w = time_weights(log.t)
     res: dict[str, float] = {}
     total = 0
-    for lim, ex in envelope_excess(log).items():
+    mask = flying(log)
+    for lim in ENVELOPE_LIMITS:
+        ex = limit_excess(log, lim, mask)
         if ex is None:
             res[f"{lim}_count"], res[f"{lim}_time_s"], res[f"{lim}_excess"] = 0, 0.0, NAN
             continue

@@ -59,15 +59,29 @@ def _filter_array(log, key: str) -> np.ndarray:
     return arr.ravel()
 
 
+def _summary(log) -> dict | None:
+    """The filter's running figures of a streamed run (``log.filter_summary``, from
+    :class:`fieldctl.stream.FilterTally`, kept instead of the per-step reports), else None: the
+    figures below are then computed from it, to the same values."""
+    summary = getattr(log, "filter_summary", None)
+    return summary if isinstance(summary, dict) and not log.filter_reports else None
+
+
 def filter_count(log, key: str) -> int:
     """Sum over (step, UAV) of a boolean filter report (``intervened``, ``infeasible``,
     ``fallback``); 0 without a filter."""
+    summary = _summary(log)
+    if summary is not None:
+        return int(summary["counts"].get(key, 0))
     return int(np.count_nonzero(_filter_array(log, key)))
 
 
 def filter_sum(log, key: str) -> int:
     """Sum over (step, UAV) of an integer filter report (``rows_dropped``, ``one_way_rows``); 0
     without a filter or from a filter that does not report it."""
+    summary = _summary(log)
+    if summary is not None:
+        return int(summary["sums"].get(key) or 0)
     s = _filter_array(log, key)
     if s.dtype == object:      # a report that carried no array
         return 0
@@ -76,6 +90,9 @@ def filter_sum(log, key: str) -> int:
 
 def filter_slack_max(log) -> float:
     """Largest slack the filter used at any step; 0 without a filter."""
+    summary = _summary(log)
+    if summary is not None:
+        return 0.0 if summary["slack_max"] is None else float(summary["slack_max"])
     s = _filter_array(log, "slack").astype(float)
     s = s[np.isfinite(s)]
     return float(s.max()) if s.size else 0.0
@@ -87,14 +104,21 @@ def filter_solve_us(log, q: float) -> float:
     Entries of 0 are UAVs that solved no QP that step (non-cooperative ones, lost ones) and are
     left out, so the percentiles describe real solves.
     """
-    s = _filter_array(log, "solve_time_s").astype(float)
-    s = s[np.isfinite(s) & (s > 0.0)]
+    summary = _summary(log)
+    if summary is not None:
+        s = np.asarray(summary["solve_time_s"], float)
+    else:
+        s = _filter_array(log, "solve_time_s").astype(float)
+        s = s[np.isfinite(s) & (s > 0.0)]
     return float(np.percentile(s, q) * 1e6) if s.size else NAN
 
 
 def filter_change(log) -> np.ndarray | None:
     """The filter's change ``|u - u_ref|`` over the flying UAV-steps (flat; every simulation step),
     or None without a filter (no ``change`` record)."""
+    summary = _summary(log)
+    if summary is not None:
+        return np.asarray(summary["change"], float)
     if "change" not in log.filter_reports:
         return None
     return _filter_array(log, "change").astype(float)
@@ -111,6 +135,16 @@ def filter_activity(log) -> dict[str, float]:
     out["filter_change_p99"] = float(np.percentile(ch, 99)) if ch is not None and ch.size else NAN
     names = tuple(log.extra.get("filter_families", ())) if isinstance(log.extra, dict) else ()
     n = len(log.active)
+    summary = _summary(log)
+    if summary is not None:
+        rows = summary["family_rows"]
+        if names and rows:
+            for part, key in (("active", "active"), ("relaxed", "relaxed_family")):
+                counts = np.asarray(summary[key])
+                for f, fam in enumerate(names):
+                    if fam in BARRIER_FAMILIES and f < len(counts):
+                        out[f"filter_{part}_share_{fam}"] = float(counts[f] / rows)
+        return out
     for part, key in (("active", "active"), ("relaxed", "relaxed_family")):
         arr = log.filter_reports.get(key)
         if arr is None or not names:

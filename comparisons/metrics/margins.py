@@ -118,25 +118,40 @@ def flown_margins(log) -> dict[str, np.ndarray | None]:
     """(K, N) margins of the flown values at the logged samples, NaN where a UAV does not fly;
     None for a limit that does not apply. The state limits (v_min ... alt_ceiling) and, for the
     fixed-wing, the flown controls (bank, load_factor, thrust; roll_rate with roll_rate_max_deg)."""
+    mask = flying(log)
+    return {lim: flown_margin(log, lim, mask) for lim in MARGIN_LIMITS[:10]}
+
+
+def flown_margin(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | None:
+    """One limit's array of :func:`flown_margins` (one (K, N) array at a time: :func:`margins`
+    holds a single limit's temporaries, not all ten); ``mask`` is :func:`flying` if known."""
     sc = log.scenario
     env = sc.envelope
     s = np.asarray(log.states, float)
-    mask = flying(log)
-    out: dict[str, np.ndarray | None] = dict.fromkeys(MARGIN_LIMITS[:10])
-    speed, h = s[:, :, V], s[:, :, H]
-    out["alt_floor"], out["alt_ceiling"] = h - env.h_min, env.h_max - h
-    if sc.vehicle == "particle":
-        out["v_max"] = sc.particle.speed_max - speed
+    mask = flying(log) if mask is None else mask
+    v: np.ndarray | None = None
+    if lim == "alt_floor":
+        v = s[:, :, H] - env.h_min
+    elif lim == "alt_ceiling":
+        v = env.h_max - s[:, :, H]
+    elif sc.vehicle == "particle":
+        v = sc.particle.speed_max - s[:, :, V] if lim == "v_max" else None
+    elif lim == "v_min":
+        v = s[:, :, V] - env.v_min
+    elif lim == "v_max":
+        v = env.v_max - s[:, :, V]
+    elif lim in ("climb", "descent"):
+        vs = s[:, :, V] * np.sin(s[:, :, GAMMA])
+        v = env.climb_rate_max - vs if lim == "climb" else env.descent_rate_max + vs
     else:
-        out["v_min"], out["v_max"] = speed - env.v_min, env.v_max - speed
-        vs = speed * np.sin(s[:, :, GAMMA])
-        out["climb"], out["descent"] = env.climb_rate_max - vs, env.descent_rate_max + vs
         c = np.asarray(log.controls, float)
-        out["bank"] = env.bank_max - np.abs(c[:, :, PHI])
-        out["load_factor"] = np.minimum(c[:, :, N_LOAD] - env.n_min, env.n_max - c[:, :, N_LOAD])
-        out["thrust"] = np.minimum(c[:, :, THRUST], env.thrust_max - c[:, :, THRUST])
-        rr = env.roll_rate_max
-        if rr is not None:
+        if lim == "bank":
+            v = env.bank_max - np.abs(c[:, :, PHI])
+        elif lim == "load_factor":
+            v = np.minimum(c[:, :, N_LOAD] - env.n_min, env.n_max - c[:, :, N_LOAD])
+        elif lim == "thrust":
+            v = np.minimum(c[:, :, THRUST], env.thrust_max - c[:, :, THRUST])
+        elif lim == "roll_rate" and env.roll_rate_max is not None:
             bank = np.where(np.isfinite(c[:, :, PHI]), c[:, :, PHI], 0.0)
             bank[:1] = 0.0  # wings level at the start (row 0 has no control)
             rate = np.full(bank.shape, np.nan)
@@ -145,8 +160,8 @@ def flown_margins(log) -> dict[str, np.ndarray | None]:
                 rate[1:] = np.abs(np.diff(bank, axis=0)) / dt[:, None]
             rate[1:][~(mask[1:] & mask[:-1])] = np.nan
             rate[1:][~np.isfinite(c[1:, :, PHI])] = np.nan
-            out["roll_rate"] = rr - rate
-    return {k: (None if v is None else np.where(mask, v, np.nan)) for k, v in out.items()}
+            v = env.roll_rate_max - rate
+    return None if v is None else np.where(mask, v, np.nan)
 
 
 def obstacle_clearances(log, obstacles=None, chunk_points: int = 200_000) -> np.ndarray | None:
@@ -197,21 +212,23 @@ def margins(log, scan: SeparationSummary | None = None) -> dict[str, float]:
     sc = log.scenario
     ranges = margin_ranges(log)
     w = time_weights(log.t)
-    flown = flown_margins(log)
+    mask = flying(log)
     res: dict[str, float] = {}
 
     def put(lim, figs):
         res[f"{lim}_min"], res[f"{lim}_min_norm"], res[f"{lim}_time_near_s"] = figs
 
     for lim in MARGIN_LIMITS[:6]:
-        put(lim, _margin_figures(flown[lim], w, ranges[lim]))
+        put(lim, _margin_figures(flown_margin(log, lim, mask), w, ranges[lim]))
     tally = log.extra.get("saturation") if isinstance(log.extra, dict) else None
     for lim, key in zip(MARGIN_LIMITS[6:10], SATURATION_LIMITS):
         rng = ranges[lim]
-        if tally is None or flown[lim] is None or not math.isfinite(rng):
+        flown = None if tally is None or not math.isfinite(rng) else flown_margin(log, lim, mask)
+        if flown is None:
             put(lim, (NAN, NAN, NAN))
             continue
-        lo, _, near = _margin_figures(flown[lim], w, rng)
+        lo, _, near = _margin_figures(flown, w, rng)
+        del flown
         worst = tally.get("demand_worst", {}).get(key)
         if worst is not None and math.isfinite(worst):
             lo = -float(worst)  # the tightest demand of every step, beyond the limit or not

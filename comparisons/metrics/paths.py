@@ -74,7 +74,8 @@ def path_lengths(log) -> tuple[np.ndarray, np.ndarray]:
     UAVs that start inside their zone are left out.
     """
     active = np.asarray(log.active, bool)
-    states = np.asarray(log.states)[:, active]
+    states = np.asarray(log.states)
+    states = states if active.all() else states[:, active]  # (a copy only when some UAV is left out)
     arr = np.asarray(log.arrival_time, float)[active]
     dest, rad = log.scenario.destinations()
     dest, rad = dest[active], rad[active]

@@ -127,12 +127,14 @@ def test_cli_run_writes_filter_csv_only_for_filtered_methods(tmp_path):
     from fieldctl.cli import main
 
     out = tmp_path / "run"
-    assert main(["run", "circle-4", "--method", "field+cbf", "--set", "simulation.t_max=3", "--out", str(out)]) == 0
+    assert main(["run", "circle-4", "--method", "field+cbf", "--set", "simulation.t_max=3", "--out", str(out),
+                 "--format", "csv"]) == 0
     col = read_trajectory_csv(out / "filter.csv")
     assert set(np.unique(col["uav"]).astype(int)) == set(range(4))
     assert col["t"].max() == pytest.approx(3.0 - 0.05)
     assert "active_separation" in col
-    assert main(["run", "circle-4", "--method", "field", "--set", "simulation.t_max=3", "--out", str(out)]) == 0
+    assert main(["run", "circle-4", "--method", "field", "--set", "simulation.t_max=3", "--out", str(out),
+                 "--format", "csv"]) == 0
     assert not (out / "filter.csv").exists()      # the filtered run's record is not left beside it
 
 

@@ -68,7 +68,8 @@ def filtered_run(tmp_path_factory):
     from comparisons.runner import run_one
 
     out = tmp_path_factory.mktemp("runs") / "c4"
-    assert main(["run", "circle-4", "--method", "field+cbf", "--set", "simulation.t_max=5", "--out", str(out)]) == 0
+    assert main(["run", "circle-4", "--method", "field+cbf", "--set", "simulation.t_max=5", "--out", str(out),
+                 "--format", "csv"]) == 0
     sc = load_scenario("circle-4").with_overrides(simulation={"t_max": 5.0})
     log, metrics = run_one(sc, "field+cbf", 0, reference=False)
     return out, log, metrics

@@ -199,8 +199,8 @@ def test_staleness_bound_is_validated():
 
 
 def test_cli_run_with_latency_flies_another_trajectory(tmp_path, capsys):
-    assert main(["run", "circle-8", "--method", "field", "--out", str(tmp_path / "a")]) == 0
-    assert main(["run", "circle-8+latency1", "--method", "field", "--out", str(tmp_path / "b")]) == 0
+    assert main(["run", "circle-8", "--method", "field", "--out", str(tmp_path / "a"), "--format", "csv"]) == 0
+    assert main(["run", "circle-8+latency1", "--method", "field", "--out", str(tmp_path / "b"), "--format", "csv"]) == 0
     capsys.readouterr()
     a = read_trajectory_csv(tmp_path / "a" / "trajectory.csv")
     b = read_trajectory_csv(tmp_path / "b" / "trajectory.csv")
