@@ -25,13 +25,11 @@ as its solver is.
 from __future__ import annotations
 
 import ast
-import concurrent.futures as cf
 import functools
 import hashlib
 import importlib.util
 import inspect
 import json
-import multiprocessing
 import sys
 import time
 from dataclasses import dataclass
@@ -45,6 +43,7 @@ from fieldctl.simulator import simulate
 
 from .methods import build_method, check_method_tables, get_method
 from .metrics import METRIC_KEYS, TIMING_KEYS, compute_metrics, dep, empty_metrics
+from .pool import failure_text, run_tasks
 from .store import (NO_FINGERPRINT, STORE_NAME, ResultStore, RunRecord, _version, atomic_write_text, machine_info,
                     provenance, software_versions, write_csv_atomic)
 
@@ -95,13 +94,9 @@ def _resolve(scenario) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(str(scenario))
 
 
-def _failure(stage: str, exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{stage}: {type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
-def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None, *, progress=None):
-    """Build ``method`` and fly it once (``progress``: the hook of :func:`fieldctl.simulator.simulate`).
+def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None, *, progress=None,
+        sink=None):
+    """Build ``method`` and fly it once (``progress``, ``sink``: those of :func:`fieldctl.simulator.simulate`).
 
     Returns ``(log, None, wall_s)``, or ``(None, error text, wall_s)`` on failure, with ``wall_s``
     the wall time spent building and flying. Failures caught: the method cannot be built for the
@@ -115,7 +110,7 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
     try:
         controller, safety_filter = build_method(method, scenario, seed)
     except Exception as exc:  # a method that cannot be built for this scenario is a failed run
-        return None, _failure("build", exc), time.perf_counter() - start
+        return None, failure_text("build", exc), time.perf_counter() - start
     inner = controller
     if time_limit_s is not None:
         deadline = start + float(time_limit_s)
@@ -123,11 +118,11 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
         if safety_filter is not None:
             safety_filter = _Deadline(safety_filter, deadline, time_limit_s)
     try:
-        log = simulate(scenario, controller, safety_filter, seed=seed, method=method, progress=progress)
+        log = simulate(scenario, controller, safety_filter, seed=seed, method=method, progress=progress, sink=sink)
     except RunTimeout as exc:
         return None, f"timeout: {exc}", time.perf_counter() - start
     except Exception as exc:
-        return None, _failure("simulation", exc), time.perf_counter() - start
+        return None, failure_text("simulation", exc), time.perf_counter() - start
     solve_times = getattr(inner, "solve_times", None)
     if solve_times is not None:
         log.extra["planner_solve_times_s"] = [float(x) for x in np.ravel(solve_times)]
@@ -136,12 +131,12 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
         try:
             log.extra["planner_summary"] = dict(summary())
         except Exception as exc:  # a broken report is reported, not raised
-            log.extra["planner_summary"] = {"planner_error_last": _failure("planner summary", exc)}
+            log.extra["planner_summary"] = {"planner_error_last": failure_text("planner summary", exc)}
     return log, None, time.perf_counter() - start
 
 
 def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_limit_s: float | None = None,
-            keep_log: bool = True, progress=None):
+            keep_log: bool = True, progress=None, sink=None):
     """Fly one method on one scenario with one seed and compute its metrics.
 
     Parameters
@@ -164,6 +159,9 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     progress : callable, optional
         ``progress(t, t_max)`` for the run of ``method`` (not the reference run): the hook of
         :func:`fieldctl.simulator.simulate` (``fieldctl run`` draws its bar with it).
+    sink : object, optional
+        Streams the run of ``method`` to its files as it goes (:class:`fieldctl.stream.RunFiles`,
+        as ``fieldctl run`` does; :func:`fieldctl.simulator.simulate`).
 
     Returns
     -------
@@ -182,16 +180,17 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     sc = _resolve(scenario)
     get_method(method)
     check_method_tables(sc)
-    log, error, wall = fly(sc, method, seed, time_limit_s, progress=progress)
-    if log is None:
-        return None, empty_metrics(error, wall_time_s=wall)
     ref = None
     if reference and method != REFERENCE_METHOD:
+        # flown first: its log is freed before the method's run, so that the two are never in memory together
         _, ref = run_one(sc, REFERENCE_METHOD, seed, reference=False, keep_log=False)
+    log, error, wall = fly(sc, method, seed, time_limit_s, progress=progress, sink=sink)
+    if log is None:
+        return None, empty_metrics(error, wall_time_s=wall)
     try:
         metrics = compute_metrics(log, reference=ref)
     except Exception as exc:
-        return (log if keep_log else None), empty_metrics(_failure("metrics", exc), wall_time_s=log.wall_time_s)
+        return (log if keep_log else None), empty_metrics(failure_text("metrics", exc), wall_time_s=log.wall_time_s)
     if reference and method == REFERENCE_METHOD:
         metrics["dep"] = dep(metrics["conflicts"], metrics["conflicts"])
         metrics["dep_episodes"] = dep(metrics["conflict_episodes"], metrics["conflict_episodes"])
@@ -367,49 +366,15 @@ def execute_task(task: Task) -> RunRecord:
 
 
 def _crash_record(task: Task, why: str) -> RunRecord:
+    """The error row of a task whose worker died or that could not be shipped (``why`` says so)."""
     return RunRecord(task.scenario.name, task.digest, task.method, task.seed,
-                     empty_metrics(f"worker crashed: {why}"), provenance(), task.fingerprint)
-
-
-def _isolated(task: Task) -> RunRecord:
-    """Run a task alone in a fresh process: a crash there is this task's own (an error row)."""
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
-        try:
-            return pool.submit(execute_task, task).result()
-        except cf.process.BrokenProcessPool as exc:
-            return _crash_record(task, f"the process running it died ({exc})")
+                     empty_metrics(why), provenance(), task.fingerprint)
 
 
 def _run_pool(tasks: list[Task], workers: int, sink) -> None:
-    """Run ``tasks`` in a spawn process pool, handing each row to ``sink`` as it finishes.
-
-    If a worker dies (a segfault in a native solver), the pool breaks and every run in flight
-    is lost; those runs are then retried one by one in a fresh process each, so the one that
-    crashes becomes an error row and the others complete.
-    """
-    ctx = multiprocessing.get_context("spawn")
-    remaining = list(tasks)
-    while remaining:
-        suspects: list[Task] = []
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(execute_task, t): t for t in remaining}
-            try:
-                for fut in cf.as_completed(futures):
-                    try:
-                        record = fut.result()
-                    except cf.process.BrokenProcessPool:
-                        suspects.append(futures[fut])
-                        continue
-                    except Exception as exc:  # the task could not be shipped or returned
-                        record = _crash_record(futures[fut], _failure("pool", exc))
-                    sink(record)
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-        remaining = []
-        for t in suspects:
-            sink(_isolated(t))
+    """Run ``tasks`` in a spawn process pool of ``workers``, handing each row to ``sink`` as it
+    finishes; a worker that dies costs only its own run's row (:mod:`comparisons.pool`)."""
+    run_tasks(execute_task, tasks, workers, sink, _crash_record)
 
 
 def _run_dask(tasks: list[Task], scheduler: str, sink) -> None:
@@ -424,7 +389,7 @@ def _run_dask(tasks: list[Task], scheduler: str, sink) -> None:
             try:
                 sink(fut.result())
             except Exception as exc:  # the worker died or the task could not be shipped
-                sink(_crash_record(futures[fut], _failure("dask", exc)))
+                sink(_crash_record(futures[fut], "worker crashed: " + failure_text("dask", exc)))
 
 
 def notice(text: str) -> None:
@@ -537,8 +502,9 @@ def plan_reuse(keys: list, print_of, stored: dict, force: bool, rerun_errors: bo
 def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, workers: int = 2,
               scheduler: str | None = None, progress: bool = True,
               time_limit_s: float | None = DEFAULT_RUN_TIME_LIMIT_S, force: bool = False,
-              rerun_errors: bool = False) -> Path:
-    """Run scenario x method x seed, store every run as it finishes, export ``results.csv``.
+              rerun_errors: bool = False, tables: bool = False, columns=None) -> Path:
+    """Run scenario x method x seed, store every run as it finishes, export ``results.csv``
+    (and, with ``tables``, the tables and plots of ``fieldctl compare``).
 
     Parameters
     ----------
@@ -564,6 +530,12 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     rerun_errors : bool
         Recompute the stored runs of the current fingerprint that ended in error
         (``--rerun-errors``), e.g. with a larger time limit.
+    tables : bool
+        Also write what ``fieldctl compare`` writes beside ``results.csv``: ``table.md``,
+        ``table.tex`` and the plots (:func:`comparisons.tables.write_tables`), and the constraint
+        report (:func:`comparisons.constraints.write_constraints`).
+    columns : str, sequence of str or None
+        The table's columns (``--columns``; :func:`comparisons.tables.resolve_columns`).
 
     Returns
     -------
@@ -588,6 +560,9 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     >>> results = run_sweep(["circle-4"], ["field"], 1, out, workers=1, progress=False)
     >>> [(r["method"], r["seed"]) for r in csv.DictReader(open(results))]
     [('field', '0')]
+    >>> _ = run_sweep(["circle-4"], ["field"], 1, out, workers=1, progress=False, tables=True)
+    >>> sorted(p.name for p in out.glob("table.*"))
+    ['table.md', 'table.tex']
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds: must be a whole number >= 1, got {seeds!r}")
@@ -676,6 +651,12 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
         "finished_at": provenance()["finished_at"],
     }
     atomic_write_text(out / SWEEP_NAME, json.dumps(sweep, indent=2) + "\n")
+    if tables:
+        from .constraints import write_constraints  # the tables read what this function wrote
+        from .tables import write_tables
+
+        write_tables(out, columns)
+        write_constraints(out)
     return path
 
 

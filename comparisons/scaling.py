@@ -31,10 +31,8 @@ Timing on a shared machine is noisy; ``workers=1`` (the default) keeps runs from
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import math
-import multiprocessing
 import sys
 from pathlib import Path
 
@@ -44,6 +42,7 @@ from fieldctl.scenario import circle_scenario
 
 from .methods import get_method
 from .metrics import MARGIN_LIMITS, margins
+from .pool import TaskPool
 from .runner import fly
 from .store import write_csv_atomic
 
@@ -70,16 +69,18 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
                 t_max_s: float | None = None, overrides: dict | None = None) -> dict:
     """Fly ``method`` on ``circle-n`` once and return its row of ``scaling.csv``.
 
-    The centralized planners get the study's per-solve limit as their own solver limit (IPOPT's
-    CPU time, HiGHS's time limit) and one solve round per plan, so that a solve that would take
+    A method that registers a ``solve_limit`` (the centralized planners:
+    :class:`comparisons.methods.MethodSpec`) gets the study's per-solve limit as its own solver
+    limit (IPOPT's CPU time, HiGHS's time limit) and one solve round per plan, so that a solve that would take
     longer stops at the limit and shows as over it, instead of being cut short by the planner's
     default limit and looking fast (the growth of paper Fig. 4 must show). ``overrides`` (TOML
     tables, :meth:`fieldctl.scenario.Scenario.with_overrides`: the command line's ``--set``) are
     applied last, over those limits and ``t_max_s``.
     """
     sc = circle_scenario(n)
-    sc = dataclasses.replace(sc, methods={"milp": {"time_limit": float(solve_limit_s), "max_rounds": 1},
-                                          "nlp": {"max_cpu_time": float(solve_limit_s), "max_rounds": 1}})
+    limit = get_method(method).solve_limit  # the planners' own names for "one solve, at most s seconds"
+    if limit is not None:
+        sc = dataclasses.replace(sc, methods={method: limit(solve_limit_s)})
     if t_max_s is not None:
         sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=float(t_max_s)))
     if overrides:
@@ -120,6 +121,14 @@ def scaling_run(method: str, n: int, seed: int, time_limit_s: float, solve_limit
 
 def _scaling_task(args) -> dict:
     return scaling_run(*args)
+
+
+def _crash_row(args, why: str) -> dict:
+    """The ``error`` row of a run whose worker died (``why`` says so)."""
+    method, n, seed = args[:3]
+    row = {c: float("nan") for c in COLUMNS}
+    row.update(method=method, uav_count=n, seed=seed, status="error", error=why)
+    return row
 
 
 def _skipped(method: str, n: int, seed: int, at: int, status: str) -> dict:
@@ -348,31 +357,30 @@ def run_scaling(methods: list[str], sizes: list[int], out: Path, seeds: int = 1,
                     if not finish(m, idx, [_scaling_task(t) for t in tasks(m, idx)]):
                         break
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with TaskPool(_scaling_task, workers, _crash_row) as pool:
                 queue = list(methods)
-                running: dict[cf.Future, tuple[str, int]] = {}
+                running: set[tuple[str, int]] = set()
                 partial: dict[tuple[str, int], list[dict]] = {}
 
                 def launch(method, idx):
+                    running.add((method, idx))
                     partial[(method, idx)] = []
                     for t in tasks(method, idx):
-                        running[pool.submit(_scaling_task, t)] = (method, idx)
+                        pool.submit(t)
 
-                while queue and len({v for v in running.values()}) < workers:
+                while queue and len(running) < workers:
                     launch(queue.pop(0), 0)
-                while running:
-                    done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-                    for fut in done:
-                        method, idx = running.pop(fut)
-                        partial[(method, idx)].append(fut.result())
-                        if len(partial[(method, idx)]) < seeds:
-                            continue
-                        grow = finish(method, idx, partial.pop((method, idx)))
-                        if grow and idx + 1 < len(sizes):
-                            launch(method, idx + 1)
-                        elif queue:
-                            launch(queue.pop(0), 0)
+                for (method, n, *_), row in pool.completed():
+                    idx = sizes.index(n)
+                    partial[(method, idx)].append(row)
+                    if len(partial[(method, idx)]) < seeds:
+                        continue
+                    running.discard((method, idx))
+                    grow = finish(method, idx, partial.pop((method, idx)))
+                    if grow and idx + 1 < len(sizes):
+                        launch(method, idx + 1)
+                    elif queue:
+                        launch(queue.pop(0), 0)
     finally:
         if bar is not None:
             bar.close()

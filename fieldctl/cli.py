@@ -197,7 +197,8 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser(
         "run", help="fly one scenario with one method and write its files",
-        description="Fly one scenario with one method; write trajectory.csv, scenario.json and metrics.json, "
+        description="Fly one scenario with one method; write trajectory.parquet (trajectory.csv with --format "
+                    "csv), scenario.json and metrics.json, "
                     "and print a summary line whose verdict is 'success' or the success criteria the run "
                     "failed (those of the comparison tables: LoS pairs in continuous time, arrival, envelope "
                     "violations, obstacle or manned zone entered, relaxed barriers). Exit code: 0 for a run "
@@ -207,6 +208,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--method", default="field", help="method name (see `fieldctl methods`); default field")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--seed", default="0", help="seed of the initial-state jitter (whole number >= 0)")
+    r.add_argument("--format", default="parquet", choices=("parquet", "csv"),
+                   help="the trajectory's (and the filter record's) file format: trajectory.parquet and "
+                        "filter.parquet (default; the run's metadata in the files), or trajectory.csv and "
+                        "filter.csv. Either is written in chunks as the run goes")
     r.add_argument("--plot", action="store_true", help="also write the figures (PNG)")
     r.add_argument("--animate", action="store_true",
                    help="with --plot, also write an animated GIF (--animate without --plot is a usage error)")
@@ -287,6 +292,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("methods", help="list the registered methods")
+    sub.add_parser("schema", help="print the scenario reference (every key: type, unit, default, range) as Markdown")
     return p
 
 
@@ -433,7 +439,8 @@ def _cmd_run(args) -> int:
     from comparisons.methods import check_method_tables, get_method
     from comparisons.runner import run_one
 
-    from .output import write_filter_csv, write_json, write_trajectory_csv
+    from .output import write_json
+    from .stream import RunFiles, run_metadata
 
     if args.animate and not args.plot:
         raise UsageError("--animate: needs --plot (the animation is written with the figures)")
@@ -449,22 +456,25 @@ def _cmd_run(args) -> int:
     out = _out_dir(args.out)
     show = args.progress if args.progress is not None else _is_terminal(sys.stderr)
     display = RunProgress(scenario, bar=show)
+    out.mkdir(parents=True, exist_ok=True)
+    # the trajectory and the filter record are streamed to their files as the run goes, and the
+    # filter's figures kept as running sums (the figures of --plot still need its reports)
+    sink = RunFiles(out, args.format, run_metadata(scenario, args.method, seed), keep_filter_reports=args.plot)
     try:
         with _compile_notice(display.say, filtered) as built:
-            log, metrics = run_one(scenario, args.method, seed, progress=display)
+            log, metrics = run_one(scenario, args.method, seed, progress=display, sink=sink)
     finally:
         display.close()
+        if not sink.written:
+            sink.abort()
     if log is not None:
         print(rate_line(log, built.seconds_within(display.first, display.last)), file=sys.stderr, flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    if log is not None:
-        write_trajectory_csv(log, out / "trajectory.csv")
+    else:  # never a stale trajectory or filter record of an earlier run beside this one's metrics
+        for name in ("trajectory", "filter"):
+            for suffix in ("parquet", "csv"):
+                (out / f"{name}.{suffix}").unlink(missing_ok=True)
     write_json(out / "scenario.json", scenario.to_dict(seed=seed))
-    written = ["trajectory.csv"] if log is not None else []
-    if log is not None and write_filter_csv(log, out / "filter.csv") is not None:  # filtered methods only
-        written.append("filter.csv")
-    else:
-        (out / "filter.csv").unlink(missing_ok=True)  # never a stale record of an earlier run beside this one
+    written = list(sink.written) if log is not None else []
     if args.plot and log is not None:
         from comparisons.metrics import MARGIN_UNITS, margin_ranges, margin_series
 
@@ -699,9 +709,20 @@ def _cmd_methods(args) -> int:
     return 0
 
 
+def _cmd_schema(args) -> int:
+    from comparisons.methods import REGISTRY, method_names
+    from fieldctl.scenario.options import option_reference
+    from fieldctl.scenario.schema import markdown
+
+    options = {name: option_reference(REGISTRY[name].options) for name in method_names()
+               if REGISTRY[name].options is not None}
+    print(markdown(options), end="")
+    return 0
+
+
 COMMANDS = {"run": _cmd_run, "compare": _cmd_compare, "table": _cmd_table, "scaling": _cmd_scaling,
             "encounters": _cmd_encounters, "crosscheck": _cmd_crosscheck, "scenarios": _cmd_scenarios,
-            "methods": _cmd_methods}
+            "methods": _cmd_methods, "schema": _cmd_schema}
 
 
 def main(argv: list[str] | None = None) -> int:

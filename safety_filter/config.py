@@ -2,13 +2,23 @@
 
 The options come from a scenario's ``[methods.cbf]`` table (and, for ``field+cbf``, a
 ``[methods."field+cbf"]`` table on top of it). :meth:`FilterConfig.from_options` checks every
-key and raises ``ValueError`` naming the key, what was given and the allowed range.
+key against its rule (``FilterConfig.OPTION_RULES``, :mod:`fieldctl.scenario.options`) and raises
+:class:`fieldctl.scenario.ScenarioError` (a ``ValueError``) naming the key, what was given and the
+allowed range.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import ClassVar
+
+from fieldctl.scenario import ScenarioError
+from fieldctl.scenario.options import (check_number, check_options, flag, given, number, one_of, options_from_table,
+                                       text, whole)
+
+SEPARATION_BARRIERS = ("cone", "turn")
+"""The values of ``separation_barrier``."""
+
 
 
 @dataclass(frozen=True)
@@ -120,93 +130,50 @@ class FilterConfig:
     max_iter: int = 4000
     batched: bool = False
 
+    OPTION_RULES: ClassVar[dict] = {
+        "solver": text(), "max_neighbour_rows": whole(1, 256), "max_obstacle_rows": whole(0, 64),
+        "separation_gain": number(0.0, lo_open=True, unit="1/s"),
+        "obstacle_gain": number(0.0, lo_open=True, unit="1/s"), "envelope_gain": number(0.0, lo_open=True, unit="1/s"),
+        "horizontal_inflation": number(1.0, 3.0, lo_open=True), "head_on_offset": number(0.0, 1.0),
+        "obstacle_margin": number(0.0, optional=True, unit="m"),
+        "obstacle_vertical_margin": number(0.0, optional=True, unit="m"),
+        "turn_fraction": number(0.0, 1.0, lo_open=True),
+        "separation_barrier": one_of(*SEPARATION_BARRIERS), "weight_speed": number(0.0, lo_open=True),
+        "weight_turn": number(0.0, lo_open=True), "weight_climb": number(0.0, lo_open=True),
+        "slack_linear": number(0.0, lo_open=True), "slack_quadratic": number(0.0),
+        "envelope_priority": number(1.0), "obstacle_priority": number(1.0),
+        "look_ahead": number(0.0, lo_open=True, optional=True, unit="s"), "cooperative": given(),
+        "geofence": given("m"), "sensing_range": number(0.0, lo_open=True, optional=True, unit="m"),
+        "intervention_tol": number(0.0, lo_open=True), "eps_abs": number(0.0, lo_open=True),
+        "eps_rel": number(0.0, lo_open=True), "max_iter": whole(10, 1_000_000), "batched": flag()}
+
     def __post_init__(self):
-        _validate(self, "FilterConfig")
+        check_options(self, "FilterConfig")
+        _check_combinations(self, "FilterConfig")
 
     @classmethod
     def from_options(cls, table: dict | None, where: str = "methods.cbf") -> "FilterConfig":
-        """Build from a scenario's option table; unknown keys and bad values raise ``ValueError``."""
-        table = {} if table is None else table
-        if not isinstance(table, dict):
-            raise ValueError(f"{where}: must be a table, got {type(table).__name__} {table!r}")
-        names = [f.name for f in fields(cls)]
-        unknown = sorted(set(table) - set(names))
-        if unknown:
-            raise ValueError(f"{where}.{unknown[0]}: unknown key; allowed keys: {', '.join(names)}")
-        values = {}
-        for k, v in table.items():
-            if k in ("cooperative", "geofence") and isinstance(v, list):
-                v = tuple(v)
-            values[k] = v
-        try:
-            return cls(**values)
-        except ValueError as exc:
-            msg = str(exc)
-            if msg.startswith("FilterConfig."):
-                msg = f"{where}." + msg[len("FilterConfig."):]
-            raise ValueError(msg) from None
+        """Build from a scenario's option table; a bad key or value raises :class:`ScenarioError`
+        (a ``ValueError``) naming it as ``<where>.<key>``."""
+        return options_from_table(cls, table, where)
 
 
-SEPARATION_BARRIERS = ("cone", "turn")
-"""The values of ``separation_barrier``."""
-_POSITIVE = ("separation_gain", "obstacle_gain", "envelope_gain", "weight_speed", "weight_turn", "weight_climb",
-             "slack_linear", "intervention_tol", "eps_abs", "eps_rel")
-_NONNEG = ("slack_quadratic",)
-_INTS = {"max_neighbour_rows": (1, 256), "max_obstacle_rows": (0, 64), "max_iter": (10, 1_000_000)}
-
-
-def _num(value, where, key):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ValueError(f"{where}.{key}: must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _validate(cfg: FilterConfig, where: str) -> None:
-    if not isinstance(cfg.solver, str) or not cfg.solver:
-        raise ValueError(f"{where}.solver: must be a solver name such as 'osqp' or 'daqp', got {cfg.solver!r}")
-    if not isinstance(cfg.batched, bool):
-        raise ValueError(f"{where}.batched: must be true or false, got {cfg.batched!r}")
+def _check_combinations(cfg: FilterConfig, where: str) -> None:
+    """What the per-key rules cannot say: the solver the batched path needs, the shapes of the
+    lists."""
     if cfg.batched and cfg.solver != "osqp":
-        raise ValueError(f"{where}.batched: needs solver = 'osqp' (its re-solve path), got solver {cfg.solver!r}")
-    for key, (lo, hi) in _INTS.items():
-        v = getattr(cfg, key)
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise ValueError(f"{where}.{key}: must be a whole number in [{lo}, {hi}], got {v!r}")
-    for key in _POSITIVE:
-        if _num(getattr(cfg, key), where, key) <= 0.0:
-            raise ValueError(f"{where}.{key}: must be > 0, got {getattr(cfg, key)!r}")
-    for key in _NONNEG:
-        if _num(getattr(cfg, key), where, key) < 0.0:
-            raise ValueError(f"{where}.{key}: must be >= 0, got {getattr(cfg, key)!r}")
-    if _num(cfg.horizontal_inflation, where, "horizontal_inflation") <= 1.0 or cfg.horizontal_inflation > 3.0:
-        raise ValueError(f"{where}.horizontal_inflation: must be in (1, 3], got {cfg.horizontal_inflation!r}")
-    for key in ("envelope_priority", "obstacle_priority"):
-        if _num(getattr(cfg, key), where, key) < 1.0:
-            raise ValueError(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)!r}")
-    if not 0.0 <= _num(cfg.head_on_offset, where, "head_on_offset") <= 1.0:
-        raise ValueError(f"{where}.head_on_offset: must be in [0, 1], got {cfg.head_on_offset!r}")
-    if cfg.separation_barrier not in SEPARATION_BARRIERS:
-        raise ValueError(f"{where}.separation_barrier: must be one of {', '.join(SEPARATION_BARRIERS)}, "
-                         f"got {cfg.separation_barrier!r}")
-    if not 0.0 < _num(cfg.turn_fraction, where, "turn_fraction") <= 1.0:
-        raise ValueError(f"{where}.turn_fraction: must be in (0, 1], got {cfg.turn_fraction!r}")
-    if cfg.look_ahead is not None and _num(cfg.look_ahead, where, "look_ahead") <= 0.0:
-        raise ValueError(f"{where}.look_ahead: must be > 0 seconds or omitted, got {cfg.look_ahead!r}")
-    for key in ("obstacle_margin", "obstacle_vertical_margin", "sensing_range"):
-        v = getattr(cfg, key)
-        if v is not None and _num(v, where, key) < (1e-9 if key == "sensing_range" else 0.0):
-            raise ValueError(f"{where}.{key}: must be {'> 0' if key == 'sensing_range' else '>= 0'} "
-                             f"or omitted, got {v!r}")
+        raise ScenarioError(f"{where}.batched: needs solver = 'osqp' (its re-solve path), got solver {cfg.solver!r}")
     if cfg.cooperative is not None:
         if not isinstance(cfg.cooperative, tuple) or not all(isinstance(b, bool) for b in cfg.cooperative):
-            raise ValueError(f"{where}.cooperative: must be a list of true/false, one per UAV, got {cfg.cooperative!r}")
+            raise ScenarioError(f"{where}.cooperative: must be a list of true/false, one per UAV, "
+                                f"got {cfg.cooperative!r}")
     if cfg.geofence is not None:
         g = cfg.geofence
         if not isinstance(g, tuple) or len(g) != 4:
-            raise ValueError(f"{where}.geofence: must be [x_min, x_max, y_min, y_max], got {g!r}")
-        vals = [_num(x, where, "geofence") for x in g]
+            raise ScenarioError(f"{where}.geofence: must be [x_min, x_max, y_min, y_max], got {g!r}")
+        vals = [check_number(x, f"{where}.geofence") for x in g]
         if not (vals[0] < vals[1] and vals[2] < vals[3]):
-            raise ValueError(f"{where}.geofence: needs x_min < x_max and y_min < y_max, got {g!r}")
+            raise ScenarioError(f"{where}.geofence: needs x_min < x_max and y_min < y_max, got {g!r}")
 
 
 __all__ = ["FilterConfig"]

@@ -20,7 +20,7 @@ def cli(*args, cwd=None):
 
 def test_run_writes_the_contract_files(tmp_path):
     out = tmp_path / "run"
-    r = cli("run", "paper-exp1", "--method", "field", "--out", str(out), "--seed", "1")
+    r = cli("run", "paper-exp1", "--method", "field", "--out", str(out), "--seed", "1", "--format", "csv")
     assert r.returncode == 0, r.stderr
     assert "arrived 1.00" in r.stdout
     metrics = json.loads((out / "metrics.json").read_text())
@@ -72,6 +72,12 @@ def test_user_errors_exit_2_without_traceback_and_write_nothing(tmp_path, args, 
 def test_argparse_errors_exit_2():
     r = cli("run")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_run_format_choices(tmp_path):
+    r = cli("run", "circle-4", "--format", "xml", "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "--format: invalid choice: 'xml'" in r.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_out_must_be_a_directory(tmp_path):
@@ -327,7 +333,8 @@ def test_set_bad_value_from_the_shell_has_no_traceback(tmp_path):
 def test_set_reaches_the_run(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", "circle-4", "--method", "none", "--set", "simulation.t_max=3", "--set",
-                 "faults.latency_s=0.5", "--set", "envelope.roll_rate_max_deg=60", "--out", str(out)]) == 0
+                 "faults.latency_s=0.5", "--set", "envelope.roll_rate_max_deg=60", "--out", str(out),
+                 "--format", "csv"]) == 0
     col = read_trajectory_csv(out / "trajectory.csv")
     assert col["t"].max() == pytest.approx(3.0)  # a run of 3 s
     scen = json.loads((out / "scenario.json").read_text())

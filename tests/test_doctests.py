@@ -6,7 +6,8 @@ import importlib
 import pytest
 
 MODULES = ("fieldctl.scenario", "fieldctl.simulator", "comparisons.runner", "safety_filter.filter",
-           "comparisons.tables", "comparisons.methods.options", "fieldctl.runs", "fieldctl.lazy")
+           "comparisons.tables", "fieldctl.scenario.options", "fieldctl.runs", "fieldctl.lazy",
+           "comparisons.rl.observation", "comparisons.rl.env", "comparisons.rl.reward", "comparisons.rl.single")
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -26,6 +26,8 @@ EXPECTED = {
                              "paper-exp3/summary.png"],
     "field_map.py": ["field_paper-exp1.png", "field_paper-exp2.png", "field_paper-exp3.png"],
     "custom_scenario.py": ["trajectories_2d.png", "trajectories_3d.png", "summary.png"],
+    "policies.py": ["policy_tracks.png"],
+    "policy_shield.py": ["min_separation.png"],
 }
 TIMEOUT_S = 120
 

@@ -142,11 +142,9 @@ encounters without error, an encounter never within h_pr vertically counting as 
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
 import math
-import multiprocessing
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -160,6 +158,7 @@ from fieldctl.scenario import Scenario
 
 from .. import runner as _runner
 from ..methods import get_method
+from ..pool import run_tasks
 from ..runner import REFERENCE_METHOD
 from ..store import (NO_FINGERPRINT, ResultStore, RunRecord, atomic_write_text, machine_info, provenance,
                      software_versions, write_csv_atomic)
@@ -273,45 +272,15 @@ def _crash_rows(task: _Task, why: str) -> tuple[str, list, str, dict | None]:
     return task.kind, rows, task.fingerprint, None
 
 
-def _failure(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"worker crashed: {type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
 def _run_tasks(tasks: list, workers: int, sink) -> None:
-    """Run ``tasks`` in a spawn pool of ``workers`` (in this process with 1), each result to ``sink``.
-
-    A task whose worker dies is retried alone in a fresh process; if that dies too, its rows are
-    error rows ("worker crashed"), never a crash of the study.
-    """
+    """Run ``tasks`` in a spawn pool of ``workers`` (in this process with 1), each result to ``sink``;
+    a task whose worker dies gets error rows ("worker crashed"), never a crash of the study
+    (:mod:`comparisons.pool`)."""
     if workers <= 1 or len(tasks) <= 1:
         for t in tasks:
             sink(_execute(t))
         return
-    ctx = multiprocessing.get_context("spawn")
-    suspects = []
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
-        futures = {pool.submit(_execute, t): t for t in tasks}
-        try:
-            for fut in cf.as_completed(futures):
-                try:
-                    rows = fut.result()
-                except cf.process.BrokenProcessPool:
-                    suspects.append(futures[fut])
-                    continue
-                except Exception as exc:  # the task could not be shipped or returned
-                    rows = _crash_rows(futures[fut], _failure(exc))
-                sink(rows)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-    for t in suspects:
-        with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
-            try:
-                rows = pool.submit(_execute, t).result()
-            except cf.process.BrokenProcessPool as exc:
-                rows = _crash_rows(t, f"worker crashed: the process running it died ({exc})")
-        sink(rows)
+    run_tasks(_execute, tasks, min(workers, len(tasks)), sink, _crash_rows)
 
 
 def _chunks(encs: list, size: int) -> list:

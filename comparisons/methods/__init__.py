@@ -45,25 +45,46 @@ class UnknownMethodError(UserError):
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A registered method: its name, a one-line description, its factory, and whether it is centralized."""
+    """A registered method.
+
+    Parameters
+    ----------
+    name, description : str
+        Its name and a one-line description.
+    build : callable
+        The factory ``build(scenario, seed) -> (controller, safety_filter or None)``.
+    centralized : bool
+        Whether it reads the global state.
+    options : type or None
+        The options dataclass its ``[methods.<name>]`` table is read into
+        (:func:`fieldctl.scenario.options.options_from_table`), which ``fieldctl schema`` documents;
+        None for a method without a table.
+    solve_limit : callable or None
+        ``solve_limit(seconds) -> table``: the options that cap one solve of a planner at
+        ``seconds`` and a plan at one solve round, which the scaling study sets so that a slow
+        solve shows as over its limit; None for a method without solves to cap.
+    """
 
     name: str
     description: str
     build: Callable
     centralized: bool = False
+    options: type | None = None
+    solve_limit: Callable[[float], dict] | None = None
 
 
 REGISTRY: dict[str, MethodSpec] = {}
 
 # One module per method, in the order of the table in docs/design.md, "Baselines".
-METHOD_MODULES = ("none", "field", "field_cbf", "cbf", "mvp", "tcas", "orca", "nlp", "milp")
+METHOD_MODULES = ("none", "field", "field_cbf", "cbf", "mvp", "tcas", "orca", "nlp", "milp", "policy")
 
 
-def register(name: str, description: str, centralized: bool = False):
-    """Decorator: register ``build(scenario, seed)`` under ``name``."""
+def register(name: str, description: str, centralized: bool = False, options: type | None = None,
+             solve_limit: Callable[[float], dict] | None = None):
+    """Decorator: register ``build(scenario, seed)`` under ``name`` (the fields of :class:`MethodSpec`)."""
 
     def wrap(build):
-        REGISTRY[name] = MethodSpec(name, description, build, centralized)
+        REGISTRY[name] = MethodSpec(name, description, build, centralized, options, solve_limit)
         return build
 
     return wrap

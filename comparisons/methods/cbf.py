@@ -6,12 +6,14 @@ No field: this isolates what the filter alone does. Filter options come from the
 
 from __future__ import annotations
 
+from safety_filter import FilterConfig
+
 from . import register
 from .field_cbf import filter_config, make_filter
 from .none import StraightToGoal
 
 
-@register("cbf", "go-to-goal command through the CBF-QP safety filter (no field)")
+@register("cbf", "go-to-goal command through the CBF-QP safety filter (no field)", options=FilterConfig)
 def build(scenario, seed: int = 0):
     controller = StraightToGoal(scenario.cruise_speeds())
     controller.name = "cbf"

@@ -35,7 +35,7 @@ def make_filter(config: FilterConfig) -> CBFSafetyFilter:
     return BatchedCBFSafetyFilter(config) if config.batched else CBFSafetyFilter(config)
 
 
-@register("field+cbf", "the potential/vortex field through the CBF-QP safety filter")
+@register("field+cbf", "the potential/vortex field through the CBF-QP safety filter", options=FilterConfig)
 def build(scenario, seed: int = 0):
     controller = field_controller(scenario)
     controller.name = "field+cbf"

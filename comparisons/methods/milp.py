@@ -82,10 +82,10 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
+from fieldctl.scenario.options import number, one_of, options_from_table, whole
 from fieldctl.vehicle import polar_from_velocity
 
-from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
-                        planner_method, ramp_bound, solve_opti)
+from ..planning import CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, planner_method, ramp_bound, solve_opti
 from . import register
 
 SOLVERS = ("highs", "cbc")
@@ -141,15 +141,13 @@ class MILPOptions(PlannerOptions):
     braking_weight: float = 10.0
     margin_weight: float = 100.0
 
-    BOUNDS: ClassVar[dict] = PlannerOptions.BOUNDS | {
-        "time_limit": (0.0, 3600.0, True, False), "node_limit": (0, 10**9, False, True),
-        "mip_gap": (0.0, 1.0, False, False),
-        "threads": (1, 64, False, True), "polygon_sides": (4, 64, False, True),
-        "deviation_weight": (0.0, None, False, False), "control_weight": (0.0, None, False, False),
-        "keep_recovery": (0.0, 600.0, True, False), "braking_weight": (0.0, None, False, False),
-        "margin_weight": (0.0, None, False, False),
+    OPTION_RULES: ClassVar[dict] = PlannerOptions.OPTION_RULES | {
+        "solver": one_of(*SOLVERS), "time_limit": number(0.0, 3600.0, lo_open=True, unit="s"),
+        "node_limit": whole(0, 10**9), "mip_gap": number(0.0, 1.0), "threads": whole(1, 64),
+        "polygon_sides": whole(4, 64), "deviation_weight": number(0.0), "control_weight": number(0.0),
+        "keep_recovery": number(0.0, 600.0, lo_open=True, unit="s"), "braking_weight": number(0.0),
+        "margin_weight": number(0.0),
     }
-    CHOICES: ClassVar[dict] = {"solver": SOLVERS}
 
 
 def _fvec(a) -> np.ndarray:
@@ -489,10 +487,10 @@ class MILPPlanner(CentralizedPlanner):
 
 def milp_options(scenario) -> MILPOptions:
     """The validated ``[methods.milp]`` options of ``scenario``."""
-    return options_from_table(MILPOptions, scenario.methods.get("milp", {}), "milp")
+    return options_from_table(MILPOptions, scenario.methods.get("milp"), "methods.milp")
 
 
 @register("milp", "centralized MILP (Euler, Big-M separation; CasADi with HiGHS or CBC), receding horizon",
-          centralized=True)
+          centralized=True, options=MILPOptions, solve_limit=lambda s: {"time_limit": float(s), "max_rounds": 1})
 def build(scenario, seed: int = 0):
     return planner_method(scenario, "milp", MILPPlanner(milp_options(scenario))), None

@@ -90,17 +90,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from fieldctl.guidance import goal_velocity
 from fieldctl.obstacles import is_manned, obstacle_distances
-from fieldctl.scenario import ScenarioError
+from fieldctl.scenario.options import check_options, number, one_of, options_from_table
 from fieldctl.vehicle import CHI, wrap_angle, velocity_vectors
 
 from ..conflicts import ZERO_SPEED, ConflictSet, detect_conflicts, pair_keys
 from . import register
-from .options import check_option_number, option_table
 
 RESOLUTION_MODES = ("horizontal", "combined", "vertical")
 BOUNCE_TRACK_DIFF = math.radians(30.0)
@@ -140,23 +140,20 @@ class MVPOptions:
     min_solve_time: float | None = None
     headon_guard: float = 1e-3
 
+    OPTION_RULES: ClassVar[dict] = {
+        "lookahead": number(0.0, 600.0, lo_open=True, unit="s"), "resolution_margin": number(1.0, 3.0),
+        "vertical_margin": number(1.0, 3.0), "resolution": one_of(*RESOLUTION_MODES),
+        "detection_interval": number(0.0, 10.0, unit="s"),
+        "min_solve_time": number(0.0, 10.0, lo_open=True, optional=True, unit="s"),
+        "headon_guard": number(0.0, 0.5, lo_open=True)}
+
     def __post_init__(self):
-        w = "methods.mvp"
-        check_option_number(f"{w}.lookahead", self.lookahead, 0.0, 600.0, lo_open=True)
-        check_option_number(f"{w}.resolution_margin", self.resolution_margin, 1.0, 3.0)
-        check_option_number(f"{w}.vertical_margin", self.vertical_margin, 1.0, 3.0)
-        if self.resolution not in RESOLUTION_MODES:
-            raise ScenarioError(f"{w}.resolution: must be one of {', '.join(RESOLUTION_MODES)}, "
-                                f"got {self.resolution!r}")
-        check_option_number(f"{w}.detection_interval", self.detection_interval, 0.0, 10.0)
-        if self.min_solve_time is not None:
-            check_option_number(f"{w}.min_solve_time", self.min_solve_time, 0.0, 10.0, lo_open=True)
-        check_option_number(f"{w}.headon_guard", self.headon_guard, 0.0, 0.5, lo_open=True)
+        check_options(self, "methods.mvp")
 
     @classmethod
     def from_scenario(cls, scenario) -> "MVPOptions":
-        """The options of ``scenario.methods["mvp"]``; unknown keys raise :class:`ScenarioError`."""
-        return cls(**option_table(scenario, "mvp", cls))
+        """The options of ``scenario.methods["mvp"]``; a bad key or value raises :class:`ScenarioError`."""
+        return options_from_table(cls, scenario.methods.get("mvp"), "methods.mvp")
 
 
 def envelope_limits(scenario):
@@ -509,7 +506,8 @@ class MVPController:
         self._resolving = (np.bincount(cs.src[idx[keep]], minlength=n) > 0) | in_conf | obst_held
 
 
-@register("mvp", "state-based conflict detection and Modified Voltage Potential resolution (BlueSky)")
+@register("mvp", "state-based conflict detection and Modified Voltage Potential resolution (BlueSky)",
+          options=MVPOptions)
 def build(scenario, seed: int = 0):
     options = MVPOptions.from_scenario(scenario)
     ctrl = MVPController(options, scenario.cruise_speeds(), scenario.protection_radius, scenario.protection_height,

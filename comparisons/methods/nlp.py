@@ -71,10 +71,10 @@ import casadi as ca
 import numpy as np
 
 from fieldctl.obstacles import Sphere
+from fieldctl.scenario.options import number, options_from_table, whole
 from fieldctl.vehicle import CHI, G0, GAMMA, H, V, X, Y, velocity_vectors
 
-from ..planning import (CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, options_from_table,
-                        planner_method, ramp_bound, solve_opti)
+from ..planning import CentralizedPlanner, Plan, PlannerOptions, obstacle_disc, planner_method, ramp_bound, solve_opti
 from . import register
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -127,12 +127,11 @@ class NLPOptions(PlannerOptions):
     keep_recovery: float = 3.0
     vertical_weight: float = 2.0
 
-    BOUNDS: ClassVar[dict] = PlannerOptions.BOUNDS | {
-        "max_cpu_time": (0.0, 3600.0, True, False), "max_iter": (1, 100000, False, True),
-        "tol": (0.0, 1.0, True, False), "feasibility_tol": (0.0, 1.0, True, False),
-        "separation_substeps": (1, 50, False, True), "deviation_weight": (0.0, None, False, False),
-        "control_weight": (0.0, None, False, False), "keep_recovery": (0.0, 600.0, True, False),
-        "vertical_weight": (0.0, None, False, False),
+    OPTION_RULES: ClassVar[dict] = PlannerOptions.OPTION_RULES | {
+        "max_cpu_time": number(0.0, 3600.0, lo_open=True, unit="s"), "max_iter": whole(1, 100000),
+        "tol": number(0.0, 1.0, lo_open=True), "feasibility_tol": number(0.0, 1.0, lo_open=True),
+        "separation_substeps": whole(1, 50), "deviation_weight": number(0.0), "control_weight": number(0.0),
+        "keep_recovery": number(0.0, 600.0, lo_open=True, unit="s"), "vertical_weight": number(0.0),
     }
 
 
@@ -310,10 +309,10 @@ class NLPPlanner(CentralizedPlanner):
 
 def nlp_options(scenario) -> NLPOptions:
     """The validated ``[methods.nlp]`` options of ``scenario``."""
-    return options_from_table(NLPOptions, scenario.methods.get("nlp", {}), "nlp")
+    return options_from_table(NLPOptions, scenario.methods.get("nlp"), "methods.nlp")
 
 
 @register("nlp", "centralized optimal control by direct collocation (CasADi, IPOPT), receding horizon",
-          centralized=True)
+          centralized=True, options=NLPOptions, solve_limit=lambda s: {"max_cpu_time": float(s), "max_rounds": 1})
 def build(scenario, seed: int = 0):
     return planner_method(scenario, "nlp", NLPPlanner(nlp_options(scenario))), None

@@ -82,18 +82,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from fieldctl.guidance import goal_velocity
-from fieldctl.scenario import ScenarioError
+from fieldctl.scenario.options import check_options, flag, number, options_from_table, whole
 from fieldctl.simulator import make_vehicle
 from fieldctl.vehicle import CHI, V, FixedWing, velocity_vectors
 
 from ..conflicts import vertical_window
 from . import register
 from .mvp import sensed_obstacle_discs
-from .options import check_option_number, option_table
 
 LP_EPSILON = 1e-5
 """RVO2's tolerance for parallel lines (``RVO_EPSILON``)."""
@@ -354,26 +354,19 @@ class ORCAOptions:
     envelope_cut: bool = True
     time_horizon_obst: float = 5.0
 
+    OPTION_RULES: ClassVar[dict] = {
+        "time_horizon": number(0.0, 60.0, lo_open=True, unit="s"), "radius_margin": number(1.0, 3.0),
+        "responsibility": number(0.0, 1.0, lo_open=True), "max_neighbours": whole(1, 1000),
+        "reach_horizon": number(0.0, 30.0, lo_open=True, unit="s"), "envelope_cut": flag(),
+        "time_horizon_obst": number(0.0, 60.0, lo_open=True, unit="s")}
+
     def __post_init__(self):
-        w = "methods.orca"
-        check_option_number(f"{w}.time_horizon", self.time_horizon, 0.0, 60.0, lo_open=True)
-        check_option_number(f"{w}.radius_margin", self.radius_margin, 1.0, 3.0)
-        check_option_number(f"{w}.responsibility", self.responsibility, 0.0, 1.0, lo_open=True)
-        mn = self.max_neighbours
-        if isinstance(mn, bool) or not isinstance(mn, (int, float)) or not float(mn).is_integer() \
-                or not 1 <= mn <= 1000:
-            raise ScenarioError(f"{w}.max_neighbours: must be a whole number >= 1 and <= 1000, got {mn!r}")
-        check_option_number(f"{w}.reach_horizon", self.reach_horizon, 0.0, 30.0, lo_open=True)
-        if not isinstance(self.envelope_cut, bool):
-            raise ScenarioError(f"{w}.envelope_cut: must be true or false, got {self.envelope_cut!r}")
-        check_option_number(f"{w}.time_horizon_obst", self.time_horizon_obst, 0.0, 60.0, lo_open=True)
+        check_options(self, "methods.orca")
 
     @classmethod
     def from_scenario(cls, scenario) -> "ORCAOptions":
-        """The options of ``scenario.methods["orca"]``; unknown keys raise :class:`ScenarioError`."""
-        table = option_table(scenario, "orca", cls)
-        opt = cls(**table)
-        return cls(**{**table, "max_neighbours": int(opt.max_neighbours)})
+        """The options of ``scenario.methods["orca"]``; a bad key or value raises :class:`ScenarioError`."""
+        return options_from_table(cls, scenario.methods.get("orca"), "methods.orca")
 
 
 class ORCAController:
@@ -514,6 +507,7 @@ class ORCAController:
         return result
 
 
-@register("orca", "optimal reciprocal collision avoidance, cut by the fixed-wing speed band and turn rate")
+@register("orca", "optimal reciprocal collision avoidance, cut by the fixed-wing speed band and turn rate",
+          options=ORCAOptions)
 def build(scenario, seed: int = 0):
     return ORCAController(ORCAOptions.from_scenario(scenario), scenario), None

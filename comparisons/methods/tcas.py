@@ -80,17 +80,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from fieldctl.guidance import goal_velocity
-from fieldctl.scenario import ScenarioError
+from fieldctl.scenario.options import check_options, flag, number, one_of, options_from_table
 from fieldctl.vehicle import velocity_vectors
 
 from ..conflicts import ZERO_SPEED, detect_conflicts
 from . import register
 from .mvp import envelope_limits
-from .options import check_option_number, option_table
 
 FT = 0.3048
 NM = 1852.0
@@ -199,29 +199,22 @@ class TCASOptions:
     ra_rate: float | None = None
     floor_margin: float | None = None
 
+    OPTION_RULES: ClassVar[dict] = {
+        "sensitivity_level": one_of(*SENSITIVITY_LEVELS),
+        "tau": number(0.0, 600.0, lo_open=True, optional=True, unit="s"),
+        "dmod": number(0.0, 1.0e4, lo_open=True, optional=True, unit="m"),
+        "zthr": number(0.0, 1.0e4, lo_open=True, optional=True, unit="m"),
+        "hmd": number(0.0, 1.0e4, lo_open=True, optional=True, unit="m"), "hmd_filter": flag(),
+        "ra_rate": number(0.0, 100.0, lo_open=True, optional=True, unit="m/s"),
+        "floor_margin": number(0.0, 1.0e4, optional=True, unit="m")}
+
     def __post_init__(self):
-        w = "methods.tcas"
-        lvl = self.sensitivity_level
-        if isinstance(lvl, bool) or lvl not in SENSITIVITY_LEVELS:
-            raise ScenarioError(f"{w}.sensitivity_level: must be one of {', '.join(map(str, SENSITIVITY_LEVELS))}, "
-                                f"got {lvl!r}")
-        for name, hi in (("tau", 600.0), ("dmod", 1.0e4), ("zthr", 1.0e4), ("hmd", 1.0e4), ("ra_rate", 100.0)):
-            value = getattr(self, name)
-            if value is not None:
-                check_option_number(f"{w}.{name}", value, 0.0, hi, lo_open=True)
-        if not isinstance(self.hmd_filter, bool):
-            raise ScenarioError(f"{w}.hmd_filter: must be true or false, got {self.hmd_filter!r}")
-        if self.floor_margin is not None:
-            check_option_number(f"{w}.floor_margin", self.floor_margin, 0.0, 1.0e4)
+        check_options(self, "methods.tcas")
 
     @classmethod
     def from_scenario(cls, scenario) -> "TCASOptions":
-        """The options of ``scenario.methods["tcas"]``; unknown keys raise :class:`ScenarioError`."""
-        table = option_table(scenario, "tcas", cls)
-        if "sensitivity_level" in table and isinstance(table["sensitivity_level"], float) \
-                and table["sensitivity_level"].is_integer():
-            table["sensitivity_level"] = int(table["sensitivity_level"])
-        return cls(**table)
+        """The options of ``scenario.methods["tcas"]``; a bad key or value raises :class:`ScenarioError`."""
+        return options_from_table(cls, scenario.methods.get("tcas"), "methods.tcas")
 
 
 class TCASController:
@@ -360,7 +353,7 @@ class TCASController:
         return cmd
 
 
-@register("tcas", "pairwise climb/descend resolution advisories in the manner of TCAS II")
+@register("tcas", "pairwise climb/descend resolution advisories in the manner of TCAS II", options=TCASOptions)
 def build(scenario, seed: int = 0):
     opt = TCASOptions.from_scenario(scenario)
     _, _, climb_max, descent_max = envelope_limits(scenario)

@@ -17,8 +17,8 @@ protocol as every other method. This module holds what both planners share:
 * :func:`straight_line_plan`: the go-to-goal plan (what ``none`` would fly: the command of
   :func:`fieldctl.guidance.goal_velocity` rolled out under the planning envelope), used as the
   warm start and as the reference of the minimum-deviation objective;
-* :class:`PlannerOptions` and :func:`options_from_table`: validated option tables
-  (``scenario.methods["nlp"]`` / ``["milp"]``);
+* :class:`PlannerOptions`: the shared options of ``scenario.methods["nlp"]`` / ``["milp"]``
+  (read by :func:`fieldctl.scenario.options.options_from_table`, like every method's);
 * :class:`CentralizedPlanner`: the receding-horizon loop with constraint generation (pairs and
   obstacles that the straight-line plan keeps far apart are left out of the optimisation; a plan
   that brings one of them close puts it in and the problem is solved again);
@@ -51,7 +51,7 @@ from fieldctl.simulator import make_vehicle
 from .checks import (ObstacleCheck, close_pairs, obstacle_disc, pair_indices, segment_closest_approach,
                      verify_plan_obstacles)
 from .envelope import PlanningLimits, plan_envelope_report, planning_limits, ramp_bound, straight_line_plan
-from .options import PlannerOptions, options_from_table
+from .options import PlannerOptions
 from .plan import INTERPOLATIONS as INTERPOLATIONS
 from .plan import Plan, SeparationCheck, failed_plan
 
@@ -417,5 +417,5 @@ __all__ = [
     "Plan", "SeparationCheck", "ObstacleCheck", "PlanningLimits", "PlannerOptions", "CentralizedPlanner",
     "PlanTracker", "verify_plan_separation", "verify_plan_obstacles", "segment_closest_approach",
     "close_pairs", "pair_indices", "straight_line_plan", "planning_limits", "plan_envelope_report",
-    "options_from_table", "failed_plan", "obstacle_disc", "ramp_bound",
+    "failed_plan", "obstacle_disc", "ramp_bound",
 ]

@@ -1,10 +1,12 @@
-"""The centralized planners' shared options (:class:`PlannerOptions`) and their validation."""
+"""The centralized planners' shared options (:class:`PlannerOptions`), read from a scenario's table
+by :func:`fieldctl.scenario.options.options_from_table` like every method's."""
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import ClassVar
+
+from fieldctl.scenario.options import check_options, number, whole
 
 
 # ------------------------------------------------------------------------------------------
@@ -61,18 +63,17 @@ class PlannerOptions:
     max_rounds: int = 3
     verify_substeps: int = 8
 
-    # name -> (low, high, low_open, integer); None: unbounded on that side
-    BOUNDS: ClassVar[dict] = {
-        "horizon": (0.0, 600.0, True, False), "step": (0.0, 10.0, True, False),
-        "replan_period": (0.0, 600.0, True, False), "separation_margin": (0.0, 10.0, False, False),
-        "obstacle_margin": (0.0, None, False, False), "envelope_fraction": (0.0, 1.0, True, False),
-        "speed_margin": (0.0, None, False, False), "position_gain": (0.0, 10.0, False, False),
-        "lead_time": (0.0, 10.0, False, False), "pair_buffer": (0.0, None, False, False),
-        "max_rounds": (1, 20, False, True), "verify_substeps": (1, 1000, False, True),
+    OPTION_RULES: ClassVar[dict] = {
+        "horizon": number(0.0, 600.0, lo_open=True, unit="s"), "step": number(0.0, 10.0, lo_open=True, unit="s"),
+        "replan_period": number(0.0, 600.0, lo_open=True, unit="s"), "separation_margin": number(0.0, 10.0),
+        "obstacle_margin": number(0.0, unit="m"), "envelope_fraction": number(0.0, 1.0, lo_open=True),
+        "speed_margin": number(0.0, unit="m/s"), "position_gain": number(0.0, 10.0, unit="1/s"),
+        "lead_time": number(0.0, 10.0, unit="s"), "pair_buffer": number(0.0, unit="m"),
+        "max_rounds": whole(1, 20), "verify_substeps": whole(1, 1000),
     }
-    CHOICES: ClassVar[dict] = {}
 
     def __post_init__(self):
+        check_options(self)
         if self.horizon < 2 * self.step:
             raise ValueError(f"horizon ({self.horizon} s) must cover at least two knot intervals of step "
                              f"({self.step} s)")
@@ -83,43 +84,3 @@ class PlannerOptions:
     @property
     def knots(self) -> int:
         return int(round(self.horizon / self.step)) + 1
-
-
-def options_from_table(cls, table, method: str):
-    """Validate an option table and build ``cls`` (a :class:`PlannerOptions` subclass).
-
-    Raises ValueError naming the offending key, what was given and what is allowed.
-    """
-    if table is None:
-        table = {}
-    if not isinstance(table, dict):
-        raise ValueError(f"methods.{method}: must be a table of options, got {type(table).__name__} {table!r}")
-    allowed = [f.name for f in fields(cls)]
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ValueError(f"methods.{method}.{unknown[0]}: unknown option; allowed options: {', '.join(allowed)}")
-    values = {}
-    for key, value in table.items():
-        where = f"methods.{method}.{key}"
-        if key in cls.CHOICES:
-            if value not in cls.CHOICES[key]:
-                raise ValueError(f"{where}: must be one of {', '.join(map(str, cls.CHOICES[key]))}, got {value!r}")
-            values[key] = value
-            continue
-        lo, hi, lo_open, integer = cls.BOUNDS[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{where}: must be a finite number, got {value!r}")
-        if integer and not float(value).is_integer():
-            raise ValueError(f"{where}: must be a whole number, got {value!r}")
-        below = lo is not None and (value < lo or (lo_open and value == lo))
-        above = hi is not None and value > hi
-        if below or above:
-            low = "" if lo is None else (f"> {lo}" if lo_open else f">= {lo}")
-            high = "" if hi is None else f"<= {hi}"
-            rng = " and ".join(x for x in (low, high) if x)
-            raise ValueError(f"{where}: must be {rng}, got {value!r}")
-        values[key] = int(value) if integer else float(value)
-    try:
-        return cls(**values)
-    except ValueError as exc:
-        raise ValueError(f"methods.{method}: {exc}") from None

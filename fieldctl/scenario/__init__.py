@@ -13,13 +13,16 @@ the way up the speed band (:meth:`Scenario.cruise_speeds`). Each value must lie 
 where older files set the default, is still read as that default (giving both is an error).
 ``scenario.json`` records the default and each UAV's effective value.
 
-The TOML schema is documented in docs/scenarios.md. Built-in names:
+The TOML schema is data (:mod:`fieldctl.scenario.schema`, every key with its type, unit, default
+and range), which the loader enforces and ``fieldctl schema`` prints as docs/schema.md; how to
+write a file is in docs/scenarios.md. Built-in names:
 ``paper-exp1``, ``paper-exp2``, ``paper-exp3`` (files in ``fieldctl/scenarios/``) and the
 generator ``circle-N`` (N UAVs evenly on a circle, each flying to the antipodal point).
 """
 
 # The package's modules, each importing only those before it: parts (ScenarioError and the
-# dataclasses of a scenario's tables), validation (the checks and parsers of those tables), model
+# dataclasses of a scenario's tables), options (the one number check and the method option tables),
+# schema (every key as data), validation (the checks and parsers of those tables), model
 # (Scenario, its document and overrides, scenario_from_dict), generators (circle-N, traffic-N, the
 # two swarms) and loading (the +VARIANT suffixes, load_scenario, --set); this module re-exports
 # their names.

@@ -20,12 +20,14 @@ from ..field import FieldParams
 from ..guidance import band_cruise_speed
 from ..obstacles import obstacle_distances
 from ..vehicle import Airframe, Envelope, ParticleLimits
+from .options import check_number
 from .parts import Destination, Faults, Jitter, ScenarioError, Separation, SimulationSettings, UAVSpec
+from .schema import KEYS
 from .validation import (AIRFRAME_BOUNDS, ENVELOPE_BOUNDS, JITTER_BOUNDS, OBSTACLE_KEYS, PARTICLE_BOUNDS,
-                         SEPARATION_BOUNDS, SIM_BOUNDS, _check_keys, _dataclass_table, _fail, _number, _parse_faults,
+                         SEPARATION_BOUNDS, _check_keys, _dataclass_table, _fail, _key, _parse_faults,
                          _parse_field, _parse_intruder, _parse_obstacle, _table, _vector)
 
-VEHICLES = ("fixed-wing", "particle")
+VEHICLES = KEYS["vehicle"].choices
 
 
 @dataclass(frozen=True)
@@ -317,10 +319,8 @@ def _scenario_from_dict(doc: dict) -> Scenario:
     separation = _dataclass_table(Separation, doc.get("separation", {}), "separation", SEPARATION_BOUNDS)
     sim_table = _table(doc.get("simulation", {}), "simulation")
     _check_keys(sim_table, ["dt", "t_max", "log_every"], "simulation")
-    simulation = SimulationSettings(
-        dt=_number(sim_table.get("dt", 0.05), "simulation.dt", *SIM_BOUNDS["dt"]),
-        t_max=_number(sim_table.get("t_max", 300.0), "simulation.t_max", *SIM_BOUNDS["t_max"]),
-        log_every=_number(sim_table.get("log_every", 1), "simulation.log_every", 1, 100000, integer=True))
+    simulation = SimulationSettings(**{k: _key(sim_table, f"simulation.{k}", f"simulation.{k}")
+                                        for k in ("dt", "t_max", "log_every")})
     jitter = _dataclass_table(Jitter, doc.get("jitter", {}), "jitter", JITTER_BOUNDS)
     fparams = _parse_field(doc.get("field", {}))
     methods = _table(doc.get("methods", {}), "methods")
@@ -332,8 +332,8 @@ def _scenario_from_dict(doc: dict) -> Scenario:
         dt_ = _table(doc["destination"], "destination")
         _check_keys(dt_, ["center", "radius"], "destination")
         destination = Destination(center=_vector(dt_.get("center"), "destination.center", (3,)),
-                                  radius=_number(dt_.get("radius", 30.0), "destination.radius", 0.0, None, True))
-    dest_radius = _number(doc.get("destination_radius", 10.0), "destination_radius", 0.0, None, True)
+                                  radius=_key(dt_, "destination.radius", "destination.radius"))
+    dest_radius = _key(doc, "destination_radius", "destination_radius")
 
     uav_list = doc.get("uavs")
     if not isinstance(uav_list, list) or not uav_list:
@@ -344,7 +344,7 @@ def _scenario_from_dict(doc: dict) -> Scenario:
     band = "envelope.v_min, envelope.v_max" if vehicle == "fixed-wing" else "0, particle.speed_max"
 
     def cruise(value, where):
-        x = _number(value, where)
+        x = check_number(value, where)
         if not v_lo <= x <= v_hi:
             _fail(where, f"must lie in the speed band [{band}] = [{v_lo}, {v_hi}] m/s, got {value!r}")
         return x
@@ -368,14 +368,14 @@ def _scenario_from_dict(doc: dict) -> Scenario:
             _fail(f"{where}.position[2]",
                   f"altitude must lie in the envelope [{envelope.h_min}, {envelope.h_max}] m, got {pos[2]}")
         default_speed = v_lo if vehicle == "particle" else 0.5 * (v_lo + v_hi)
-        speed = _number(u.get("speed", default_speed), f"{where}.speed", v_lo, v_hi)
-        heading = _number(u.get("heading_deg", 0.0), f"{where}.heading_deg", -360.0, 360.0)
+        speed = check_number(u.get("speed", default_speed), f"{where}.speed", v_lo, v_hi)
+        heading = _key(u, "uavs[].heading_deg", f"{where}.heading_deg")
         dest = u.get("destination")
         if dest is not None:
             dest = _vector(dest, f"{where}.destination", (3,))
         elif destination is None:
             _fail(f"{where}.destination", "each UAV needs a destination when the scenario has no shared [destination]")
-        swarm = _number(u.get("swarm", 0), f"{where}.swarm", 0, 1000, integer=True)
+        swarm = _key(u, "uavs[].swarm", f"{where}.swarm")
         own_cruise = u.get("cruise_speed")
         own_cruise = None if own_cruise is None else cruise(own_cruise, f"{where}.cruise_speed")
         uavs.append(UAVSpec(position=pos, speed=speed, heading_deg=heading, destination=dest, swarm=swarm,

@@ -7,39 +7,24 @@ checked by :func:`fieldctl.scenario.scenario_from_dict` (:mod:`fieldctl.scenario
 
 from __future__ import annotations
 
-import math
 from dataclasses import fields
 
 from ..field import PRESETS, SIDE_RULES, FieldParams
 from ..obstacles import Cylinder, Prism, Sphere
+from .options import check_number
 from .parts import Faults, ScenarioError, UAVLoss
+from .schema import KEYS, REQUIRED, bounds_of
 
 
 def _fail(where: str, message: str):
     raise ScenarioError(f"{where}: {message}")
 
 
-def _number(value, where: str, lo=None, hi=None, lo_open=False, integer=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _fail(where, f"must be a number, got {type(value).__name__} {value!r}")
-    if integer and not float(value).is_integer():
-        _fail(where, f"must be a whole number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        _fail(where, f"must be a finite number, got {value!r}")
-    if lo is not None and (x < lo or (lo_open and x == lo)):
-        rng = f"> {lo}" if lo_open else f">= {lo}"
-        _fail(where, f"must be {rng}" + (f" and <= {hi}" if hi is not None else "") + f", got {value!r}")
-    if hi is not None and x > hi:
-        _fail(where, f"must be <= {hi}" + (f" and >= {lo}" if lo is not None else "") + f", got {value!r}")
-    return int(x) if integer else x
-
-
 def _vector(value, where: str, length: tuple[int, ...]):
     if not isinstance(value, (list, tuple)) or len(value) not in length:
         want = " or ".join(str(n) for n in length)
         _fail(where, f"must be a list of {want} numbers, got {value!r}")
-    return tuple(_number(v, f"{where}[{k}]") for k, v in enumerate(value))
+    return tuple(check_number(v, f"{where}[{k}]") for k, v in enumerate(value))
 
 
 def _table(value, where: str) -> dict:
@@ -64,31 +49,26 @@ def _dataclass_table(cls, table, where: str, bounds: dict):
         lo, hi, lo_open = bounds.get(k, (None, None, False))
         if v is None:
             continue
-        values[k] = _number(v, f"{where}.{k}", lo, hi, lo_open)
+        values[k] = check_number(v, f"{where}.{k}", lo, hi, lo_open)
     return cls(**values)
 
 
-ENVELOPE_BOUNDS = {
-    "v_min": (0.0, None, True), "v_max": (0.0, None, True), "h_min": (0.0, None, False),
-    "h_max": (0.0, None, True), "n_min": (0.0, None, False), "n_max": (0.0, None, True),
-    "thrust_max": (0.0, None, True), "bank_max_deg": (0.0, 80.0, True),
-    "climb_rate_max": (0.0, None, True), "descent_rate_max": (0.0, None, True),
-    "roll_rate_max_deg": (0.0, None, True),
-}
-AIRFRAME_BOUNDS = {k: (0.0, None, True) for k in ("mass", "wing_area", "air_density")} | {
-    "cd0": (0.0, None, False), "induced_drag_k": (0.0, None, False)}
-PARTICLE_BOUNDS = {"speed_max": (0.0, None, True), "accel_max": (0.0, None, True)}
-SEPARATION_BOUNDS = {"protection_radius": (0.0, None, True), "protection_height": (0.0, None, True)}
-SIM_BOUNDS = {"dt": (0.0, 1.0, True), "t_max": (0.0, 1.0e6, True)}
-JITTER_BOUNDS = {"position_std": (0.0, None, False), "heading_std_deg": (0.0, 180.0, False)}
-FIELD_NUMBER_BOUNDS = {
-    "alpha": (1.0, 8.0, False), "beta": (1.0, 10.0, False), "a": (0.0, None, False), "b": (0.0, None, False),
-    "equilibrium_distance": (0.0, None, True), "gravity_constant": (0.0, None, True),
-    "destination_pull": (0.0, None, True), "obstacle_gain": (0.0, None, False),
-    "obstacle_range": (0.0, None, True), "vortex_angle_deg": (0.0, 90.0, False),
-    "sensing_range": (0.0, None, True), "cruise_speed": (0.0, None, True),
-    "pair_force_cap": (0.0, None, True),
-}
+# The bounds of each table's numbers, from the schema (:mod:`fieldctl.scenario.schema`).
+ENVELOPE_BOUNDS = bounds_of("envelope")
+AIRFRAME_BOUNDS = bounds_of("airframe")
+PARTICLE_BOUNDS = bounds_of("particle")
+SEPARATION_BOUNDS = bounds_of("separation")
+SIM_BOUNDS = bounds_of("simulation")
+JITTER_BOUNDS = bounds_of("jitter")
+FIELD_NUMBER_BOUNDS = bounds_of("field")
+
+
+def _key(table: dict, path: str, where: str):
+    """The number at schema ``path`` (``faults.latency_s``, ``obstacles[].radius``) in ``table``,
+    or its default, checked against the schema's bounds; ``where`` names it in errors."""
+    key = KEYS[path]
+    value = table.get(path.rsplit(".", 1)[-1], key.default)
+    return check_number(None if value is REQUIRED else value, where, *key.bounds, integer=key.integer)
 
 
 def _parse_field(table, where="field") -> FieldParams:
@@ -104,11 +84,8 @@ def _parse_field(table, where="field") -> FieldParams:
             if v not in SIDE_RULES:
                 _fail(f"{where}.side_rule", f"must be one of {', '.join(SIDE_RULES)}, got {v!r}")
             values[k] = v
-        elif k == "max_neighbours":
-            values[k] = _number(v, f"{where}.{k}", 1, None, integer=True)
         else:
-            lo, hi, lo_open = FIELD_NUMBER_BOUNDS[k]
-            values[k] = _number(v, f"{where}.{k}", lo, hi, lo_open)
+            values[k] = _key(table, f"field.{k}", f"{where}.{k}")
     params = FieldParams(**values)
     r = params.resolved()
     if r.beta <= r.alpha:
@@ -132,8 +109,8 @@ def _parse_intruder(table, where, k) -> Cylinder:
     vel = _vector(table.get("velocity"), f"{where}.velocity", (2, 3))
     if len(vel) == 3 and vel[2] != 0.0:
         _fail(f"{where}.velocity[2]", f"a manned aircraft flies a level track: must be 0, got {vel[2]}")
-    r = _number(table.get("protection_radius", 30.0), f"{where}.protection_radius", 0.0, None, True)
-    hh = _number(table.get("protection_height", 15.0), f"{where}.protection_height", 0.0, None, True)
+    r = _key(table, "intruders[].protection_radius", f"{where}.protection_radius")
+    hh = _key(table, "intruders[].protection_height", f"{where}.protection_height")
     return Cylinder(center=pos[:2], radius=r, base=max(pos[2] - hh, 0.0), height=pos[2] + hh,
                     velocity=vel[:2], label=f"manned-{k}")
 
@@ -149,19 +126,14 @@ def _parse_faults(table) -> Faults:
     for k, item in enumerate(losses_raw):
         item = _table(item, f"faults.losses[{k}]")
         _check_keys(item, ["uav", "time"], f"faults.losses[{k}]")
-        losses.append(UAVLoss(uav=_number(item.get("uav"), f"faults.losses[{k}].uav", 0, None, integer=True),
-                              time=_number(item.get("time"), f"faults.losses[{k}].time", 0.0)))
+        losses.append(UAVLoss(uav=_key(item, "faults.losses[].uav", f"faults.losses[{k}].uav"),
+                              time=_key(item, "faults.losses[].time", f"faults.losses[{k}].time")))
     comm = table.get("comm_range")
-    return Faults(
-        losses=tuple(losses),
-        drop_probability=_number(table.get("drop_probability", 0.0), "faults.drop_probability", 0.0, 1.0),
-        stale_after_s=_number(table.get("stale_after_s", 1.0), "faults.stale_after_s", 0.0, 60.0),
-        latency_s=_number(table.get("latency_s", 0.0), "faults.latency_s", 0.0, 60.0),
-        comm_range=None if comm is None else _number(comm, "faults.comm_range", 0.0, None, True),
-        position_noise_std=_number(table.get("position_noise_std", 0.0), "faults.position_noise_std", 0.0, 1000.0),
-        speed_noise_std=_number(table.get("speed_noise_std", 0.0), "faults.speed_noise_std", 0.0, 100.0),
-        heading_noise_std_deg=_number(table.get("heading_noise_std_deg", 0.0), "faults.heading_noise_std_deg",
-                                      0.0, 180.0))
+    number = {k: _key(table, f"faults.{k}", f"faults.{k}") for k in
+              ("drop_probability", "stale_after_s", "latency_s", "position_noise_std", "speed_noise_std",
+               "heading_noise_std_deg")}
+    return Faults(losses=tuple(losses), comm_range=None if comm is None else _key(table, "faults.comm_range",
+                                                                                  "faults.comm_range"), **number)
 
 
 OBSTACLE_KEYS = {"cylinder": ("type", "center", "radius", "height", "base", "velocity", "label"),
@@ -177,14 +149,14 @@ def _parse_obstacle(table, where) -> object:
         _check_keys(table, OBSTACLE_KEYS["cylinder"], where)
         center = _vector(table.get("center"), f"{where}.center", (2, 3))[:2]
         return Cylinder(label=_label(table, where), center=center,
-                        radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
-                        height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
-                        base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
+                        radius=_key(table, "obstacles[].radius", f"{where}.radius"),
+                        height=_key(table, "obstacles[].height", f"{where}.height"),
+                        base=_key(table, "obstacles[].base", f"{where}.base"),
                         velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     if kind == "sphere":
         _check_keys(table, OBSTACLE_KEYS["sphere"], where)
         return Sphere(label=_label(table, where),center=_vector(table.get("center"), f"{where}.center", (3,)),
-                      radius=_number(table.get("radius"), f"{where}.radius", 0.0, None, True),
+                      radius=_key(table, "obstacles[].radius", f"{where}.radius"),
                       velocity=_vector(table.get("velocity", [0.0, 0.0, 0.0]), f"{where}.velocity", (3,)))
     if kind == "prism":
         _check_keys(table, OBSTACLE_KEYS["prism"], where)
@@ -193,7 +165,7 @@ def _parse_obstacle(table, where) -> object:
             _fail(f"{where}.vertices", f"must be a list of at least 3 [x, y] points, got {verts!r}")
         vs = tuple(_vector(v, f"{where}.vertices[{k}]", (2,)) for k, v in enumerate(verts))
         return Prism(label=_label(table, where), vertices=vs,
-                     height=_number(table.get("height", 1.0e4), f"{where}.height", 0.0, None, True),
-                     base=_number(table.get("base", 0.0), f"{where}.base", 0.0),
+                     height=_key(table, "obstacles[].height", f"{where}.height"),
+                     base=_key(table, "obstacles[].base", f"{where}.base"),
                      velocity=_vector(table.get("velocity", [0.0, 0.0]), f"{where}.velocity", (2,)))
     _fail(f"{where}.type", f"must be one of cylinder, sphere, prism, got {kind!r}")

@@ -31,7 +31,7 @@ def first_plan(sc: Scenario):
 
 def test_registered_as_centralized_and_options_validated():
     assert get_method("milp").centralized
-    with pytest.raises(ValueError, match=r"methods\.milp\.bogus: unknown option; allowed options: .*time_limit"):
+    with pytest.raises(ValueError, match=r"methods\.milp\.bogus: unknown key; allowed keys: .*time_limit"):
         build_method("milp", encounter("head-on", methods={"bogus": 1}))
     with pytest.raises(ValueError, match=r"methods\.milp\.solver: must be one of highs, cbc, got 'gurobi'"):
         build_method("milp", encounter("head-on", methods={"solver": "gurobi"}))

@@ -130,7 +130,7 @@ def test_registered():
 @pytest.mark.parametrize("table, message", [
     ({"look_ahead": 10.0}, r"methods\.mvp\.look_ahead: unknown key"),
     ({"lookahead": -1.0}, r"methods\.mvp\.lookahead: must be > 0"),
-    ({"lookahead": True}, r"methods\.mvp\.lookahead: must be a finite number"),
+    ({"lookahead": True}, r"methods\.mvp\.lookahead: must be a number, got bool True"),
     ({"resolution": "sideways"}, r"methods\.mvp\.resolution: must be one of horizontal, combined, vertical"),
     ({"resolution_margin": 0.9}, r"methods\.mvp\.resolution_margin: must be >= 1.0"),
     ({"detection_interval": 11.0}, r"methods\.mvp\.detection_interval: must be <= 10.0"),

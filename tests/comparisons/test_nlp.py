@@ -31,7 +31,7 @@ def test_registered_as_centralized_and_options_validated():
     spec = get_method("nlp")
     assert spec.centralized
     sc = encounter("head-on", methods={"bogus": 1})
-    with pytest.raises(ValueError, match=r"methods\.nlp\.bogus: unknown option; allowed options: .*max_cpu_time"):
+    with pytest.raises(ValueError, match=r"methods\.nlp\.bogus: unknown key; allowed keys: .*max_cpu_time"):
         build_method("nlp", sc)
     with pytest.raises(ValueError, match=r"methods\.nlp\.separation_substeps: must be >= 1"):
         build_method("nlp", encounter("head-on", methods={"separation_substeps": 0}))

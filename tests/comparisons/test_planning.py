@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from comparisons.planning import (CentralizedPlanner, Plan, PlannerOptions, PlanTracker, close_pairs,
-                                  failed_plan, options_from_table, planning_limits, segment_closest_approach,
+                                  failed_plan, planning_limits, segment_closest_approach,
                                   straight_line_plan, verify_plan_obstacles, verify_plan_separation)
 from fieldctl.guidance import goal_velocity
 from fieldctl.obstacles import Cylinder
 from fieldctl.scenario import Jitter, Scenario, SimulationSettings, UAVSpec
+from fieldctl.scenario.options import options_from_table
 from fieldctl.simulator import make_vehicle, simulate
 from fieldctl.vehicle import G0, FixedWing
 
@@ -198,17 +199,17 @@ def test_straight_line_plan_turns_within_the_bound_towards_the_goal():
 
 
 def test_options_are_validated_with_clear_messages():
-    with pytest.raises(ValueError, match=r"methods\.x\.bogus: unknown option; allowed options: horizon"):
-        options_from_table(PlannerOptions, {"bogus": 1}, "x")
+    with pytest.raises(ValueError, match=r"methods\.x\.bogus: unknown key; allowed keys: horizon"):
+        options_from_table(PlannerOptions, {"bogus": 1}, "methods.x")
     with pytest.raises(ValueError, match=r"methods\.x\.step: must be > 0"):
-        options_from_table(PlannerOptions, {"step": 0.0}, "x")
+        options_from_table(PlannerOptions, {"step": 0.0}, "methods.x")
     with pytest.raises(ValueError, match=r"methods\.x\.max_rounds: must be a whole number"):
-        options_from_table(PlannerOptions, {"max_rounds": 1.5}, "x")
+        options_from_table(PlannerOptions, {"max_rounds": 1.5}, "methods.x")
     with pytest.raises(ValueError, match="replan_period"):
-        options_from_table(PlannerOptions, {"horizon": 4.0, "replan_period": 4.0}, "x")
+        options_from_table(PlannerOptions, {"horizon": 4.0, "replan_period": 4.0}, "methods.x")
     with pytest.raises(ValueError, match="must be a table"):
-        options_from_table(PlannerOptions, [1], "x")
-    opts = options_from_table(PlannerOptions, {"horizon": 8, "max_rounds": 2}, "x")
+        options_from_table(PlannerOptions, [1], "methods.x")
+    opts = options_from_table(PlannerOptions, {"horizon": 8, "max_rounds": 2}, "methods.x")
     assert opts.horizon == 8.0 and opts.max_rounds == 2 and opts.knots == 8 * 2 + 1
 
 

@@ -196,8 +196,8 @@ def test_the_readme_scenario_example_is_valid():
     text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     block = re.findall(r"```toml\n(.*?)```", text, re.S)[0]
     sc = scenario_from_dict(tomllib.loads(block), "README.md")
-    assert sc.count == 1 and len(sc.obstacles) == 3  # two obstacles and the manned intruder
-    assert sc.field_params.pair_force_cap == 2.0 and sc.faults.losses[0].uav == 0
+    assert sc.count == 1 and len(sc.obstacles) == 2  # a building and the manned intruder
+    assert sc.cruise_speed == 12.0 and sc.faults.losses[0].uav == 0
 
 
 def test_every_field_parameter_is_validated():
@@ -206,7 +206,7 @@ def test_every_field_parameter_is_validated():
     from fieldctl.field import FieldParams
     from fieldctl.scenario import FIELD_NUMBER_BOUNDS
 
-    special = {"preset", "side_rule", "max_neighbours"}
+    special = {"preset", "side_rule"}  # strings; every number (max_neighbours too) has bounds
     assert {f.name for f in dataclasses.fields(FieldParams)} - special == set(FIELD_NUMBER_BOUNDS)
 
 
