@@ -14,30 +14,13 @@ API: dicts of actions in, the five dicts out. One repeat is timed per run after 
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import time
-from importlib import metadata
 
 import numpy as np
 
+from _common import machine_lines  # benchmarks/_common.py, beside this script
 from comparisons.rl import make_env
 from fieldctl.scenario import load_scenario
-
-
-def header(packages=("fieldctl", "numpy", "scipy", "numba", "gymnasium", "pettingzoo")) -> list[str]:
-    """Date, machine and versions, as printed beside the tables (as the other benchmarks)."""
-    vers = []
-    for name in packages:
-        try:
-            vers.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            vers.append(f"{name} (not installed)")
-    return [f"# date: {datetime.datetime.now().isoformat(timespec='seconds')}",
-            f"# machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-            f"{os.cpu_count()} cores; python {platform.python_version()}",
-            f"# versions: {', '.join(vers)}"]
 
 
 def scripted(batch: np.ndarray) -> np.ndarray:
@@ -67,7 +50,7 @@ def main(argv=None) -> int:
     parser.add_argument("--shield", action="store_true", help="through the CBF-QP safety filter too")
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-    print("\n".join(header()))
+    print("\n".join(machine_lines(("fieldctl", "numpy", "scipy", "numba", "gymnasium", "pettingzoo"))))
     print(f"# {args.steps} steps per run, median of {args.repeats} runs after a warm-up; "
           f"shield {'on' if args.shield else 'off'}")
     print("| N | steps/s (median) | steps/s (min .. max) | ms/step | agent-steps/s |")

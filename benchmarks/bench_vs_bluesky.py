@@ -65,20 +65,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime
 import math
-import os
-import platform
 import shutil
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from importlib import metadata
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from _common import machine_lines  # benchmarks/_common.py, beside this script
 from comparisons.crosscheck.mvp import BlueSkySession, asas_interval  # noqa: F401 (asas_interval re-exported)
 from comparisons.methods import build_method, method_names
 from fieldctl.guidance import cruise_speed
@@ -91,20 +88,6 @@ EARTH_RADIUS = 6371000.0
 """Earth radius [m] of the flat-earth conversion (BlueSky's ``resumenav`` uses the same)."""
 MIN_RADIUS = 150.0
 BLUESKY_TYPE = "M600"
-
-
-def machine_lines(packages) -> list[str]:
-    """Date, machine and versions, as printed beside the tables (qpbenchmark convention)."""
-    vers = []
-    for name in packages:
-        try:
-            vers.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            vers.append(f"{name} (not installed)")
-    return [f"# date: {datetime.datetime.now().isoformat(timespec='seconds')}",
-            f"# machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-            f"{os.cpu_count()} cores; python {platform.python_version()}",
-            f"# versions: {', '.join(vers)}"]
 
 
 @dataclass(frozen=True)

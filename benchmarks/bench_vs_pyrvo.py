@@ -52,18 +52,15 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import datetime
 import math
-import os
-import platform
 import sys
 import time
 from dataclasses import dataclass
-from importlib import metadata
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from _common import machine_lines  # benchmarks/_common.py, beside this script
 from comparisons.methods import build_method, method_names
 from fieldctl.autopilot import autopilot_for
 from fieldctl.guidance import cruise_speed
@@ -79,20 +76,6 @@ from comparisons.crosscheck.orca import (  # noqa: E402,F401
     los_pairs_2d, run_pyrvo, rvo_circle)
 
 SIM_DT = 0.05
-
-
-def machine_lines(packages) -> list[str]:
-    """Date, machine and versions, as printed beside the tables (qpbenchmark convention)."""
-    vers = []
-    for name in packages:
-        try:
-            vers.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            vers.append(f"{name} (not installed)")
-    return [f"# date: {datetime.datetime.now().isoformat(timespec='seconds')}",
-            f"# machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-            f"{os.cpu_count()} cores; python {platform.python_version()}",
-            f"# versions: {', '.join(vers)}"]
 
 
 # --------------------------------------------------------------------------------------------

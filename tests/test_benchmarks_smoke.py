@@ -106,3 +106,11 @@ def test_bench_osqp_equilibration_tiny():
         figures = [float(v) for v in r[-10:]]
         assert all(f >= 0.0 for f in figures) and figures[9] == 0   # no unfinished solve on 20 QPs
         assert figures[8] < 0.5                                      # the command near the exact optimum
+
+
+def test_bench_env_tiny():
+    out = _run("bench_env.py", "--sizes", "4", "--steps", "5", "--repeats", "1", "--shield")
+    _header_lines_present(out)
+    head, rows = _table(out)
+    assert head[0] == "N" and [r[0] for r in rows] == ["4"]
+    assert float(rows[0][1]) > 0 and float(rows[0][4]) == pytest.approx(4 * float(rows[0][1]), rel=0.01)
