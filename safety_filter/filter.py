@@ -394,6 +394,7 @@ class CBFSafetyFilter:
             sep_offset=self.sep_offset, look_ahead=look_ahead, speed_floor=SPEED_FLOOR, age_accel=self.age_accel,
             turn_rate=self.turn_rate)
         self._none, self._no_command, self._no_codes = np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0, np.int64)
+        self._params_cache = None   # (config, bank, (QPParams, SettleParams)): see _kernel_params
         nb = self.layout.n_barrier
         # scratch of the compiled kernels, reused every step (nothing here leaves the filter)
         shapes = {"st": (n, 6), "frames": (n, 8), "gain": (n, nb, 3), "b": (n, nb), "relax": (n, nb),
@@ -534,19 +535,36 @@ class CBFSafetyFilter:
             rows_out.used[:, cols] = filtered[:, None]
         return outside
 
+    def _kernel_params(self):
+        """``(QPParams, SettleParams)``: the parameters of :func:`safety_filter.kernels.qp_rows` and ``settle``.
+
+        They depend on the (frozen) configuration, the weights and the bank only: built at the first
+        step after a reset or a change of bank (a subclass installs its own after ``reset``), then reused.
+        """
+        cfg, bank = self.config, self.bank
+        cached = self._params_cache
+        if cached is not None and cached[0] is cfg and cached[1] is bank:
+            return cached[2]
+        weights, n_env = self.weights_sqrt, self.layout.n_env
+        qp_params = kern.QPParams(weight_speed=float(weights[0]), weight_turn=float(weights[1]),
+                                  weight_climb=float(weights[2]), speed_floor=SPEED_FLOOR,
+                                  slack_linear=float(cfg.slack_linear), envelope_priority=float(cfg.envelope_priority),
+                                  n_env=n_env, osqp_values=bank.wants_csc)
+        settle_params = kern.SettleParams(
+            intervention_tol=float(cfg.intervention_tol), slack_tol=SLACK_TOL, active_tol=ACTIVE_TOL, n_env=n_env,
+            ok_codes=bank.ok_codes, exact_codes=getattr(bank, "exact_codes", self._no_codes))
+        self._params_cache = (cfg, bank, (qp_params, settle_params))
+        return qp_params, settle_params
+
     def _solve(self, inp, uav, rows_out, lo, hi, m: int):
         """The QPs of the ``m`` UAVs ``uav.solve[:m]``, solved: ``(QPScratch, x, status, times, rescued)``."""
-        cfg, lay, ws, n = self.config, self.layout, self._work, len(lo)
+        lay, ws, n = self.layout, self._work, len(lo)
         z_ref = np.empty((n, 3))
         qp = kern.QPScratch(lo=lo, hi=hi, scale=ws["scale"], rows_z=ws["rows_z"], b_hat=np.empty((n, lay.n_barrier)),
                             b_req=ws["b_req"], b_qp=ws["b_qp"], keep_row=ws["keep_row"], capped=ws["capped"],
                             uncontrollable=ws["uncontrollable"], z_lo=ws["z_lo"], z_hi=ws["z_hi"], z_ref=z_ref,
                             q=ws["q"], lower=ws["lower"], upper=ws["upper"])
-        wants_csc, weights = self.bank.wants_csc, self.weights_sqrt
-        qp_params = kern.QPParams(weight_speed=float(weights[0]), weight_turn=float(weights[1]),
-                                  weight_climb=float(weights[2]), speed_floor=SPEED_FLOOR,
-                                  slack_linear=float(cfg.slack_linear), envelope_priority=float(cfg.envelope_priority),
-                                  n_env=lay.n_env, osqp_values=wants_csc)
+        wants_csc, (qp_params, _) = self.bank.wants_csc, self._kernel_params()
         solve_idx = uav.solve[:m]
         data = ws["csc" if wants_csc else "rows"]
         kern.qp_rows(inp, uav, rows_out, qp, solve_idx, data, qp_params)
@@ -559,7 +577,7 @@ class CBFSafetyFilter:
 
     def _settle(self, inp, uav, rows_out, qp, solutions, m: int, n_fb: int, lo, hi):
         """The commands and the report's figures with the fallback: ``(ReportScratch, {uav: fallback reason})``."""
-        cfg, lay, ws, n, nb = self.config, self.layout, self._work, len(lo), self.layout.n_barrier
+        ws, n, nb = self._work, len(lo), self.layout.n_barrier
         st, force_fb, fb_code, fb_arg, solve_idx = uav.st, uav.force_fb, uav.fb_code, uav.fb_arg, uav.solve[:m]
         (tight, violated), (u, z) = np.empty((2, n, nb), bool), np.empty((2, n, 3))
         (infeasible, intervened, relaxed, suspect), (slack, solve_time) = np.empty((4, n), bool), np.empty((2, n))
@@ -568,9 +586,7 @@ class CBFSafetyFilter:
                                         violated=violated, box_tight=np.empty((n, 3), bool),
                                         deficit=np.empty((n, nb)), nonfinite=ws["nonfinite"], suspect=suspect,
                                         relaxed=relaxed)
-        settle_params = kern.SettleParams(
-            intervention_tol=float(cfg.intervention_tol), slack_tol=SLACK_TOL, active_tol=ACTIVE_TOL, n_env=lay.n_env,
-            ok_codes=self.bank.ok_codes, exact_codes=getattr(self.bank, "exact_codes", self._no_codes))
+        _, settle_params = self._kernel_params()
         reasons, speed = {}, st[:, V]
         for _ in range(2):  # twice only when a QP failed: its UAV then flies the fallback
             fb = np.flatnonzero(force_fb) if n_fb else self._none

@@ -26,13 +26,13 @@ take arrays."""
 
 
 def plain(*args):
-    """``args`` with every named tuple as a plain tuple: what a compiled kernel is called with.
+    """``args`` (as a list) with every named tuple as a plain tuple: what a compiled kernel is called with (``*``).
 
     numba types a plain tuple of arrays in its compiled dispatcher, but a named tuple in Python,
     at some 1 us per field and call (40 us per call for the scratch groups); the kernels take
     plain tuples and name them again inside (:func:`safety_filter.kernels.rows.uav_rows`).
     """
-    return tuple(tuple(a) if isinstance(a, tuple) else a for a in args)
+    return [tuple(a) if isinstance(a, tuple) else a for a in args]   # a list: a third faster than a generator
 
 
 INF = 1.0e30

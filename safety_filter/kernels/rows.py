@@ -95,10 +95,12 @@ def envelope_stage(uav, rows, bounds, params):
     used[:] = False
     rows.ids[:] = -1
     rows.relax[:] = 0.0
+    bound, accel = np.empty(N_ENV), np.empty(N_ENV)
     for r in range(N_ENV):
-        bound, accel = _envelope_bound(r, bounds, params)
-        for i in range(value.shape[0]):
-            h, drift, g0, g2 = envelope_row(r, fr[i, 0], fr[i, 1], fr[i, 2], st[i, 2], bound, accel)
+        bound[r], accel[r] = _envelope_bound(r, bounds, params)
+    for i in range(value.shape[0]):     # UAV by UAV, as the rows are laid out
+        for r in range(N_ENV):
+            h, drift, g0, g2 = envelope_row(r, fr[i, 0], fr[i, 1], fr[i, 2], st[i, 2], bound[r], accel[r])
             value[i, r] = h
             b[i, r] = -(k_env * h + drift)
             gain[i, r, 0], gain[i, r, 2] = g0, g2
@@ -106,25 +108,6 @@ def envelope_stage(uav, rows, bounds, params):
 
 
 # ------------------------------------------------------------------------------------------
-@njit(**_INLINE)
-def _dead_reckon(e, j, tau, heard, trig_at, trig, nb):
-    """Edge ``e``'s message (of neighbour ``j``) dead-reckoned at constant velocity: ``nb[e] = (p + v tau, v)``.
-
-    Most edges to ``j`` carry the same broadcast: its trigonometry is kept per neighbour in
-    ``trig`` (at the angles ``trig_at``) and reused (same inputs, same bits).
-    """
-    g_e, c_e = heard[e, GAMMA], heard[e, CHI]
-    if g_e != trig_at[j, 0] or c_e != trig_at[j, 1]:
-        trig_at[j, 0], trig_at[j, 1] = g_e, c_e
-        trig[j, 0], trig[j, 1] = math.cos(g_e), math.sin(g_e)
-        trig[j, 2], trig[j, 3] = math.cos(c_e), math.sin(c_e)
-    vj = heard[e, V]
-    vh = vj * trig[j, 0]
-    vx, vy, vz = vh * trig[j, 2], vh * trig[j, 3], vj * trig[j, 1]
-    nb[e, 0], nb[e, 1], nb[e, 2] = heard[e, 0] + vx * tau, heard[e, 1] + vy * tau, heard[e, 2] + vz * tau
-    nb[e, 3], nb[e, 4], nb[e, 5] = vx, vy, vz
-
-
 @njit(**_INLINE)
 def screen_edges(inp, msgs, uav, edges, params):
     """Stage 3: the edges used, their dead-reckoned neighbours and keep-out radii; the forced fallbacks.
@@ -164,7 +147,20 @@ def screen_edges(inp, msgs, uav, edges, params):
             tau = max(tau, 0.0)
             kept[e] = True
             count[i + 1] += 1
-            _dead_reckon(e, j, tau, heard, trig_at, trig, nb)
+            # dead reckoning at constant velocity: nb[e] = (p + v tau, v). Most edges to j carry the
+            # same broadcast: its trigonometry is kept per neighbour (at the angles trig_at) and
+            # reused (same inputs, same bits). In the loop, not a helper: a helper taking arrays,
+            # with branches, takes and drops a reference to each per edge (see params._INLINE)
+            g_e, c_e = heard[e, GAMMA], heard[e, CHI]
+            if g_e != trig_at[j, 0] or c_e != trig_at[j, 1]:
+                trig_at[j, 0], trig_at[j, 1] = g_e, c_e
+                trig[j, 0], trig[j, 1] = math.cos(g_e), math.sin(g_e)
+                trig[j, 2], trig[j, 3] = math.cos(c_e), math.sin(c_e)
+            vj = heard[e, V]
+            vh = vj * trig[j, 0]
+            vx, vy, vz = vh * trig[j, 2], vh * trig[j, 3], vj * trig[j, 1]
+            nb[e, 0], nb[e, 1], nb[e, 2] = heard[e, 0] + vx * tau, heard[e, 1] + vy * tau, heard[e, 2] + vz * tau
+            nb[e, 3], nb[e, 4], nb[e, 5] = vx, vy, vz
             radius[e] = sep_radius + 0.5 * age_accel * tau * (tau + inv_k)
             dx, dy, dz = nb[e, 0] - st[i, 0], nb[e, 1] - st[i, 1], vscale * (nb[e, 2] - st[i, 2])
             scaled[e] = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -269,23 +265,12 @@ def select_neighbours(dst, uav, edges, count, max_k, n_sep):
 
 # ------------------------------------------------------------------------------------------
 @njit(**_INLINE)
-def _both_act(i, j, e, mutual, dst, slot_edge, n_rows):
-    """Whether UAV ``i``'s row on edge ``e`` to ``j`` is shared: ``j`` hears ``i`` and kept its row for ``i``."""
-    if not mutual[e]:
-        return False
-    for a in range(n_rows[j]):          # j's rows (at most n_sep): is one of them for i?
-        if dst[slot_edge[j, a]] == i:
-            return True
-    return False
-
-
-@njit(**_INLINE)
 def separation_rows(inp, msgs, uav, rows, edges, params, slot_edge, slot_urgency, n_rows):
     """Stage 6: the separation rows ``N_ENV + slot`` of the edges chosen by :func:`select_neighbours`.
 
     Responsibility from the link: a row shares 1/2 only when the neighbour is cooperative,
-    ``mutual`` says it hears this UAV, and its own row for this UAV survived its row cap
-    (:func:`_both_act`); otherwise 1, counted in ``uav.one_way`` for a cooperative neighbour.
+    ``mutual`` says it hears this UAV, and its own row for this UAV survived its row cap;
+    otherwise 1, counted in ``uav.one_way`` for a cooperative neighbour.
     The row is the collision cone of the dead-reckoned neighbour in the ball's coordinates
     ``(x, y, s h)``, phased in by the look-ahead, or with ``turn_rate > 0`` the common-turn
     certificate (:func:`turn_row`). Nine arguments: the stage reads the step's inputs, all three
@@ -309,7 +294,13 @@ def separation_rows(inp, msgs, uav, rows, edges, params, slot_edge, slot_urgency
         for slot in range(n_rows[i]):
             e = slot_edge[i, slot]
             j = dst[e]
-            both = cooperative[j] and _both_act(i, j, e, mutual, dst, slot_edge, n_rows)
+            # shared when j hears i and kept its own row for i (in the loop: see screen_edges)
+            both = False
+            if cooperative[j] and mutual[e]:
+                for a in range(n_rows[j]):          # j's rows (at most n_sep): is one of them for i?
+                    if dst[slot_edge[j, a]] == i:
+                        both = True
+                        break
             if cooperative[j] and not both:
                 one_way[i] += 1
             share = 0.5 if both else 1.0

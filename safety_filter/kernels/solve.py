@@ -19,82 +19,6 @@ from .params import (_INLINE, _JIT, INF, N_QP_VARS, Fallback, QPScratch, ReportS
 
 
 # ------------------------------------------------------------------------------------------
-@njit(**_INLINE)
-def _most_violated(c, d, m, x):
-    """The row of ``c x >= d`` (the first ``m``) most violated at ``x``, relative to its bound; -1 for none."""
-    p, worst = -1, 0.0
-    for r in range(m):
-        s = c[r, 0] * x[0] + c[r, 1] * x[1] + c[r, 2] * x[2] + c[r, 3] * x[3] + c[r, 4] * x[4] - d[r]
-        if s < worst and s < -1e-10 * (1.0 + abs(d[r])):
-            p, worst = r, s
-    return p
-
-
-@njit(**_INLINE)
-def _step_directions(c, p, act, n_act, scratch):
-    """The dual and primal step directions ``r = (N N')^-1 N c_p`` and ``z = c_p - N' r`` for row ``p``.
-
-    ``N`` are the ``n_act`` active rows ``act`` of ``c``; their Gram matrix is refactored
-    (Cholesky, 5 x 5 at most) into ``scratch`` (see :func:`_gi_solve`), whose rows ``2 nv + 1``
-    and ``2 nv + 2`` receive ``r`` and ``z``. Returns ``(|z|^2, |c_p|^2)``.
-    """
-    nv = N_QP_VARS
-    gram = scratch[:nv]
-    chol = scratch[nv:2 * nv]
-    rhs, r_dir, z = scratch[2 * nv], scratch[2 * nv + 1], scratch[2 * nv + 2]
-    for a in range(n_act):
-        ra = act[a]
-        s = 0.0
-        for k in range(nv):
-            s += c[ra, k] * c[p, k]
-        rhs[a] = s
-        for bb in range(a + 1):
-            g = 0.0
-            for k in range(nv):
-                g += c[ra, k] * c[act[bb], k]
-            gram[a, bb] = g
-    for a in range(n_act):            # Cholesky of the Gram matrix
-        for bb in range(a + 1):
-            s = gram[a, bb]
-            for k in range(bb):
-                s -= chol[a, k] * chol[bb, k]
-            if a == bb:
-                chol[a, a] = math.sqrt(max(s, 1e-300))
-            else:
-                chol[a, bb] = s / chol[bb, bb]
-    for a in range(n_act):
-        s = rhs[a]
-        for k in range(a):
-            s -= chol[a, k] * r_dir[k]
-        r_dir[a] = s / chol[a, a]
-    for a in range(n_act - 1, -1, -1):
-        s = r_dir[a]
-        for k in range(a + 1, n_act):
-            s -= chol[k, a] * r_dir[k]
-        r_dir[a] = s / chol[a, a]
-    zz, cc = 0.0, 0.0
-    for k in range(nv):
-        s = c[p, k]
-        for a in range(n_act):
-            s -= c[act[a], k] * r_dir[a]
-        z[k] = s
-        zz += s * s
-        cc += c[p, k] * c[p, k]
-    return zz, cc
-
-
-@njit(**_INLINE)
-def _blocking_row(mult, r_dir, n_act):
-    """The largest dual step ``t1`` before an active multiplier reaches zero, and that row's slot (-1: none)."""
-    t1, drop = np.inf, -1
-    for a in range(n_act):
-        if r_dir[a] > 1e-12:
-            t = mult[a] / r_dir[a]
-            if t < t1:
-                t1, drop = t, a
-    return t1, drop
-
-
 @njit(**_JIT)
 def _gi_solve(c, d, m, x, act, mult, n_act, max_iter, scratch):
     """Goldfarb-Idnani dual active set for ``min 1/2 |x|^2 - x0 . x  s.t.  c x >= d`` (the first ``m`` rows).
@@ -111,18 +35,75 @@ def _gi_solve(c, d, m, x, act, mult, n_act, max_iter, scratch):
     allocation would cost more than a typical solve). Returns the status: 1 solved, 3
     infeasible, 7 more than ``max_iter`` rows added. Nine arguments: the solver's state (active
     set, multipliers, workspace) is the caller's, reused from one QP to the next.
+
+    One loop nest of some 110 lines, on purpose: split into helpers (the most violated row, the
+    step directions, the blocking row), each inlined per iteration with the arrays it takes, the
+    solve ran some 35 % slower (every array bound in an inlined helper with branches or loops is
+    a reference taken and dropped per call, and the solve is a few hundred nanoseconds per QP);
+    the comments name its steps instead.
     """
     nv = N_QP_VARS
-    r_dir, z = scratch[2 * nv + 1], scratch[2 * nv + 2]
+    gram = scratch[:nv]
+    chol = scratch[nv:2 * nv]
+    rhs, r_dir, z = scratch[2 * nv], scratch[2 * nv + 1], scratch[2 * nv + 2]
     for _ in range(max_iter):
-        p = _most_violated(c, d, m, x)
+        # the most violated row, relative to its bound
+        p, worst = -1, 0.0
+        for r in range(m):
+            s = c[r, 0] * x[0] + c[r, 1] * x[1] + c[r, 2] * x[2] + c[r, 3] * x[3] + c[r, 4] * x[4] - d[r]
+            if s < worst and s < -1e-10 * (1.0 + abs(d[r])):
+                p, worst = r, s
         if p < 0:
             return 1
         u_plus = 0.0
         added = False
         for _inner in range(2 * nv + 2):
-            zz, cc = _step_directions(c, p, act, n_act, scratch)
-            t1, drop = _blocking_row(mult, r_dir, n_act)
+            # r = (N N')^-1 N c_p and z = c_p - N' r: dual and primal step directions
+            for a in range(n_act):
+                ra = act[a]
+                s = 0.0
+                for k in range(nv):
+                    s += c[ra, k] * c[p, k]
+                rhs[a] = s
+                for bb in range(a + 1):
+                    g = 0.0
+                    for k in range(nv):
+                        g += c[ra, k] * c[act[bb], k]
+                    gram[a, bb] = g
+            for a in range(n_act):            # Cholesky of the Gram matrix
+                for bb in range(a + 1):
+                    s = gram[a, bb]
+                    for k in range(bb):
+                        s -= chol[a, k] * chol[bb, k]
+                    if a == bb:
+                        chol[a, a] = math.sqrt(max(s, 1e-300))
+                    else:
+                        chol[a, bb] = s / chol[bb, bb]
+            for a in range(n_act):
+                s = rhs[a]
+                for k in range(a):
+                    s -= chol[a, k] * r_dir[k]
+                r_dir[a] = s / chol[a, a]
+            for a in range(n_act - 1, -1, -1):
+                s = r_dir[a]
+                for k in range(a + 1, n_act):
+                    s -= chol[k, a] * r_dir[k]
+                r_dir[a] = s / chol[a, a]
+            zz, cc = 0.0, 0.0
+            for k in range(nv):
+                s = c[p, k]
+                for a in range(n_act):
+                    s -= c[act[a], k] * r_dir[a]
+                z[k] = s
+                zz += s * s
+                cc += c[p, k] * c[p, k]
+            # the largest dual step before an active multiplier reaches zero
+            t1, drop = np.inf, -1
+            for a in range(n_act):
+                if r_dir[a] > 1e-12:
+                    t = mult[a] / r_dir[a]
+                    if t < t1:
+                        t1, drop = t, a
             # c_p in the span of the active rows (z = 0): always so once five rows are active,
             # whatever round-off leaves in z, and so the active set never outgrows its arrays
             dependent = n_act >= nv or zz <= 1e-14 * cc
@@ -249,28 +230,37 @@ def solve_batch(rows_z, lower, upper, q, slack_quadratic, n_env, max_iter):
 
 # ------------------------------------------------------------------------------------------
 @njit(**_INLINE)
-def _usable(x, status, k, ok_codes, exact_codes):
-    """Whether solution ``k`` is usable (its code one of ``ok_codes``, finite) and whether it is exact."""
-    good = False
-    for c in ok_codes:
-        good = good or status[k] == c
-    for c in range(5):
-        good = good and math.isfinite(x[k, c])
-    exact = False
-    for c in exact_codes:
-        exact = exact or status[k] == c
-    return good, exact
+def _usable(sol, p, ok, exact):
+    """Per solution ``k`` (M,): ``ok[k]`` whether it is usable (its code one of ``ok_codes``, finite), ``exact[k]``
+    whether its code says it is the exact optimum."""
+    x, status, ok_codes, exact_codes = sol.x, sol.status, p.ok_codes, p.exact_codes
+    for k in range(status.shape[0]):
+        good = False
+        for c in ok_codes:
+            good = good or status[k] == c
+        for c in range(5):
+            good = good and math.isfinite(x[k, c])
+        ok[k] = good
+        is_exact = False
+        for c in exact_codes:
+            is_exact = is_exact or status[k] == c
+        exact[k] = is_exact
 
 
 @njit(**_INLINE)
-def _reference_meets_rows(i, rows_z, z_ref, keep_row, b_req):
-    """Whether UAV ``i``'s clipped reference ``z_ref`` meets every kept row (within 1e-9)."""
-    for r in range(rows_z.shape[1]):
-        if keep_row[i, r]:
-            lhs = rows_z[i, r, 0] * z_ref[i, 0] + rows_z[i, r, 1] * z_ref[i, 1] + rows_z[i, r, 2] * z_ref[i, 2]
-            if lhs < b_req[i, r] - 1e-9:
-                return False
-    return True
+def _reference_meets_rows(solve, qp):
+    """Per UAV solved (M,): whether its clipped reference ``z_ref`` meets every kept row (within 1e-9)."""
+    rows_z, z_ref, keep_row, b_req = qp.rows_z, qp.z_ref, qp.keep_row, qp.b_req
+    meets = np.ones(solve.shape[0], np.bool_)
+    for k in range(solve.shape[0]):
+        i = solve[k]
+        for r in range(rows_z.shape[1]):
+            if keep_row[i, r]:
+                lhs = rows_z[i, r, 0] * z_ref[i, 0] + rows_z[i, r, 1] * z_ref[i, 1] + rows_z[i, r, 2] * z_ref[i, 2]
+                if lhs < b_req[i, r] - 1e-9:
+                    meets[k] = False
+                    break
+    return meets
 
 
 @njit(**_INLINE)
@@ -282,26 +272,29 @@ def _take_solutions(sol, solve, uav, qp, report, p, solved, slack_var):
     ``z`` of those UAVs, ``solved`` (0 not solved, 1 exact, 2 usable but not exact, 3 not
     usable) and the slack variables ``slack_var``. Returns the UAVs whose solution was not
     usable and who were not yet flying the fallback. Eight arguments: the solutions, the
-    scratch groups read and written, and the two per-UAV outputs of :func:`settle`.
+    scratch groups read and written, and the two per-UAV outputs of :func:`settle`. The tests
+    of a solution are passes of their own (:func:`_usable`, :func:`_reference_meets_rows`):
+    a helper taking arrays called per UAV would take and drop a reference to each of them per
+    UAV (see :data:`.params._INLINE`).
     """
-    x, status, times, ok_codes, exact_codes = sol.x, sol.status, sol.times, p.ok_codes, p.exact_codes
-    rows_z, keep_row, b_req, z_ref, z_lo, z_hi, scale, lo, hi = (qp.rows_z, qp.keep_row, qp.b_req, qp.z_ref, qp.z_lo,
-                                                                 qp.z_hi, qp.scale, qp.lo, qp.hi)
+    x, status, times = sol.x, sol.status, sol.times
+    z_lo, z_hi, scale, lo, hi, z_ref = qp.z_lo, qp.z_hi, qp.scale, qp.lo, qp.hi, qp.z_ref
     ok, solve_time, codes, u, z, force_fb = report.ok, report.solve_time, report.codes, report.u, report.z, uav.force_fb
+    exact = np.empty(solve.shape[0], np.bool_)
+    _usable(sol, p, ok, exact)
+    ref_ok = _reference_meets_rows(solve, qp)
     failed = 0
     for k in range(solve.shape[0]):
         i = solve[k]
         solve_time[i] = times[k]
         codes[i] = status[k]
-        good, exact = _usable(x, status, k, ok_codes, exact_codes)
-        ok[k] = good
-        solved[i] = 3 if not good else (1 if exact else 2)
+        good = ok[k]
+        solved[i] = 3 if not good else (1 if exact[k] else 2)
         if not good:
             failed += 0 if force_fb[i] else 1
             continue
-        ref_ok = _reference_meets_rows(i, rows_z, z_ref, keep_row, b_req)
         for c in range(3):
-            z[i, c] = z_ref[i, c] if ref_ok else min(max(x[k, c], z_lo[i, c]), z_hi[i, c])
+            z[i, c] = z_ref[i, c] if ref_ok[k] else min(max(x[k, c], z_lo[i, c]), z_hi[i, c])
             u[i, c] = min(max(z[i, c] / scale[i, c], lo[i, c]), hi[i, c])
         slack_var[i] = max(x[k, 3], x[k, 4], 0.0)
     return failed
