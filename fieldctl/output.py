@@ -19,7 +19,11 @@ import numpy as np
 
 from .vehicle import CHI, GAMMA, H, N_LOAD, PHI, THRUST, V, X, Y
 
-TRAJECTORY_COLUMNS = ("t", "uav", "x", "y", "h", "V", "chi", "gamma", "phi", "n", "T", "arrived")
+TRAJECTORY_COLUMNS = ("t", "uav", "x", "y", "h", "V", "gamma", "chi", "phi", "n", "T", "arrived")
+"""The columns of a trajectory: the state in the order of :attr:`RunLog.states
+<fieldctl.simulator.RunLog.states>` (x, y, h, V, gamma, chi), then the flown controls."""
+TRAJECTORY_CSV_FMT = ["%.4f", "%d"] + ["%.10g"] * 9 + ["%d"]
+"""``trajectory.csv``'s number formats: mm at 1,000 km, enough to re-judge separation from the file."""
 
 TRAJECTORY_DTYPES = {"t": "float64", "uav": "int64", **{c: "float64" for c in TRAJECTORY_COLUMNS[2:-1]},
                      "arrived": "bool"}
@@ -109,7 +113,7 @@ def trajectory_rows(t: np.ndarray, states: np.ndarray, controls: np.ndarray,
     uav = np.tile(np.arange(n), k)
     s = states.reshape(k * n, -1)
     c = controls.reshape(k * n, -1)
-    values = (tt, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, CHI], s[:, GAMMA],
+    values = (tt, uav, s[:, X], s[:, Y], s[:, H], s[:, V], s[:, GAMMA], s[:, CHI],
               c[:, PHI], c[:, N_LOAD], c[:, THRUST], np.asarray(arrived).reshape(-1))
     return {name: np.asarray(v, dtype=TRAJECTORY_DTYPES[name]) for name, v in zip(TRAJECTORY_COLUMNS, values)}
 
@@ -132,13 +136,14 @@ def write_trajectory_csv(log, path: Path) -> Path:
     """``trajectory.csv``: SI units and radians; controls are empty at t = 0 (none has acted yet)."""
     buf = io.StringIO()
     table = trajectory_table(log)
-    fmt = ["%.4f", "%d"] + ["%.10g"] * 9 + ["%d"]  # mm at 1,000 km: enough to re-judge separation from the file
-    np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(TRAJECTORY_COLUMNS), comments="")
+    np.savetxt(buf, table, delimiter=",", fmt=TRAJECTORY_CSV_FMT, header=",".join(TRAJECTORY_COLUMNS), comments="")
     text = buf.getvalue().replace(",nan", ",")
     return atomic_write_bytes(path, text.encode())
 
 
 FILTER_COLUMNS = ("t", "uav", "intervened", "infeasible", "fallback", "slack", "change")
+FILTER_CSV_FMT = ["%.4f", "%d", "%d", "%d", "%d", "%.6g", "%.6g"]
+"""``filter.csv``'s number formats of :data:`FILTER_COLUMNS` (the family columns are 0/1)."""
 """The first columns of ``filter.csv``; ``active_<family>`` then ``relaxed_<family>`` follow, one
 per barrier family of the filter (``log.extra["filter_families"]``)."""
 
@@ -183,7 +188,7 @@ def write_filter_csv(log, path: Path) -> Path | None:
         return None
     names, table = made
     buf = io.StringIO()
-    fmt = ["%.4f", "%d", "%d", "%d", "%d", "%.6g", "%.6g"] + ["%d"] * (len(names) - len(FILTER_COLUMNS))
+    fmt = FILTER_CSV_FMT + ["%d"] * (len(names) - len(FILTER_COLUMNS))
     np.savetxt(buf, table, delimiter=",", fmt=fmt, header=",".join(names), comments="")
     return atomic_write_bytes(path, buf.getvalue().replace(",nan", ",").encode())
 

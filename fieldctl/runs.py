@@ -45,7 +45,7 @@ class Run:
         The run folder.
     trajectory : pandas.DataFrame
         ``trajectory.csv`` (or ``trajectory.parquet``): one row per UAV per logged step, columns
-        ``t, uav, x, y, h, V, chi, gamma, phi, n, T, arrived`` with the dtypes of
+        ``t, uav, x, y, h, V, gamma, chi, phi, n, T, arrived`` with the dtypes of
         :meth:`RunLog.to_dataframe <fieldctl.simulator.RunLog.to_dataframe>` (``uav`` int64,
         ``arrived`` bool, the others float64; the controls NaN at t = 0).
     metrics : dict
@@ -223,7 +223,7 @@ def load_run(path) -> Run:
     >>> run
     Run('c4', scenario='circle-4', uavs=4, trajectory_rows=244, metrics=..., filter=no, figures=0)
     >>> run.trajectory.columns.tolist()
-    ['t', 'uav', 'x', 'y', 'h', 'V', 'chi', 'gamma', 'phi', 'n', 'T', 'arrived']
+    ['t', 'uav', 'x', 'y', 'h', 'V', 'gamma', 'chi', 'phi', 'n', 'T', 'arrived']
     >>> run.trajectory.dtypes[["uav", "x", "arrived"]].tolist()
     [dtype('int64'), dtype('float64'), dtype('bool')]
     >>> run.metrics["los_pairs"], run.scenario["seed"], run.filter is None

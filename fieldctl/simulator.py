@@ -13,6 +13,14 @@ filter modify the virtual controls, invert them to (phi, n, T), integrate eq. 1 
 arrivals, log. The run stops when every active UAV has arrived or at the time limit. A non-finite
 state stops the run with :class:`SimulationError` naming the UAV and the time.
 
+The physics of a step (the view, then from the controller's desired velocities the autopilot,
+the filter, the inversion, the integration, losses, arrivals, the broadcast history) is one
+public core, :class:`fieldctl.flight.Flight` (re-exported here with the view, the protocols and
+the filter's report), which holds a flight's state between steps: :class:`Simulator`
+flies every run through it (adding the controller call, timing, logging, the separation referee,
+the sink and the stop rules), and the learning environments (``comparisons.rl.swarm``) drive it
+one step per call, so both fly the same code.
+
 The fixed-wing inversion goes through a :class:`fieldctl.vehicle.SaturationTally`: it clips the
 demanded (phi, n, T), rate-limits the bank when the envelope sets ``roll_rate_max_deg`` (the flown
 bank is carried there between steps; the state rows stay (x, y, h, V, gamma, chi)), and counts at
@@ -33,201 +41,18 @@ estimates, age 0. The memory of messages is O(links) (sorted link keys, binary s
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
-from .autopilot import autopilot_for
-from .errors import RunFailure
-from .neighbours import NeighbourGraph, edge_keys, find_keys
+from .flight import (BARRIER_FAMILIES, Controller, FilterStepReport, Flight, SafetyFilter, SimulationError, SwarmView,
+                     make_vehicle, own_estimate)
 from .scenario import Scenario
 from .separation import SeparationMonitor, SeparationSummary, interpolation_error_bound
 from .stream import FilterTally
-from .vehicle import STATE_DIM, FixedWing, Particle, SaturationTally, row_norm, wrap_angle
-
-
-class SimulationError(RunFailure):
-    """A run that cannot go on (a non-finite state, a filter that returned garbage)."""
-
-
-@dataclass(slots=True)
-class SwarmView:
-    """What the UAVs know at one step, handed to the controller and the filter.
-
-    The rows of the arrays are the UAVs; row i is what UAV i knows of itself, for UAV i's own
-    command only. A decentralized method knows its neighbours only as heard, through the edge
-    table ``neighbours``.
-
-    Attributes
-    ----------
-    t, dt : float
-        Time and step [s].
-    state : ndarray (N, 6)
-        Rows (x, y, h, V, gamma, chi): each UAV's estimate of its **own** state (the true state
-        unless sensor noise is injected). Row j is not what UAV i knows of UAV j: a method reads
-        row i for UAV i's command and nothing else of it.
-    neighbours : NeighbourGraph
-        The links heard this step, with their messages: ``heard[k]`` is the state of
-        ``dst[k]`` as last heard by ``src[k]``, ``age[k]`` seconds old (latency, plus the time it
-        was carried over dropped messages); ``mutual[k]`` says ``dst[k]`` hears ``src[k]`` too.
-    obstacles, destinations, destination_radius, arrived, active, scenario
-        The scenario's obstacles, each UAV's destination zone, arrival and activity flags.
-    global_state : ndarray (N, 6) or None
-        Only for a controller that declares ``centralized = True`` (a class attribute): every
-        UAV's own state estimate, gathered instantly and without loss or range limit (the
-        centralized planners' assumption of a perfect communication picture; the true states
-        unless sensor noise is injected). ``None`` for every other method.
-    """
-
-    t: float
-    dt: float
-    state: np.ndarray
-    neighbours: NeighbourGraph
-    obstacles: tuple
-    destinations: np.ndarray
-    destination_radius: np.ndarray
-    arrived: np.ndarray
-    active: np.ndarray
-    scenario: Scenario
-    global_state: np.ndarray | None = None
-
-
-class _Messages:
-    """What each UAV last heard on each directed link: the simulator's message memory.
-
-    Kept as arrays sorted by the link key ``src * N + dst`` (:func:`~fieldctl.neighbours.edge_keys`)
-    with the heard state and the step the message was sent, looked up by binary search: O(links),
-    never N x N. A link's message is kept while its age ``(step - sent) dt`` is at most
-    ``stale_after_s``; older ones are forgotten.
-    """
-
-    def __init__(self, n: int, dt: float, lag_steps: int, stale_after_s: float):
-        self.n, self.dt, self.lag = n, dt, lag_steps
-        self.max_age_steps = int(math.floor(stale_after_s / dt + 1e-9))
-        self.keys = np.zeros(0, np.int64)
-        self.heard = np.zeros((0, STATE_DIM))
-        self.sent = np.zeros(0, np.int64)
-
-    def hear(self, graph: NeighbourGraph, broadcast: np.ndarray, delivered: np.ndarray, step: int) -> NeighbourGraph:
-        """The step's graph with its messages, and the memory updated.
-
-        Parameters
-        ----------
-        graph : NeighbourGraph
-            The links in range this step (no messages needed).
-        broadcast : ndarray (N, 6)
-            What each UAV sent ``lag`` steps ago.
-        delivered : ndarray of bool (E,)
-            Per link of ``graph``: this step's message got through.
-        step : int
-            The step's index.
-
-        Returns
-        -------
-        NeighbourGraph
-            The delivered links, heard ``lag`` steps old, and the dropped links that carry an
-            earlier message within the staleness bound, with its age; ``mutual`` on these edges.
-        """
-        n, dt = self.n, self.dt
-        # work in key order (sorted look-ups are cache-friendly); the graph keeps the build's order
-        keys = edge_keys(graph.src, graph.dst, n)
-        order = np.argsort(keys)
-        ks = keys[order]
-        got = delivered[order]
-        sent = np.full(len(keys), step - self.lag, np.int64)
-        heard = broadcast.take(graph.dst, axis=0)
-        keep = delivered
-        old_ok = self.sent >= step - self.max_age_steps  # memory entries not yet stale
-        if len(self.keys):
-            found, at = find_keys(self.keys, ks)
-            found &= old_ok[at]
-            carried = np.flatnonzero(found & ~got)
-            if len(carried):
-                idx, src_at = order.take(carried), at.take(carried)
-                keep = delivered.copy()
-                keep[idx] = True
-                heard[idx] = self.heard.take(src_at, axis=0)
-                sent[idx] = self.sent.take(src_at)
-            old_ok[at[found & got]] = False  # replaced by this step's message
-        # the memory: this step's messages, and the older ones still within the bound on the
-        # links that got no message this step (dropped, or out of range or capped out for now)
-        # (integer take, not boolean indexing: several times faster on the (E, 6) rows)
-        old = np.flatnonzero(old_ok)
-        mk = np.concatenate((self.keys.take(old), ks[got]))
-        merge = np.argsort(mk, kind="stable")  # two sorted runs
-        fresh = order[got]
-        self.keys = mk.take(merge)
-        self.heard = np.concatenate((self.heard.take(old, axis=0), heard.take(fresh, axis=0))).take(merge, axis=0)
-        self.sent = np.concatenate((self.sent.take(old), sent.take(fresh))).take(merge)
-        kept = np.flatnonzero(keep)
-        src, dst = graph.src.take(kept), graph.dst.take(kept)
-        mutual, _ = find_keys(ks[keep[order]], edge_keys(dst, src, n))
-        return NeighbourGraph(src, dst, graph.count, heard.take(kept, axis=0), (step - sent.take(kept)) * dt, mutual)
-
-
-BARRIER_FAMILIES = ("separation", "obstacle", "geofence", "speed_min", "speed_max", "climb_rate", "descent_rate",
-                    "altitude_floor", "altitude_ceiling")
-"""The barrier families a safety filter reports its activity for (:class:`FilterStepReport`
-``active`` / ``relaxed_family``), in this order: all separation rows, all obstacle rows, the
-four geofence rows, then each envelope row on its own. Defined here, with the report's contract,
-so that the metrics' keys (``filter_active_share_<family>``) do not depend on the filter's code."""
-
-
-@dataclass
-class FilterStepReport:
-    """What a safety filter did at one step, per UAV (arrays of length N).
-
-    ``active_barriers`` / ``violated_barriers`` name, per UAV, the barriers whose constraints
-    were active or violated (empty tuples when none); ``status`` is the solver's status text.
-    These three are read-only sequences of length N (a filter may make their entries only when
-    they are read).
-
-    ``infeasible`` is real infeasibility (no command met every row within tolerance, or no QP
-    answer could be flown); ``inaccurate`` marks a command that missed a row only through the
-    solver's inaccuracy (an exact re-solve met every row); ``barrier_relaxed`` a separation,
-    obstacle or geofence row relaxed beyond tolerance, or the fallback flown (a possible barrier
-    violation). ``rows_dropped`` (int) counts the sensed neighbours left out by the filter's row
-    cap and ``one_way_rows`` (int) the rows to a cooperative neighbour that had no row back this
-    step (full responsibility). ``outside_safe_set``: the UAV started the step outside its
-    certified safe set (no certified backup manoeuvre clears what it certifies); and
-    ``certified_relaxed``: a certified row (one whose safe set its backup keeps) was missed by
-    more than the tolerance. A filter that does not report one of these six gets zeros (or
-    False).
-
-    ``active`` and ``relaxed_family`` (N, F) bool, optional: per barrier family (names in
-    ``families``, F of them) whether a row of the family was active at the command flown, and
-    whether one was relaxed (the filter defines both). A filter that cannot tell leaves them None
-    (unknown, never recorded as "never active").
-    """
-
-    intervened: np.ndarray
-    infeasible: np.ndarray
-    fallback: np.ndarray
-    slack: np.ndarray
-    solve_time_s: np.ndarray
-    status: Sequence = field(default_factory=list)
-    active_barriers: Sequence = field(default_factory=list)
-    violated_barriers: Sequence = field(default_factory=list)
-    inaccurate: np.ndarray | None = None
-    barrier_relaxed: np.ndarray | None = None
-    rows_dropped: np.ndarray | None = None
-    one_way_rows: np.ndarray | None = None
-    outside_safe_set: np.ndarray | None = None
-    certified_relaxed: np.ndarray | None = None
-    active: np.ndarray | None = None
-    relaxed_family: np.ndarray | None = None
-    families: tuple = ()
-
-    def __post_init__(self):
-        n = len(self.intervened)
-        for name, dtype in (("inaccurate", bool), ("barrier_relaxed", bool), ("rows_dropped", np.intp),
-                            ("one_way_rows", np.intp), ("outside_safe_set", bool), ("certified_relaxed", bool)):
-            if getattr(self, name) is None:
-                setattr(self, name, np.zeros(n, dtype))
+from .vehicle import STATE_DIM
 
 
 class _Rows:
@@ -268,20 +93,6 @@ class _Rows:
         """The arrays of the rows logged, (t, states, controls, rates_ref, rates)."""
         self._resize(self.k)
         return tuple(getattr(self, name) for name in self.NAMES)
-
-
-class Controller(Protocol):
-    name: str
-
-    def reset(self, scenario: Scenario, rng: np.random.Generator) -> None: ...
-
-    def command(self, view: SwarmView) -> np.ndarray: ...
-
-
-class SafetyFilter(Protocol):
-    def reset(self, scenario: Scenario, vehicle) -> None: ...
-
-    def filter(self, view: SwarmView, u_ref: np.ndarray) -> tuple[np.ndarray, FilterStepReport]: ...
 
 
 @dataclass
@@ -351,8 +162,8 @@ class RunLog:
         """The trajectory as a :class:`pandas.DataFrame`: the table ``trajectory.csv`` holds.
 
         One row per UAV per logged step (UAV fastest), the columns of ``trajectory.csv`` in its
-        order, ``t, uav, x, y, h, V, chi, gamma, phi, n, T, arrived`` (SI units, radians; note
-        that :attr:`states` orders its columns (x, y, h, V, gamma, chi)), with the dtypes of
+        order, ``t, uav, x, y, h, V, gamma, chi, phi, n, T, arrived`` (SI units, radians; the
+        state in the order of :attr:`states`), with the dtypes of
         :data:`fieldctl.output.TRAJECTORY_DTYPES`: ``uav`` int64, ``arrived`` bool, the others
         float64. The controls are the flown ones, NaN at t = 0 (the file's empty cells). Full
         precision (the file keeps 10 significant digits); :func:`fieldctl.load_run` reads a
@@ -366,13 +177,6 @@ class RunLog:
         from .output import trajectory_frame
 
         return trajectory_frame(self)
-
-
-def make_vehicle(scenario: Scenario):
-    """The vehicle a scenario flies."""
-    if scenario.vehicle == "particle":
-        return Particle(scenario.particle)
-    return FixedWing(scenario.airframe, scenario.envelope)
 
 
 class Simulator:
@@ -410,11 +214,9 @@ class Simulator:
         self.safety_filter = safety_filter
         self.seed = seed
         self.method = method or getattr(controller, "name", "controller")
-        self.vehicle = make_vehicle(scenario)
-        self.autopilot = autopilot_for(self.vehicle)
-        if safety_filter is not None and not getattr(self.vehicle, "supports_rates", False):
-            raise SimulationError(f"the {self.vehicle.name} vehicle has no virtual controls: a safety filter "
-                                  "needs the fixed-wing vehicle")
+        self.flight = Flight(scenario, safety_filter)  # the physics of the run, step by step
+        self.vehicle = self.flight.vehicle
+        self.autopilot = self.flight.autopilot
 
     def run(self) -> RunLog:
         sink = self.sink
@@ -432,25 +234,15 @@ class Simulator:
         sc = self.scenario
         sim = sc.simulation
         dt = sim.dt
-        rng = np.random.default_rng(self.seed)
-        fault_rng = np.random.default_rng([self.seed, 0xFA17])  # its own stream: faults never shift the controller's
-        pos, speed, heading = sc.initial_conditions(self.seed)
-        state = self.vehicle.initial_state(pos, speed, heading)
+        flight = self.flight
+        flight.reset(self.seed, self.controller)  # initial states, random streams, controller and filter reset
+        state = flight.state
         n = len(state)
-        destinations, dest_radius = sc.destinations()
-        arrival_time = np.full(n, np.nan)
-        removal_time = np.full(n, np.nan)
-        active = np.ones(n, dtype=bool)
-        self.controller.reset(sc, rng)
-        if self.safety_filter is not None:
-            self.safety_filter.reset(sc, self.vehicle)
-        faults = sc.faults
-        link_range = sc.field_params.sensing_range if faults.comm_range is None else faults.comm_range
-        cap = sc.field_params.max_neighbours
-        n_steps = int(np.ceil(sim.t_max / dt - 1e-9))
-        losses = sorted(faults.losses, key=lambda loss: loss.time)
-        lag_steps = int(round(faults.latency_s / dt))
-        history = [state] * (lag_steps + 1)
+        arrival_time = flight.arrival_time  # (filled in place by the flight)
+        active = flight.active  # (changed in place by the flight)
+        removal_time = flight.removal_time
+        saturation = flight.saturation  # SaturationTally of the fixed-wing inversion, or None
+        n_steps = flight.n_steps
 
         log_every = sim.log_every
         rows = _Rows(n_steps // log_every + 2, n)  # the logged rows, filled in place (no list to stack)
@@ -482,57 +274,29 @@ class Simulator:
         start = time.perf_counter()
         step = 0
         t = 0.0
-        arrived = np.zeros(n, dtype=bool)
         record(0.0, state, zeros3 * np.nan, zeros3 * np.nan, zeros3 * np.nan)
         # Per-run constants out of the loop: a small swarm's step is some hundred microseconds, so
         # a property or a needless array pass per step is a measurable share of it.
-        faults_any = faults.any
-        drop = faults.drop_probability
-        vehicle, autopilot = self.vehicle, self.autopilot
+        vehicle = self.vehicle
         controller, safety_filter = self.controller, self.safety_filter
-        obstacles = sc.obstacles
-        heard_age = lag_steps * dt
-        messages = _Messages(n, dt, lag_steps, faults.stale_after_s)
-        centralized = bool(getattr(controller, "centralized", False))
-        # the commands the vehicle had to saturate, counted at every step, and the flown bank
-        # (rate-limited when the envelope sets roll_rate_max_deg): fixed-wing only
-        saturation = SaturationTally(vehicle, n, dt) if isinstance(vehicle, FixedWing) else None
-        pilot_excess = None if saturation is None else saturation.pilot_excess
+        flight.centralized = bool(getattr(controller, "centralized", False))
         perf = time.perf_counter
-        all_active = n > 0  # no UAV lost yet: skips the masks below
         check_done = False
+        controls = u_ref = u = zeros3
         while step < n_steps:
-            t = step * dt
-            while losses and losses[0].time <= t + 1e-9:
-                lost = losses.pop(0).uav
-                if active[lost]:
-                    active[lost] = False
-                    removal_time[lost] = t
-                all_active = bool(active.all())
+            if flight.apply_losses():
                 check_done = True
+            all_active = flight.all_active
             if not all_active and not active.any():
                 break
-            own = self._estimate(state, faults, fault_rng) if faults_any else state
-            broadcast = history[0] if lag_steps else own  # what each UAV sent, latency ago
-            graph = NeighbourGraph.build(state[:, :3], link_range, None if all_active else active, cap)
-            if drop > 0.0:
-                graph = messages.hear(graph, broadcast, fault_rng.random(len(graph.src)) >= drop, step)
-            else:
-                graph = graph.with_messages(broadcast, heard_age)
-            view = SwarmView(t=t, dt=dt, state=own, neighbours=graph, obstacles=obstacles,
-                             destinations=destinations, destination_radius=dest_radius,
-                             arrived=arrived, active=active, scenario=sc,
-                             global_state=own if centralized else None)
+            view = flight.observe()
             t0 = perf()
             v_des = np.asarray(controller.command(view), float)
             ctrl_time.append(perf() - t0)
-            u_ref = autopilot.rates(state, v_des, pilot_excess)
-            u = u_ref
+            failed = flight.step(v_des)  # autopilot, filter, inversion, integration, arrivals
             if safety_filter is not None:
-                t1 = perf()
-                u, rep = safety_filter.filter(view, u_ref)
-                filt_time.append(perf() - t1)
-                change = row_norm(u - u_ref)
+                filt_time.append(flight.filter_time_s)
+                rep, change = flight.report, flight.change
                 if tally is not None:
                     tally.add(rep, change, None if all_active else np.flatnonzero(active))
                 else:
@@ -544,42 +308,27 @@ class Simulator:
                             v.append(getattr(rep, k, None))
                 if sink is not None:
                     sink.filter(len(filt_time) - 1, rep, change)
-                if not np.all(np.isfinite(u[active])):
-                    bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1) & active)[0])
-                    error = f"safety filter returned a non-finite command for UAV {bad} at t = {t:.2f} s"
+                if failed is not None and flight.step_index == step:  # a non-finite command: not flown
+                    error = failed
                     break
-            if saturation is None:
-                controls = vehicle.controls_for_rates(state, u)
-            else:
-                controls = saturation.fly(state, u, None if all_active else active)
-            new_state = vehicle.step(state, controls, dt)
-            if not all_active:
-                new_state[~active] = state[~active]
-            step += 1
-            t = step * dt
+            step = flight.step_index
+            t = flight.t
             if progress is not None:
                 progress(t, t_max)
-            if not math.isfinite(new_state.sum()) and not np.all(np.isfinite(new_state[active])):
-                bad = int(np.flatnonzero(~np.all(np.isfinite(new_state), axis=1) & active)[0])
-                error = f"non-finite state for UAV {bad} at t = {t:.2f} s"
+            if failed is not None:
+                error = failed
                 break
+            new_state = flight.state
             separation.update(state[:, :3], new_state[:, :3], dt, None if all_active else active)
             state = new_state
-            if lag_steps:
-                history = history[1:] + [self._estimate(state, faults, fault_rng) if faults_any else state]
-            hit = row_norm(state[:, :3] - destinations) <= dest_radius
-            if np.count_nonzero(hit):  # (count_nonzero: a third of the cost of .any() on 8 rows)
-                newly = hit & ~arrived
-                if not all_active:
-                    newly &= active
-                if np.count_nonzero(newly):
-                    arrival_time[newly] = t
-                    arrived = arrived | newly
-                    check_done = True
+            controls, u_ref, u = flight.controls, flight.u_ref, flight.u
+            if flight.new_arrivals:
+                check_done = True
             if step % log_every == 0:
                 record(t, state, controls, u_ref, u)
             # the run is over once every active UAV has arrived: only an arrival or a loss changes that
             if check_done:
+                arrived = flight.arrived
                 if np.count_nonzero(arrived) == n if all_active else np.all(arrived[active]):
                     break
                 check_done = False
@@ -614,21 +363,6 @@ class Simulator:
                       filter_summary=None if tally is None else tally.summary(),
                       separation=separation.summary(),
                       separation_interp_bound_m=interpolation_error_bound(vehicle.acceleration_bound(), dt))
-
-    @staticmethod
-    def _estimate(state, faults, rng):
-        """Each UAV's noisy estimate of its own state (sensor noise of the fault model)."""
-        if not (faults.position_noise_std or faults.speed_noise_std or faults.heading_noise_std_deg):
-            return state
-        est = state.copy()
-        n = len(state)
-        if faults.position_noise_std:
-            est[:, :3] += rng.normal(0.0, faults.position_noise_std, (n, 3))
-        if faults.speed_noise_std:
-            est[:, 3] = np.maximum(est[:, 3] + rng.normal(0.0, faults.speed_noise_std, n), 0.0)
-        if faults.heading_noise_std_deg:
-            est[:, 5] = wrap_angle(est[:, 5] + np.radians(rng.normal(0.0, faults.heading_noise_std_deg, n)))
-        return est
 
 
 def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None, seed: int = 0,
@@ -683,5 +417,5 @@ def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFi
     return Simulator(scenario, controller, safety_filter, seed, method, progress=progress, sink=sink).run()
 
 
-__all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate",
-           "make_vehicle", "STATE_DIM"]
+__all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate", "Flight",
+           "own_estimate", "make_vehicle", "Controller", "SafetyFilter", "BARRIER_FAMILIES", "STATE_DIM"]

@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .output import (FILTER_COLUMNS, TRAJECTORY_COLUMNS, TRAJECTORY_DTYPES, _umask, filter_rows, trajectory_rows)
+from .output import (FILTER_COLUMNS, FILTER_CSV_FMT, TRAJECTORY_COLUMNS, TRAJECTORY_CSV_FMT, TRAJECTORY_DTYPES, _umask,
+                     filter_rows, trajectory_rows)
 
 FORMATS = ("parquet", "csv")
 """The formats of :class:`RunFiles` (``fieldctl run --format``); the first is the default."""
@@ -42,8 +43,6 @@ CHUNK_ROWS = 1 << 16
 
 METADATA_PREFIX = "fieldctl."
 
-_TRAJECTORY_FMT = ["%.4f", "%d"] + ["%.10g"] * 9 + ["%d"]
-_FILTER_FMT = ["%.4f", "%d", "%d", "%d", "%d", "%.6g", "%.6g"]
 _VERSION_PACKAGES = ("fieldctl", "numpy", "scipy", "pandas", "pyarrow", "casadi", "osqp", "numba")
 
 
@@ -202,13 +201,13 @@ class RunFiles:
         self._families = tuple(families)
         fmt = self.format
         self._traj = _TableFile(self.folder / f"trajectory.{fmt}", fmt, TRAJECTORY_COLUMNS, TRAJECTORY_DTYPES,
-                                _TRAJECTORY_FMT, self.metadata)
+                                TRAJECTORY_CSV_FMT, self.metadata)
         if filtered:
             names = list(FILTER_COLUMNS) + [p + f for p in ("active_", "relaxed_") for f in self._families]
             dtypes = {"t": "float64", "uav": "int64", "intervened": "bool", "infeasible": "bool",
                       "fallback": "bool", "slack": "float64", "change": "float64",
                       **{c: "bool" for c in names[len(FILTER_COLUMNS):]}}
-            csv_fmt = _FILTER_FMT + ["%d"] * (len(names) - len(FILTER_COLUMNS))
+            csv_fmt = FILTER_CSV_FMT + ["%d"] * (len(names) - len(FILTER_COLUMNS))
             self._filt = _TableFile(self.folder / f"filter.{fmt}", fmt, names, dtypes, csv_fmt, self.metadata)
 
     def log(self, t: float, state: np.ndarray, controls: np.ndarray, arrival_time: np.ndarray) -> None:

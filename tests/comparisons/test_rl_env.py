@@ -202,3 +202,27 @@ def test_observation_layout_and_spaces():
     assert np.all(ob[~valid] == 0)
     with pytest.raises(ValueError, match="k_neighbours: must be a whole number"):
         make_env("circle-4", k_neighbours=-1)
+
+
+def test_stepper_flies_a_filtered_method_under_faults_exactly_as_the_simulator():
+    # the stepper drives the simulator's own stepping core (fieldctl.simulator.Flight): the same
+    # states, arrivals and filter changes as a field+cbf run, with drops, latency, noise and a loss
+    from comparisons.rl.swarm import SwarmStepper
+
+    sc = short("circle-8+drop30+latency0.5+noise0.5+lose2", 6.0)
+    controller, flt = build_method("field+cbf", sc, 0)
+    log = simulate(sc, controller, flt, seed=1, method="field+cbf")
+    controller, flt = build_method("field+cbf", sc, 0)
+    sw = SwarmStepper(sc, flt)
+    view = sw.reset(1)
+    controller.reset(sc, sw.rng)
+    states, changes = [sw.state], []
+    while not sw.done:
+        view = sw.step(controller.command(view))
+        states.append(sw.state)
+        changes.append(sw.change)
+    assert sw.step_index == log.steps
+    np.testing.assert_array_equal(np.stack(states)[::sc.simulation.log_every], log.states)
+    np.testing.assert_array_equal(np.stack(changes), log.filter_reports["change"])
+    np.testing.assert_array_equal(sw.removal_time, log.removal_time)
+    np.testing.assert_array_equal(sw.arrival_time, log.arrival_time)

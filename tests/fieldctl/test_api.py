@@ -170,7 +170,7 @@ def test_load_run_unreadable_metrics_and_tables(circle_log, tmp_path):
         load_run(tmp_path)
     (tmp_path / "metrics.json").write_text("{}")
     (tmp_path / "trajectory.csv").write_text("a,b\n1,2\n")
-    with pytest.raises(UserError, match=r"trajectory\.csv: expected the columns t, uav, x, y, h, V, chi, gamma"):
+    with pytest.raises(UserError, match=r"trajectory\.csv: expected the columns t, uav, x, y, h, V, gamma, chi"):
         load_run(tmp_path)
     (tmp_path / "file").write_text("")
     with pytest.raises(UserError, match="not a folder"):

@@ -9,7 +9,8 @@ from fieldctl.cli import main
 from fieldctl.neighbours import NeighbourGraph, edge_keys, find_keys, mutual_edges
 from fieldctl.output import read_trajectory_csv
 from fieldctl.scenario import ScenarioError, load_scenario, scenario_from_dict
-from fieldctl.simulator import _Messages, simulate
+from fieldctl.flight import _Messages
+from fieldctl.simulator import simulate
 from _spy import Spy
 
 

@@ -204,3 +204,26 @@ def test_progress_hook_sees_non_decreasing_time_ending_at_the_final_time(name, t
     assert np.all(np.diff(ts) >= 0) and len(calls) == log.steps + 1  # before the loop, then once a step
     assert ts[-1] == pytest.approx(log.t[-1])
     assert (ts[-1] < sc.simulation.t_max) == (t_max is None)
+
+
+def test_a_flight_driven_step_by_step_is_the_simulator_run():
+    # the public stepping core the simulator flies (and the RL environments drive): by hand, with
+    # the same controller, seed and faults (drops, latency, noise, a loss), it gives the run's states
+    from fieldctl.scenario import UAVLoss
+    from fieldctl.simulator import Flight
+
+    sc = with_faults(drop_probability=0.3, latency_s=0.2, position_noise_std=0.3, losses=(UAVLoss(uav=1, time=1.0),))
+    log = simulate(sc, field_for(sc), seed=3)
+    flight = Flight(sc)
+    controller = field_for(sc)
+    flight.reset(3, controller)
+    states = [flight.state]
+    while flight.step_index < flight.n_steps:
+        flight.apply_losses()
+        view = flight.observe()
+        assert flight.step(controller.command(view)) is None
+        states.append(flight.state)
+    assert flight.step_index == log.steps
+    np.testing.assert_array_equal(np.stack(states)[::sc.simulation.log_every], log.states)
+    np.testing.assert_array_equal(flight.removal_time, log.removal_time)
+    np.testing.assert_array_equal(flight.arrival_time, log.arrival_time)
