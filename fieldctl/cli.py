@@ -437,7 +437,7 @@ def rate_line(log, compile_s: float = 0.0) -> str:
 
 def _cmd_run(args) -> int:
     from comparisons.methods import check_method_tables, get_method
-    from comparisons.runner import run_one
+    from comparisons.runner import REFERENCE_METHOD, run_one
 
     from .output import write_json
     from .stream import RunFiles, run_metadata
@@ -462,6 +462,8 @@ def _cmd_run(args) -> int:
     sink = RunFiles(out, args.format, run_metadata(scenario, args.method, seed), keep_filter_reports=args.plot)
     try:
         with _compile_notice(display.say, filtered) as built:
+            if show and args.method != REFERENCE_METHOD:  # the bar opens with the method's own run
+                display.say(f"fieldctl: flying the reference run ('{REFERENCE_METHOD}', for DEP) first")
             log, metrics = run_one(scenario, args.method, seed, progress=display, sink=sink)
     finally:
         display.close()
