@@ -55,21 +55,26 @@ def fieldctl(plugin_path, *args):
                           timeout=300)
 
 
-def test_a_module_factory_runs_through_run_and_a_process_pool(plugin_path, tmp_path):
-    r = fieldctl(plugin_path, "run", "circle-4", "--method", "slowed_field:build", "--out", str(tmp_path / "one"))
+# the same package named both ways: by module and factory, and by its installed entry point
+SPELLINGS = ["slowed_field:build", "slowed"]
+
+
+@pytest.mark.parametrize("method", SPELLINGS)
+def test_a_plugin_runs_through_run_and_a_process_pool(plugin_path, tmp_path, method):
+    r = fieldctl(plugin_path, "run", "circle-4", "--method", method, "--out", str(tmp_path / "one"))
     assert r.returncode == 0, r.stderr
-    assert "slowed_field:build" in r.stdout
+    assert method in r.stdout
     out = tmp_path / "grid"
-    r = fieldctl(plugin_path, "compare", "--scenarios", "circle-4", "--methods", "field,slowed_field:build",
+    r = fieldctl(plugin_path, "compare", "--scenarios", "circle-4", "--methods", f"field,{method}",
                  "--seeds", "2", "--workers", "2", "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
     rows = list(csv.DictReader(open(out / "results.csv")))
-    plugin_rows = [row for row in rows if row["method"] == "slowed_field:build"]
+    plugin_rows = [row for row in rows if row["method"] == method]
     assert len(plugin_rows) == 2 and all(not row["error"] for row in plugin_rows)
     field_time = [float(row["time_to_destination_s"]) for row in rows if row["method"] == "field"]
     slowed_time = [float(row["time_to_destination_s"]) for row in plugin_rows]
     assert min(slowed_time) > max(field_time)  # it really flew the plugin: slower to the antipode
-    assert "slowed_field:build" in (out / "table.md").read_text()
+    assert method in (out / "table.md").read_text()
 
 
 def test_an_entry_point_registers_a_method_by_its_name(plugin_path, tmp_path):
@@ -93,7 +98,8 @@ def test_a_plugin_that_does_not_load_is_a_clear_error(plugin_path, tmp_path, nam
     assert not (tmp_path / "x").exists()
 
 
-def test_a_module_factory_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypatch):
+@pytest.mark.parametrize("method", SPELLINGS)
+def test_a_plugin_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypatch, method):
     # worker processes of a local cluster, spawned with the plugin on their path, as on a real
     # cluster whose workers have the user's package installed; the client is the command line
     distributed = pytest.importorskip("distributed")
@@ -102,9 +108,9 @@ def test_a_module_factory_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypa
     out = tmp_path / "dask"
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        r = fieldctl(plugin_path, "compare", "--scenarios", "circle-4", "--methods", "field,slowed_field:build",
+        r = fieldctl(plugin_path, "compare", "--scenarios", "circle-4", "--methods", f"field,{method}",
                      "--seeds", "1", "--scheduler", cluster.scheduler_address, "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
     rows = {row["method"]: row for row in csv.DictReader(open(out / "results.csv"))}
-    assert not rows["slowed_field:build"]["error"], rows["slowed_field:build"]["error"]
-    assert float(rows["slowed_field:build"]["time_to_destination_s"]) > float(rows["field"]["time_to_destination_s"])
+    assert not rows[method]["error"], rows[method]["error"]
+    assert float(rows[method]["time_to_destination_s"]) > float(rows["field"]["time_to_destination_s"])
