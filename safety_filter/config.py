@@ -60,6 +60,14 @@ class FilterConfig:
         (:func:`safety_filter.kernels.turn_row`, horizontal, every sensed neighbour treated as
         co-altitude), whose safe set the pair's right turns at one rate keep (see
         :mod:`safety_filter.filter`, "Separation certified by a common turn"). Experimental.
+    separation_hold : str
+        Which sensed neighbours the cone rows hold (with ``look_ahead`` and the cone barrier):
+        ``"all"`` (the default) every one within the look-ahead's phase-in; ``"conflicts"`` only
+        a pair in conflict, whose straight relative path enters the keep-out (the exact cone
+        ``h < 0``): a pair whose path misses it is not held and is ranked after every conflict
+        under ``max_neighbour_rows``, so formation neighbours flying near the cone's boundary are
+        left to the field. Fewer interventions at the price of smaller separation margins in dense
+        traffic (docs/limitations.md). Experimental.
     weight_speed, weight_turn, weight_climb : float
         Weights of the along-track, lateral and normal acceleration changes in the cost
         ``sum w_k (a_k - a_ref,k)^2``.
@@ -113,6 +121,7 @@ class FilterConfig:
     obstacle_vertical_margin: float | None = None
     turn_fraction: float = 0.9
     separation_barrier: str = "cone"
+    separation_hold: str = "all"
     weight_speed: float = 1.0
     weight_turn: float = 1.0
     weight_climb: float = 1.0
@@ -138,7 +147,8 @@ class FilterConfig:
         "obstacle_margin": number(0.0, optional=True, unit="m"),
         "obstacle_vertical_margin": number(0.0, optional=True, unit="m"),
         "turn_fraction": number(0.0, 1.0, lo_open=True),
-        "separation_barrier": one_of(*SEPARATION_BARRIERS), "weight_speed": number(0.0, lo_open=True),
+        "separation_barrier": one_of(*SEPARATION_BARRIERS), "separation_hold": one_of("all", "conflicts"),
+        "weight_speed": number(0.0, lo_open=True),
         "weight_turn": number(0.0, lo_open=True), "weight_climb": number(0.0, lo_open=True),
         "slack_linear": number(0.0, lo_open=True), "slack_quadratic": number(0.0),
         "envelope_priority": number(1.0), "obstacle_priority": number(1.0),

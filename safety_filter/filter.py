@@ -392,7 +392,7 @@ class CBFSafetyFilter:
             pull_up=self.pull_up, push_over=self.push_over, envelope_gain=float(cfg.envelope_gain),
             separation_gain=float(cfg.separation_gain), vertical_scale=self.vertical_scale, sep_radius=self.sep_radius,
             sep_offset=self.sep_offset, look_ahead=look_ahead, speed_floor=SPEED_FLOOR, age_accel=self.age_accel,
-            turn_rate=self.turn_rate)
+            turn_rate=self.turn_rate, conflicts_only=cfg.separation_hold == "conflicts")
         self._none, self._no_command, self._no_codes = np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0, np.int64)
         self._params_cache = None   # (config, bank, (QPParams, SettleParams)): see _kernel_params
         nb = self.layout.n_barrier

@@ -44,6 +44,9 @@ ENV_SPEED_MIN, ENV_SPEED_MAX, ENV_CLIMB, ENV_DESCENT, ENV_FLOOR, ENV_CEILING = r
 """The envelope barriers of :func:`envelope_row`, in the filter's row order (``ENV_NAMES``)."""
 N_ENV = 6
 """Envelope rows per UAV (rows ``0 .. N_ENV - 1`` of every UAV's QP, one per ``ENV_*`` code)."""
+NO_CONFLICT = 1.0e9
+"""Added to the urgency [s] of a neighbour not in conflict (``RowParams.conflicts_only``): beyond
+twice any look-ahead, so it is not held, and after every conflict under the row cap."""
 
 
 # ------------------------------------------------------------------------------------------
@@ -74,6 +77,9 @@ class RowParams(NamedTuple):
     with the message's age (``max(1, s) a_max``)."""
     turn_rate: float
     """Common turn rate [rad/s] of the separation certificate (:func:`turn_row`; ``0``: the cone)."""
+    conflicts_only: bool = False
+    """Hold only the pairs in conflict (``separation_hold = "conflicts"``): a neighbour whose
+    straight relative path misses the keep-out is ranked after every conflict and not held."""
 
 
 class EnvelopeBounds(NamedTuple):

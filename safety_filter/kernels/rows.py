@@ -28,7 +28,7 @@ from numba import njit
 from fieldctl.vehicle import CHI, GAMMA, V
 
 from .barrier import cone_row, envelope_row, frames, turn_row
-from .params import (_INLINE, _JIT, ENV_CLIMB, ENV_DESCENT, ENV_FLOOR, ENV_SPEED_MAX, ENV_SPEED_MIN, N_ENV,
+from .params import (_INLINE, _JIT, NO_CONFLICT, ENV_CLIMB, ENV_DESCENT, ENV_FLOOR, ENV_SPEED_MAX, ENV_SPEED_MIN, N_ENV,
                      EdgeScratch, EnvelopeBounds, Messages, RowParams, RowScratch, UavInputs, UavScratch, plain)
 
 
@@ -202,6 +202,16 @@ def _urgency(i, e, st, fr, nb, scaled, radius):
 
 
 @njit(**_INLINE)
+def _misses_keep_out(i, e, st, fr, nb, radius, vscale, offset):
+    """Whether UAV ``i`` and edge ``e``'s neighbour are not in conflict: outside the keep-out ball,
+    their straight relative path misses it (the exact collision cone, no softening, is >= 0)."""
+    h, _, _, _, _, length = cone_row(nb[e, 0] - st[i, 0], nb[e, 1] - st[i, 1], vscale * (nb[e, 2] - st[i, 2]),
+                                     nb[e, 3] - fr[i, 5], nb[e, 4] - fr[i, 6], vscale * (nb[e, 5] - fr[i, 7]),
+                                     radius[e], offset, 0.0)
+    return h >= 0.0 and length > 0.0
+
+
+@njit(**_INLINE)
 def _in_neighbour_order(chosen, m, lo, order, dst):
     """The first ``m`` entries of ``chosen`` (indices into ``order[lo:]``) sorted by neighbour id.
 
@@ -219,14 +229,19 @@ def _in_neighbour_order(chosen, m, lo, order, dst):
 
 
 @njit(**_INLINE)
-def select_neighbours(dst, uav, edges, count, max_k, n_sep):
+def select_neighbours(dst, uav, edges, count, max_k, n_sep, params):
     """Stage 5: every UAV's rows: its ``n_sep`` most urgent kept edges (:func:`_urgency`), in neighbour order.
+
+    With ``params.conflicts_only`` a pair not in conflict (:func:`_misses_keep_out`) gets
+    :data:`NO_CONFLICT` added to its urgency: ranked after every conflict, and not held.
 
     Marks ``edges.row`` and writes ``uav.rows_dropped``. Returns ``(slot_edge, slot_urgency,
     n_rows, dropped)``: per UAV and row slot (N, n_sep) the chosen edge and its urgency, the
     rows per UAV (N,) and the kept edges left out, summed over the UAVs.
     """
     n, st, fr, rows_dropped = count.shape[0] - 1, uav.st, uav.fr, uav.rows_dropped
+    conflicts_only = params.conflicts_only and params.look_ahead > 0.0 and params.turn_rate == 0.0
+    vscale, offset = params.vertical_scale, params.sep_offset
     order, row, nb, scaled, radius = edges.order, edges.row, edges.nb, edges.scaled, edges.radius
     urgency = np.empty(max_k)
     chosen = np.empty(max_k, np.int64)
@@ -242,6 +257,8 @@ def select_neighbours(dst, uav, edges, count, max_k, n_sep):
             continue
         for a in range(k):
             urgency[a] = _urgency(i, order[lo + a], st, fr, nb, scaled, radius)
+            if conflicts_only and _misses_keep_out(i, order[lo + a], st, fr, nb, radius, vscale, offset):
+                urgency[a] += NO_CONFLICT
         if k > n_sep:
             pick = np.argsort(urgency[:k], kind="mergesort")[:n_sep]
             dropped += k - n_sep
@@ -359,7 +376,7 @@ def _uav_rows(inp, msgs, bounds, params, n_sep, uav, rows, edges):
     envelope_stage(uav, rows, bounds, params)
     count = screen_edges(inp, msgs, uav, edges, params)
     max_k = group_edges(msgs.src, edges.kept, count, edges.order)
-    slot_edge, slot_urgency, n_rows, dropped = select_neighbours(msgs.dst, uav, edges, count, max_k, n_sep)
+    slot_edge, slot_urgency, n_rows, dropped = select_neighbours(msgs.dst, uav, edges, count, max_k, n_sep, params)
     # the rows, once every UAV's rows are chosen (the responsibility reads the neighbour's choice)
     separation_rows(inp, msgs, uav, rows, edges, params, slot_edge, slot_urgency, n_rows)
     m, n_fb = queue_solves(uav, params)
