@@ -34,6 +34,15 @@ from dataclasses import dataclass, fields
 from .parts import ScenarioError
 
 
+class _Required:
+    def __repr__(self) -> str:
+        return "required"
+
+
+REQUIRED = _Required()
+"""The default of a key that must be given (:mod:`fieldctl.scenario.schema`)."""
+
+
 def _fail(where: str, message: str):
     raise ScenarioError(f"{where}: {message}")
 
@@ -261,7 +270,7 @@ def default_text(value) -> str:
         return "`[" + ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) + "]`"
     if isinstance(value, str):
         return f'`"{value}"`'
-    return "required" if repr(value) == "required" else f"`{value}`"
+    return "required" if value is REQUIRED else f"`{value}`"
 
 
 def attribute_docs(cls) -> dict[str, str]:

@@ -17,17 +17,8 @@ from typing import Any
 
 from ..field import PRESETS, SIDE_RULES, FieldParams
 from ..vehicle import Airframe, Envelope, ParticleLimits
-from .options import default_text, range_text
+from .options import REQUIRED, default_text, range_text
 from .parts import Faults, Jitter, Separation, SimulationSettings
-
-
-class _Required:
-    def __repr__(self) -> str:
-        return "required"
-
-
-REQUIRED: Any = _Required()
-"""The default of a key that must be given."""
 
 
 @dataclass(frozen=True)
@@ -76,10 +67,6 @@ class Key:
     def range_text(self) -> str:
         """The allowed values in words: ``> 0``, ``[0, 1]``, ``(0, 80]``, ``one of a, b``."""
         return range_text(self.lo, self.hi, self.lo_open, self.choices)
-
-
-def _num(x) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
 
 
 def _table(prefix: str, cls, specs: dict[str, tuple]) -> list[Key]:
