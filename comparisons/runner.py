@@ -282,11 +282,15 @@ def _method_module(method: str) -> str:
 def fingerprint_parts(scenario: Scenario, method: str) -> dict:
     """What a fingerprint covers (JSON-ready): ``versions`` (of :data:`FINGERPRINT_PACKAGES`),
     ``method_module``, ``sources`` (module -> hash of its source: the method's module and
-    :data:`ENGINE_MODULES`, with every module of this project they import, transitively) and
+    :data:`ENGINE_MODULES`, with every module of this project they import, transitively, and
+    the method's own :attr:`~comparisons.methods.MethodSpec.sources`) and
     ``options`` (the scenario's ``[methods.<method>]`` table; the whole scenario, every
     ``[methods.*]`` table included, is in the row's key through its digest)."""
     module = _method_module(method)
     sources = source_modules([module, *ENGINE_MODULES])
+    outside = get_method(method).sources  # code outside the project the run executes (a policy's module)
+    if outside is not None:
+        sources.update(outside(scenario))
     if module not in sources:  # a factory whose module find_spec cannot locate (a test's): its file
         try:
             sources[module] = inspect.getsourcefile(get_method(method).build) or ""

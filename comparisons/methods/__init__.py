@@ -63,6 +63,11 @@ class MethodSpec:
         ``solve_limit(seconds) -> table``: the options that cap one solve of a planner at
         ``seconds`` and a plan at one solve round, which the scaling study sets so that a slow
         solve shows as over its limit; None for a method without solves to cap.
+    sources : callable or None
+        ``sources(scenario) -> {module: source file}``: code outside this project that a run of
+        the method on ``scenario`` executes (the ``policy`` method's callable), hashed into the
+        run's fingerprint (:func:`comparisons.runner.fingerprint_parts`) like the method's own
+        module, so that an edited policy is recomputed, not reused.
     """
 
     name: str
@@ -71,6 +76,7 @@ class MethodSpec:
     centralized: bool = False
     options: type | None = None
     solve_limit: Callable[[float], dict] | None = None
+    sources: Callable[..., dict] | None = None
 
 
 REGISTRY: dict[str, MethodSpec] = {}
@@ -80,11 +86,11 @@ METHOD_MODULES = ("none", "field", "field_cbf", "cbf", "mvp", "tcas", "orca", "n
 
 
 def register(name: str, description: str, centralized: bool = False, options: type | None = None,
-             solve_limit: Callable[[float], dict] | None = None):
+             solve_limit: Callable[[float], dict] | None = None, sources: Callable[..., dict] | None = None):
     """Decorator: register ``build(scenario, seed)`` under ``name`` (the fields of :class:`MethodSpec`)."""
 
     def wrap(build):
-        REGISTRY[name] = MethodSpec(name, description, build, centralized, options, solve_limit)
+        REGISTRY[name] = MethodSpec(name, description, build, centralized, options, solve_limit, sources)
         return build
 
     return wrap

@@ -22,6 +22,9 @@ the import path, the import is tried once more from the current directory, so th
 ``examples.policies:towards_goal`` is found when the command line runs from the repository root
 (spawned workers start in the same directory). ``PYTHONPATH=.`` does the same for any folder.
 
+A run's fingerprint hashes the callable's module too (:func:`policy_sources`), so a sweep
+recomputes a row when the policy's code changed; weights loaded from other files are not covered.
+
 A callable that cannot be imported, is not callable, or returns the wrong shape on a batch of
 zeros when the method is built, is a :class:`fieldctl.scenario.ScenarioError` naming
 ``methods.policy.callable`` (the command line: one line, exit code 2). A wrong shape or a
@@ -31,6 +34,7 @@ non-finite action during a run is a :class:`PolicyError` (the run's error).
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import sys
 from dataclasses import dataclass
@@ -189,8 +193,19 @@ class PolicyController:
         return v
 
 
+def policy_sources(scenario) -> dict[str, str]:
+    """``{module: source file}`` of the scenario's policy callable, for the run's fingerprint (its
+    code; weights the module loads from other files are not covered); ``{}`` when it cannot be
+    imported (the build then fails with the reason)."""
+    try:
+        module = _import(PolicyOptions.from_scenario(scenario).callable.partition(":")[0])
+        return {module.__name__: inspect.getsourcefile(module) or ""}
+    except Exception:
+        return {}
+
+
 @register("policy", "a policy package.module:function on the RL observations, optionally CBF-shielded",
-          options=PolicyOptions)
+          options=PolicyOptions, sources=policy_sources)
 def build(scenario, seed: int = 0):
     options = PolicyOptions.from_scenario(scenario)
     policy = load_policy(options.callable)

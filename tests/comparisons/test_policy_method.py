@@ -120,3 +120,18 @@ def test_wrong_actions_during_a_run_are_a_policy_error():
     controller = PolicyController(fine_then_nan, ObservationLayout(), "test_policy_method:fine_then_nan")
     with pytest.raises(PolicyError, match="returned a non-finite action for UAV 0"):
         simulate(sc, controller, seed=0)
+
+
+def test_the_policys_own_code_is_part_of_the_runs_fingerprint(tmp_path, monkeypatch):
+    from comparisons.runner import fingerprint, module_hash
+
+    mod = tmp_path / "fp_policy.py"
+    mod.write_text("import numpy as np\n\n\ndef act(obs):\n    return np.zeros((len(obs), 3))\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sc = policy_scenario(callable="fp_policy:act")
+    before, parts = fingerprint(sc, "policy")
+    assert parts["sources"]["fp_policy"] == module_hash("fp_policy", str(mod))
+    mod.write_text("import numpy as np\n\n\ndef act(obs):\n    return np.ones((len(obs), 3))  # retrained\n")
+    module_hash.cache_clear()  # (a process reads a source once; the next sweep is a new process)
+    after, _ = fingerprint(sc, "policy")
+    assert after != before and fingerprint(policy_scenario(callable=GOOD), "policy")[0] != after
