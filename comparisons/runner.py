@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldctl.errors import RunFailure
-from fieldctl.scenario import Scenario, load_scenario
+from fieldctl.scenario import Scenario, as_scenario
 from fieldctl.simulator import simulate
 
 from .methods import build_method, check_method_tables, get_method
@@ -88,10 +88,6 @@ class _Deadline:
     def filter(self, view, u_ref):
         self._check(view.t)
         return self._inner.filter(view, u_ref)
-
-
-def _resolve(scenario) -> Scenario:
-    return scenario if isinstance(scenario, Scenario) else load_scenario(str(scenario))
 
 
 def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None, *, progress=None,
@@ -177,7 +173,7 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     >>> metrics["los_pairs"], metrics["arrived_fraction"]
     (0, 1.0)
     """
-    sc = _resolve(scenario)
+    sc = as_scenario(scenario)
     get_method(method)
     check_method_tables(sc)
     ref = None
@@ -581,7 +577,7 @@ def run_sweep(scenarios: list, methods: list[str], seeds: int, out: Path, worker
     for m in methods:
         get_method(m)
     methods = list(dict.fromkeys(methods))
-    scs = [_resolve(s) for s in scenarios]
+    scs = [as_scenario(s) for s in scenarios]
     for sc in scs:  # a misspelled [methods.<name>] table is bad input: refused before anything is written
         check_method_tables(sc)
     digests = [s.digest() for s in scs]

@@ -31,6 +31,8 @@ anything is flown or written, so the command line exits with code 2.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Callable
@@ -127,19 +129,60 @@ def _load_entry_points() -> None:
             _PLUGIN_ERRORS[ep.name] = f"entry point {ep.value!r} of group {ENTRY_POINT_GROUP!r}: {exc}"
 
 
+class ImportFailure(LookupError):
+    """Why :func:`import_object` could not find a ``package.module:name`` (the callers name the
+    place it was given and what is allowed)."""
+
+
+def import_module_of(module: str, from_cwd: bool = False):
+    """``module`` imported; with ``from_cwd``, tried once more from the current directory when it
+    is not on the import path (the command line's path holds its script's folder, not the
+    current one) and the module itself, not one of its imports, is missing."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        cwd = os.getcwd()
+        itself = exc.name is not None and (module == exc.name or module.startswith(f"{exc.name}."))
+        if not from_cwd or not itself or cwd in sys.path or "" in sys.path:
+            raise
+    sys.path.insert(0, cwd)
+    try:
+        return importlib.import_module(module)
+    finally:
+        sys.path.remove(cwd)
+
+
+def import_object(spec: str, from_cwd: bool = False):
+    """The object named ``package.module:name`` (``name`` may be dotted), imported: the one reader
+    of the plugin methods' names and the ``policy`` method's callable.
+
+    Raises :class:`ImportFailure` saying why: ``cannot import module 'm' (Error: text)`` or
+    ``module 'm' has no 'name'``.
+    """
+    module, _, attr = spec.partition(":")
+    try:
+        obj = import_module_of(module, from_cwd)
+    except Exception as exc:
+        text = str(exc).strip().splitlines()
+        raise ImportFailure(f"cannot import module {module!r} ({type(exc).__name__}: {text[0] if text else ''})") \
+            from None
+    for part in attr.split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise ImportFailure(f"module {module!r} has no {attr!r}")
+    return obj
+
+
 def _load_factory(name: str) -> MethodSpec:
     """Import ``module:factory`` and register the factory under ``name``."""
     module, _, attr = name.partition(":")
     if not module or not attr:
         raise UnknownMethodError(f"method {name!r}: a plugin is named package.module:factory")
     try:
-        mod = importlib.import_module(module)
-    except Exception as exc:
-        raise UnknownMethodError(f"method {name!r}: cannot import module {module!r} ({type(exc).__name__}: {exc}); "
-                                 "is it on PYTHONPATH or installed?") from None
-    factory = getattr(mod, attr, None)
-    if factory is None:
-        raise UnknownMethodError(f"method {name!r}: module {module!r} has no {attr!r}")
+        factory = import_object(name)
+    except ImportFailure as exc:
+        hint = "; is it on PYTHONPATH or installed?" if str(exc).startswith("cannot import") else ""
+        raise UnknownMethodError(f"method {name!r}: {exc}{hint}") from None
     REGISTRY[name] = _plugin_spec(name, factory)
     return REGISTRY[name]
 

@@ -33,10 +33,7 @@ non-finite action during a run is a :class:`PolicyError` (the run's error).
 
 from __future__ import annotations
 
-import importlib
 import inspect
-import os
-import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -49,7 +46,7 @@ from fieldctl.scenario.options import check_options, flag, options_from_table, t
 
 from ..rl.observation import (DEFAULT_K_NEIGHBOURS, DEFAULT_K_OBSTACLES, MAX_SLOTS, ObservationLayout, action_limit,
                               build_observations)
-from . import register
+from . import ImportFailure, import_module_of, import_object, register
 from .field_cbf import filter_config, make_filter
 
 WHERE = "methods.policy"
@@ -97,22 +94,6 @@ class PolicyOptions:
         return options_from_table(cls, scenario.methods.get("policy"), WHERE)
 
 
-def _import(module: str):
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        cwd = os.getcwd()
-        itself = exc.name is not None and (module == exc.name or module.startswith(f"{exc.name}."))
-        if not itself or cwd in sys.path or "" in sys.path:
-            raise  # one of the policy's own imports is missing, or the current directory was searched
-    # the command line's sys.path holds its script's folder, not the current one: try from there
-    sys.path.insert(0, cwd)
-    try:
-        return importlib.import_module(module)
-    finally:
-        sys.path.remove(cwd)
-
-
 def load_policy(spec: str):
     """The function named by ``spec`` (``package.module:function``), imported.
 
@@ -122,18 +103,10 @@ def load_policy(spec: str):
         ``methods.policy.callable: ...`` when the module cannot be imported, has no such name,
         or the name is not callable.
     """
-    module, _, attr = spec.partition(":")
     try:
-        mod = _import(module)
-    except Exception as exc:
-        text = str(exc).strip().splitlines()
-        raise ScenarioError(f"{WHERE}.callable: cannot import module {module!r} ({type(exc).__name__}: "
-                            f"{text[0] if text else ''}); must be {FORM}") from None
-    fn = mod
-    for part in attr.split("."):
-        fn = getattr(fn, part, None)
-        if fn is None:
-            raise ScenarioError(f"{WHERE}.callable: module {module!r} has no {attr!r}; must be {FORM}")
+        fn = import_object(spec, from_cwd=True)
+    except ImportFailure as exc:
+        raise ScenarioError(f"{WHERE}.callable: {exc}; must be {FORM}") from None
     if not callable(fn):
         raise ScenarioError(f"{WHERE}.callable: {spec!r} is a {type(fn).__name__}, not callable; must be a "
                             "function (N, obs_dim) observations -> (N, 3) desired velocities")
@@ -198,7 +171,7 @@ def policy_sources(scenario) -> dict[str, str]:
     code; weights the module loads from other files are not covered); ``{}`` when it cannot be
     imported (the build then fails with the reason)."""
     try:
-        module = _import(PolicyOptions.from_scenario(scenario).callable.partition(":")[0])
+        module = import_module_of(PolicyOptions.from_scenario(scenario).callable.partition(":")[0], from_cwd=True)
         return {module.__name__: inspect.getsourcefile(module) or ""}
     except Exception:
         return {}

@@ -22,7 +22,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from fieldctl.guidance import goal_velocity
-from fieldctl.scenario import Scenario, load_scenario
+from fieldctl.scenario import as_scenario
 from fieldctl.vehicle import row_norm
 
 from ..methods.field_cbf import filter_config, make_filter
@@ -32,11 +32,6 @@ from .reward import RewardConfig, as_reward_config, envelope_excess, step_reward
 from .swarm import SwarmStepper
 
 AGENT_PREFIX = "uav_"
-
-
-def resolve_scenario(scenario) -> Scenario:
-    """A :class:`Scenario` as given, or loaded from its name / suffixes / TOML path."""
-    return scenario if isinstance(scenario, Scenario) else load_scenario(str(scenario))
 
 
 def shield_filter(scenario):
@@ -52,7 +47,7 @@ class SwarmCore:
     """
 
     def __init__(self, scenario, shield: bool, k_neighbours: int, k_obstacles: int, reward, safety_filter=None):
-        self.scenario = resolve_scenario(scenario)
+        self.scenario = as_scenario(scenario)
         if not isinstance(shield, bool):
             raise ObservationError(f"shield: must be True or False, got {shield!r}")
         self.shield = shield
@@ -271,5 +266,5 @@ def make_env(scenario, shield: bool = False, seed: int | None = None, k_neighbou
                                k_obstacles=k_obstacles, reward=reward)
 
 
-__all__ = ["make_env", "FieldctlParallelEnv", "SwarmCore", "resolve_scenario", "action_limit", "shield_filter",
+__all__ = ["make_env", "FieldctlParallelEnv", "SwarmCore", "action_limit", "shield_filter",
            "AGENT_PREFIX"]

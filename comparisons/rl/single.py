@@ -19,8 +19,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from fieldctl.scenario import as_scenario
+
 from ..methods import build_method
-from .env import SwarmCore, action_limit, resolve_scenario, shield_filter
+from .env import SwarmCore, action_limit, shield_filter
 from .observation import DEFAULT_K_NEIGHBOURS, DEFAULT_K_OBSTACLES, ObservationError
 
 
@@ -41,7 +43,7 @@ class SingleAgentEnv(gym.Env):
     def __init__(self, scenario, agent: int = 0, method: str = "field+cbf", shield: bool = False,
                  seed: int | None = None, k_neighbours: int = DEFAULT_K_NEIGHBOURS,
                  k_obstacles: int = DEFAULT_K_OBSTACLES, reward=None):
-        sc = resolve_scenario(scenario)
+        sc = as_scenario(scenario)
         if isinstance(agent, bool) or not isinstance(agent, (int, np.integer)) or not 0 <= agent < sc.count:
             raise ObservationError(f"agent: must be a UAV index in 0 .. {sc.count - 1}, got {agent!r}")
         self.agent = int(agent)

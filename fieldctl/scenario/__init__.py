@@ -35,6 +35,7 @@ from .generators import two_swarms as two_swarms
 from .loading import BUILTIN_FILES as BUILTIN_FILES
 from .loading import VARIANTS as VARIANTS
 from .loading import apply_variant as apply_variant
+from .loading import as_scenario as as_scenario
 from .loading import builtin_names as builtin_names
 from .loading import load_scenario as load_scenario
 from .loading import override_tables as override_tables

@@ -221,3 +221,9 @@ def load_scenario(spec: str) -> Scenario:
     except (UnicodeDecodeError, OSError) as exc:
         raise ScenarioError(f"{spec}: cannot be read as UTF-8 text: {exc}") from None
     return scenario_from_dict(doc, spec)
+
+
+def as_scenario(scenario) -> Scenario:
+    """``scenario`` itself when it is a :class:`Scenario`, else :func:`load_scenario` of it (a
+    built-in name with suffixes, or a TOML path): what every entry point that takes either calls."""
+    return scenario if isinstance(scenario, Scenario) else load_scenario(str(scenario))

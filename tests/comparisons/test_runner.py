@@ -20,7 +20,7 @@ from comparisons.methods.none import StraightToGoal
 from comparisons.metrics import METRIC_KEYS, TIMING_KEYS
 from comparisons.store import ResultStore, RunRecord, count_rows, read_csv
 from fieldctl.guidance import cruise_speed
-from fieldctl.scenario import Scenario
+from fieldctl.scenario import Scenario, load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -213,7 +213,7 @@ def test_sweep_exports_every_run_with_provenance_and_dep(serial_sweep, tiny):
     assert p["fieldctl_version"] and p["numpy_version"] and p["casadi_version"] and p["osqp_version"]
     assert json.loads(p["versions"])["qpsolvers"] != "not installed"
     assert p["finished_at"].endswith("+00:00")
-    assert {r.scenario_digest for r in recs} == {runner.load_scenario(tiny).digest()}
+    assert {r.scenario_digest for r in recs} == {load_scenario(tiny).digest()}
 
 
 def test_reference_runs_for_dep_even_when_none_is_not_listed(serial_sweep, tiny, tmp_path):
@@ -285,7 +285,7 @@ class CrashOnUnpickle(Scenario):
 
 
 def test_worker_crash_becomes_an_error_row_and_spares_other_runs(tiny):
-    sc = runner.load_scenario(tiny)
+    sc = load_scenario(tiny)
     crash = CrashOnUnpickle(**{f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)})
     good = runner.Task(sc, sc.digest(), "none", 0, None)
     bad = runner.Task(crash, "crash", "none", 0, None)
@@ -368,7 +368,7 @@ def test_sweep_killed_at_random_moments_resumes_to_the_same_results(serial_sweep
 # --------------------------------------------------------------------------------------------
 # fingerprints: a resumed sweep never mixes code
 def test_fingerprint_covers_the_method_the_simulator_the_metrics_versions_and_options(tiny):
-    sc = runner.load_scenario(tiny)
+    sc = load_scenario(tiny)
     fp_cbf, parts = runner.fingerprint(sc, "field+cbf")
     sources = parts["sources"]
     assert parts["method_module"] == "comparisons.methods.field_cbf"
@@ -488,7 +488,7 @@ INSERT INTO meta VALUES ('schema_version', '1');
 
 
 def test_schema_1_store_is_migrated_and_its_rows_are_stale(tiny, tmp_path, monkeypatch, capsys):
-    sc = runner.load_scenario(tiny)
+    sc = load_scenario(tiny)
     out = tmp_path / "old"
     out.mkdir()
     conn = sqlite3.connect(out / "results.sqlite")
