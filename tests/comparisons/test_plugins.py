@@ -98,8 +98,8 @@ def test_a_plugin_that_does_not_load_is_a_clear_error(plugin_path, tmp_path, nam
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("method", SPELLINGS)
-def test_a_plugin_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypatch, method):
+def test_a_plugin_runs_on_a_dask_cluster(plugin_path, tmp_path, monkeypatch, method="slowed"):
+    # (by its entry-point name: the module:factory spelling resolves to the same factory, above)
     # worker processes of a local cluster, spawned with the plugin on their path, as on a real
     # cluster whose workers have the user's package installed; the client is the command line
     distributed = pytest.importorskip("distributed")
