@@ -94,8 +94,7 @@ def replay_bare(bank, count, records):
 
 def bench(count: int, steps: int, solver: str):
     sc = traffic_scenario(count, steps=steps)
-    if solver != "osqp":
-        sc = sc.with_overrides(methods={"cbf": {"solver": solver}})
+    sc = sc.with_overrides(methods={"cbf": {"solver": solver}})
     controller, filt = build_method("cbf", sc)
     step_times, records, loop_times = [], [], []
     inner = filt.filter

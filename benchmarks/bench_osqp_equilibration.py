@@ -12,7 +12,7 @@ replays them, in order and warm-started, on fresh per-UAV solvers both ways:
 
 Both loops time the same calls (update the data in place, solve, read the solution). Reported
 per way: OSQP's iterations, the time per QP, and the distance of the command (the weighted
-accelerations) from the exact optimum of the same QP (the batched filter's active-set solver,
+accelerations) from the exact optimum of the same QP (the filter's ``active-set`` solver,
 exact to round-off), all as p50 / mean / p99 over the QPs, and the solves OSQP did not finish.
 
 Usage::
@@ -35,8 +35,9 @@ from safety_filter.qp import INF, OSQP_OK, osqp_settings
 
 
 def record_qps(count: int, steps: int):
-    """Fly the traffic with ``cbf``; return the filter and every step's QPs (:meth:`CBFSafetyFilter.last_qps`)."""
-    sc = traffic_scenario(count, steps=steps)
+    """Fly the traffic with ``cbf`` and its ``osqp`` solver; return the filter and every step's QPs
+    (:meth:`CBFSafetyFilter.last_qps`)."""
+    sc = traffic_scenario(count, steps=steps).with_overrides(methods={"cbf": {"solver": "osqp"}})
     controller, filt = build_method("cbf", sc)
     records = []
     step = filt.filter

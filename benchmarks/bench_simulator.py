@@ -7,7 +7,7 @@ spread over repeated runs (the machine is shared: quote the median), and the per
 includes the stages indented under it).
 
     python benchmarks/bench_simulator.py [--repeats 9] [--scenario paper-exp1] [--method field] [--stages]
-                                         [--t-max SECONDS] [--batched]
+                                         [--t-max SECONDS] [--solver NAME]
 
 ``--t-max`` shortens the run (large swarms: ``--scenario circle-1000 --method field+cbf --t-max 5
 --stages`` gives the share of the continuous-time separation check in a step at N = 1,000).
@@ -124,12 +124,12 @@ def main(argv=None) -> None:
     ap.add_argument("--method", default="field")
     ap.add_argument("--stages", action="store_true", help="add a per-stage breakdown (extra, instrumented runs)")
     ap.add_argument("--t-max", type=float, default=None, help="simulated seconds per run (default: the scenario's)")
-    ap.add_argument("--batched", action="store_true",
-                    help="the filter's batched exact path ([methods.cbf] batched = true) instead of per-UAV OSQP")
+    ap.add_argument("--solver", default=None,
+                    help="the safety filter's QP solver ([methods.cbf] solver; default: the filter's, active-set)")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario)
-    if args.batched:
-        sc = sc.with_overrides(methods={**sc.methods, "cbf": {**sc.methods.get("cbf", {}), "batched": True}})
+    if args.solver is not None:
+        sc = sc.with_overrides(methods={**sc.methods, "cbf": {**sc.methods.get("cbf", {}), "solver": args.solver}})
     if args.t_max is not None:
         sc = sc.with_overrides(simulation=dataclasses.replace(sc.simulation, t_max=args.t_max))
     walls, cpus = [], []

@@ -34,8 +34,8 @@ per process, with ``RESET`` before each run; an untimed two-aircraft run goes fi
 runs with the same settings (see :class:`BlueSkyRunner`).
 
 Our side: the simulator with ``--method`` (default ``field+cbf``, the field through the safety
-filter; the ``mvp`` baseline when it is not registered), which acts every step; ``--filter``
-chooses the batched safety filter (default) or the per-UAV OSQP one.
+filter; the ``mvp`` baseline when it is not registered), which acts every step; ``--solver``
+chooses the safety filter's QP solver (default ``active-set``, or ``osqp`` per UAV).
 
 Measured per size, the two alternating within each repeat (BlueSky, ours, BlueSky, ours, ...),
 medians over ``--repeats``:
@@ -57,7 +57,7 @@ medians over ``--repeats``:
 Usage::
 
     python benchmarks/bench_vs_bluesky.py [--sizes 8,64,512] [--repeats 3] [--spacing 6]
-                                          [--method field+cbf] [--filter batched|osqp] [--asas-dt 1.0]
+                                          [--method field+cbf] [--solver active-set|osqp] [--asas-dt 1.0]
                                           [--steps K]
 """
 
@@ -243,8 +243,8 @@ class BlueSkyRunner:
 
 
 # --------------------------------------------------------------------------------------------
-def our_scenario(enc: Encounter, batched: bool = True):
-    """Our side of the encounter; ``batched`` selects the batched safety filter (``[methods.cbf]``)."""
+def our_scenario(enc: Encounter, solver: str = "active-set"):
+    """Our side of the encounter; ``solver`` is the safety filter's QP solver (``[methods.cbf] solver``)."""
     uavs = [dict(position=[float(p[0]), float(p[1]), ALTITUDE], speed=enc.speed,
                  heading_deg=float((math.degrees(h) + 180.0) % 360.0 - 180.0),
                  destination=[float(g[0]), float(g[1]), ALTITUDE])
@@ -255,12 +255,12 @@ def our_scenario(enc: Encounter, batched: bool = True):
                field=dict(preset="gas", equilibrium_distance=20.0, sensing_range=80.0),
                simulation=dict(dt=enc.dt, t_max=enc.steps * enc.dt),
                jitter=dict(position_std=0.0, heading_std_deg=0.0),
-               methods={"mvp": {"lookahead": enc.lookahead}, "cbf": {"batched": batched}})
+               methods={"mvp": {"lookahead": enc.lookahead}, "cbf": {"solver": solver}})
     return scenario_from_dict(doc, doc["name"])
 
 
-def run_ours(enc: Encounter, method: str, batched: bool = True) -> RunResult:
-    sc = our_scenario(enc, batched)
+def run_ours(enc: Encounter, method: str, solver: str = "active-set") -> RunResult:
+    sc = our_scenario(enc, solver)
     if abs(cruise_speed(sc) - enc.speed) > 1e-9:
         raise RuntimeError(f"encounter speed {enc.speed} m/s is not our cruise speed {cruise_speed(sc)} m/s")
     controller, filt = build_method(method, sc, 0)
@@ -299,8 +299,8 @@ def main(argv=None) -> int:
     ap.add_argument("--jitter-heading", type=float, default=2.0, help="initial heading std [deg] (default 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--method", default="field+cbf", help="our method (default field+cbf; fallback mvp)")
-    ap.add_argument("--filter", choices=("batched", "osqp"), default="batched",
-                    help="the safety filter of cbf / field+cbf: the batched one (default) or per-UAV OSQP")
+    ap.add_argument("--solver", choices=("active-set", "osqp"), default="active-set",
+                    help="the QP solver of the cbf / field+cbf safety filter (default active-set)")
     ap.add_argument("--bluesky-workdir", default=None,
                     help="BlueSky's working folder (default: a temporary one, removed afterwards)")
     args = ap.parse_args(argv)
@@ -341,7 +341,7 @@ def main(argv=None) -> int:
               + (f"{args.steps} steps" if args.steps is not None else f"{args.duration:g} R/V of flight"))
         print(f"# BlueSky: type {BLUESKY_TYPE}, CDMETHOD CSTATEBASED, RESO MVP, RFACH 1.05, BANK {enc0.bank_deg:g}, "
               f"ADDWPT at the antipode, detection every {args.asas_dt:g} s; init {init_s:.1f} s (not timed)")
-        print(f"# ours: method {method} ({args.filter} safety filter where it has one), acting every step"
+        print(f"# ours: method {method} ({args.solver} solver of the safety filter where it has one), acting every step"
               + (f"  NOTE: {note}" if note else ""))
         print(f"# repeats {args.repeats} per size, BlueSky and ours alternating")
         rows = []
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
             bsk, ours = [], []
             for _ in range(args.repeats):
                 bsk.append(runner.run(enc, args.asas_dt))
-                ours.append(run_ours(enc, method, args.filter == "batched"))
+                ours.append(run_ours(enc, method, args.solver))
             rows.append((enc, bsk, ours))
     finally:
         if args.bluesky_workdir is None:

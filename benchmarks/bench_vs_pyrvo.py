@@ -17,9 +17,10 @@ printed. Per size N:
     x steps. Setting the preferred velocities and reading positions (Python calls, one per agent)
     are outside the timed region, as is the loss-of-separation bookkeeping.
 (b) **ours, on the same agent states**: the pluggable call under test (the safety filter's
-    ``filter(view, u_ref)`` of the method ``--method``, default ``cbf``, with the batched filter
-    unless ``--filter osqp``; a throwaway instance is called once first, so that compiling or
-    loading the compiled kernels is not timed; when that method has no
+    ``filter(view, u_ref)`` of the method ``--method``, default ``cbf``, with its QP solver
+    ``--solver`` (default ``active-set``, the filter's own default); a throwaway instance is
+    called once first, so that compiling or loading the compiled kernels is not timed; when that
+    method has no
     filter, its controller's ``command(view)``: the ``orca`` baseline is the fallback when ``cbf``
     is not registered) on ``--frames`` frames of pyrvo's own run, evenly spaced, recorded in the
     first repeat and replayed identically (fresh filter, same order) in every repeat. A frame is
@@ -45,7 +46,7 @@ spans, so only each on its own is meaningful.
 Usage::
 
     python benchmarks/bench_vs_pyrvo.py [--sizes 250,1000] [--repeats 3] [--frames 40]
-                                        [--sim-steps 60] [--method cbf] [--filter batched|osqp]
+                                        [--sim-steps 60] [--method cbf] [--solver active-set|osqp]
                                         [--max-steps K]
 """
 
@@ -95,11 +96,11 @@ def analogue_scale() -> float:
 
 
 def analogue_scenario(name: str, positions, speeds, headings, goals, k: float, steps: int = 1,
-                      batched: bool = True):
+                      solver: str = "active-set"):
     """The fixed-wing analogue of RVO2's circle (module docstring, (b)); one UAV per agent.
 
-    ``batched`` selects the batched safety filter (``[methods.cbf] batched = true``, which also
-    applies to ``field+cbf``) rather than the per-UAV OSQP one.
+    ``solver`` is the safety filter's QP solver (``[methods.cbf] solver``, which also applies to
+    ``field+cbf``).
     """
     uavs = [dict(position=[float(p[0]), float(p[1]), ALTITUDE], speed=float(s),
                  heading_deg=float((math.degrees(h) + 180.0) % 360.0 - 180.0),
@@ -110,7 +111,7 @@ def analogue_scenario(name: str, positions, speeds, headings, goals, k: float, s
                separation=dict(protection_radius=zone, protection_height=zone),
                field=dict(preset="gas", sensing_range=k * RVO_NEIGHBOUR_DIST, max_neighbours=RVO_MAX_NEIGHBOURS),
                simulation=dict(dt=SIM_DT, t_max=steps * SIM_DT),
-               jitter=dict(position_std=0.0, heading_std_deg=0.0), methods={"cbf": {"batched": batched}})
+               jitter=dict(position_std=0.0, heading_std_deg=0.0), methods={"cbf": {"solver": solver}})
     return scenario_from_dict(doc, name)
 
 
@@ -133,11 +134,11 @@ class Replay:
     u_refs: list
 
 
-def build_replay(frames, goals_rvo, k: float, method: str, batched: bool = True) -> Replay:
+def build_replay(frames, goals_rvo, k: float, method: str, solver: str = "active-set") -> Replay:
     env = Envelope()
     goals = k * goals_rvo
     pos0, sp0, hd0 = frame_state(frames[0], goals_rvo, k, env)
-    sc = analogue_scenario(f"rvo-circle-{len(goals)}", pos0, sp0, hd0, goals, k, batched=batched)
+    sc = analogue_scenario(f"rvo-circle-{len(goals)}", pos0, sp0, hd0, goals, k, solver=solver)
     if abs(cruise_speed(sc) - k * RVO_PREF_SPEED) > 1e-9:
         raise RuntimeError(f"similarity k = {k} no longer matches the cruise speed {cruise_speed(sc)} m/s")
     vehicle = make_vehicle(sc)
@@ -198,11 +199,11 @@ def densest_frame(frames) -> int:
     return int(np.argmax(counts))
 
 
-def flown_scenario(frame: RVOFrame, goals_rvo, k: float, steps: int, batched: bool = True):
+def flown_scenario(frame: RVOFrame, goals_rvo, k: float, steps: int, solver: str = "active-set"):
     env = Envelope()
     pos, speed, heading = frame_state(frame, goals_rvo, k, env)
     return analogue_scenario(f"rvo-circle-{len(goals_rvo)}-flown", pos, speed, heading, k * goals_rvo, k, steps,
-                             batched=batched)
+                             solver=solver)
 
 
 @dataclass
@@ -263,8 +264,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=None,
                     help="circle radius [m] for every size (default: 200 m, scaled by N/250 above 250)")
     ap.add_argument("--method", default="cbf", help="our method under test (default cbf; fallback orca)")
-    ap.add_argument("--filter", choices=("batched", "osqp"), default="batched",
-                    help="the safety filter of cbf / field+cbf: the batched one (default) or per-UAV OSQP")
+    ap.add_argument("--solver", choices=("active-set", "osqp"), default="active-set",
+                    help="the QP solver of the cbf / field+cbf safety filter (default active-set)")
     args = ap.parse_args(argv)
     sizes = parse_sizes(args.sizes)
     for key in ("repeats", "frames", "sim_steps", "max_steps"):
@@ -323,9 +324,8 @@ def main(argv=None) -> int:
                 frames = [run.frames[i] for i in pick]
                 first = run
                 _, goals = rvo_circle(n, radius)
-                batched = args.filter == "batched"
-                replay = build_replay(frames, goals, k, method, batched)
-                flown_sc = flown_scenario(frames[densest_frame(frames)], goals, k, args.sim_steps, batched)
+                replay = build_replay(frames, goals, k, method, args.solver)
+                flown_sc = flown_scenario(frames[densest_frame(frames)], goals, k, args.sim_steps, args.solver)
             else:
                 run = run_pyrvo(n, radius, max_steps, track_los=False)
             rvo_times.append(run.step_time_s / (n * max(run.steps, 1)))

@@ -1,14 +1,15 @@
-"""safety_filter: the per-UAV CBF-QP safety filter (docs/design.md, "The safety filter").
+"""safety_filter: the decentralized CBF-QP safety filter (docs/design.md, "The safety filter").
 
 :class:`CBFSafetyFilter` follows the simulator's filter protocol (``reset(scenario, vehicle)``,
 ``filter(view, u_ref) -> (u, FilterStepReport)``) on the virtual controls u = (V', chi', gamma')
 of :class:`fieldctl.vehicle.FixedWing`. The barriers live in :mod:`safety_filter.barriers`, the
-QP layout and solvers in :mod:`safety_filter.qp`, the options in :mod:`safety_filter.config`.
+QP layout in :mod:`safety_filter.qp`, the solvers by name in :mod:`safety_filter.solvers`, the
+options in :mod:`safety_filter.config`.
 This package depends on :mod:`fieldctl` only.
 """
 
 from .config import FilterConfig
 from .filter import CBFSafetyFilter, FilterInputError
-from .qp import available_solvers
+from .solvers import available_solvers, register_solver
 
-__all__ = ["CBFSafetyFilter", "FilterConfig", "FilterInputError", "available_solvers"]
+__all__ = ["CBFSafetyFilter", "FilterConfig", "FilterInputError", "available_solvers", "register_solver"]

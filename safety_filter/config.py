@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from fieldctl.scenario import ScenarioError
-from fieldctl.scenario.options import (check_number, check_options, flag, given, number, one_of, options_from_table,
+from fieldctl.scenario.options import (check_number, check_options, given, number, one_of, options_from_table,
                                        text, whole)
 
 SEPARATION_BARRIERS = ("cone", "turn")
@@ -28,9 +28,12 @@ class FilterConfig:
     Attributes
     ----------
     solver : str
-        ``"osqp"`` (default): one persistent OSQP solver per UAV, warm-started and updated in
-        place. Any other name is a :mod:`qpsolvers` backend (``"daqp"``, ``"proxqp"``,
-        ``"quadprog"``, ...) solved fresh each step through its dense interface.
+        The QP solver, by name (:mod:`safety_filter.solvers`): ``"active-set"`` (default), every
+        UAV's QP solved exactly in one compiled dual active-set pass; ``"osqp"``, one persistent
+        OSQP solver per UAV, warm-started and updated in place (the reference); any installed
+        :mod:`qpsolvers` backend (``"daqp"``, ``"proxqp"``, ``"quadprog"``, ...,
+        ``"qpsolvers:osqp"``), solved fresh each step through its dense interface; or a name
+        registered with :func:`safety_filter.solvers.register_solver`. The QPs are the same.
     max_neighbour_rows : int
         Separation rows per UAV (the QP's sparsity is fixed; unused rows are relaxed). A UAV
         that senses more neighbours keeps the most urgent ones (shortest time to the keep-out);
@@ -99,17 +102,18 @@ class FilterConfig:
     sensing_range : float or None
         Range within which obstacles are sensed [m]; ``None``: the scenario's field sensing
         range (neighbours are always the simulator's sensing graph).
+    side_rule_reach : float
+        How much further out [m] a static cylinder under the scenario's side rule is sensed, so
+        that a UAV meeting it on the wrong side still has room to turn to the prescribed side
+        (:mod:`safety_filter.obstacle_rows`, "Side rule").
     intervention_tol : float
         An acceleration change above this [m/s^2] counts as an intervention.
-    batched : bool
-        Solve all UAVs' QPs together, exactly, in one compiled dual active-set pass
-        (:class:`safety_filter.batched.BatchedCBFSafetyFilter`), OSQP re-solving any QP that pass
-        does not solve; needs ``solver = "osqp"``. Faster than per-UAV OSQP at every swarm size.
     eps_abs, eps_rel, max_iter : float, float, int
-        OSQP tolerances and iteration cap.
+        OSQP's tolerances and iteration cap (the ``osqp`` solver's, and the ``active-set``
+        solver's re-solves of the QPs its pass leaves).
     """
 
-    solver: str = "osqp"
+    solver: str = "active-set"
     max_neighbour_rows: int = 12
     max_obstacle_rows: int = 4
     separation_gain: float = 1.0
@@ -133,11 +137,11 @@ class FilterConfig:
     cooperative: tuple | None = None
     geofence: tuple | None = None
     sensing_range: float | None = None
+    side_rule_reach: float = 30.0
     intervention_tol: float = 1e-2
     eps_abs: float = 1e-3
     eps_rel: float = 1e-3
     max_iter: int = 4000
-    batched: bool = False
 
     OPTION_RULES: ClassVar[dict] = {
         "solver": text(), "max_neighbour_rows": whole(1, 256), "max_obstacle_rows": whole(0, 64),
@@ -154,8 +158,9 @@ class FilterConfig:
         "envelope_priority": number(1.0), "obstacle_priority": number(1.0),
         "look_ahead": number(0.0, lo_open=True, optional=True, unit="s"), "cooperative": given(),
         "geofence": given("m"), "sensing_range": number(0.0, lo_open=True, optional=True, unit="m"),
+        "side_rule_reach": number(0.0, 1000.0, unit="m"),
         "intervention_tol": number(0.0, lo_open=True), "eps_abs": number(0.0, lo_open=True),
-        "eps_rel": number(0.0, lo_open=True), "max_iter": whole(10, 1_000_000), "batched": flag()}
+        "eps_rel": number(0.0, lo_open=True), "max_iter": whole(10, 1_000_000)}
 
     def __post_init__(self):
         check_options(self, "FilterConfig")
@@ -169,10 +174,14 @@ class FilterConfig:
 
 
 def _check_combinations(cfg: FilterConfig, where: str) -> None:
-    """What the per-key rules cannot say: the solver the batched path needs, the shapes of the
-    lists."""
-    if cfg.batched and cfg.solver != "osqp":
-        raise ScenarioError(f"{where}.batched: needs solver = 'osqp' (its re-solve path), got solver {cfg.solver!r}")
+    """What the per-key rules cannot say: the solver's name, the shapes of the lists."""
+    if cfg.solver not in ("active-set", "osqp"):   # the others need qpsolvers imported to check
+        from .solvers import check_solver
+
+        try:
+            check_solver(cfg.solver)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}.solver: {exc}") from None
     if cfg.cooperative is not None:
         if not isinstance(cfg.cooperative, tuple) or not all(isinstance(b, bool) for b in cfg.cooperative):
             raise ScenarioError(f"{where}.cooperative: must be a list of true/false, one per UAV, "

@@ -1,4 +1,4 @@
-"""The per-UAV CBF-QP safety filter (docs/design.md, "The safety filter").
+"""The decentralized CBF-QP safety filter, one QP per UAV (docs/design.md, "The safety filter").
 
 Each step, for every cooperative UAV separately, :class:`CBFSafetyFilter` solves
 
@@ -104,7 +104,9 @@ counted per UAV (``one_way_rows``).
 Infeasibility is never silent: every soft row carries a slack with an exact (linear) plus a
 quadratic penalty (the envelope's slack ``envelope_priority`` times dearer than separation's);
 a row that no command in the rate box can satisfy is capped at the best the box can do and
-reported; a QP that OSQP leaves unfinished is solved exactly by the dual active set of
+reported. The QPs go to the solver ``config.solver`` names (:mod:`safety_filter.solvers`: the
+exact compiled ``active-set`` pass by default, ``osqp`` per UAV, any qpsolvers backend); a QP
+that OSQP leaves unfinished is solved exactly by the dual active set of
 :func:`safety_filter.kernels.solve_batch` (status ``"exact active set (OSQP: ...)"``); a solve
 that fails there too, a UAV below 1 m/s or a neighbour at the same position triggers the
 fallback manoeuvre (maximum-bank turn away from the nearest threat and a climb or descent,
@@ -132,7 +134,7 @@ Slack judged. A command that misses a row by more than ``SLACK_TOL`` (0.01 m/s^2
 real infeasibility or the solver's inaccuracy (OSQP stops at a tolerance relative to ``|q|``,
 about 1 m/s^2 at the defaults, and may return "solved inaccurate"). Such a UAV's QP is
 re-solved exactly by the dual active set of :func:`safety_filter.kernels.solve_batch` (skipped
-where the bank's own answer is exact, the batched filter's): if the exact optimum needs no
+where the solver's own answer is exact, the ``active-set`` solver's): if the exact optimum needs no
 slack above ``SLACK_TOL`` the QP was feasible and the step is ``inaccurate``, not
 ``infeasible`` (the command flown stays the solver's). The same judge runs on a UAV whose QP
 failed (the fallback is flown either way). So ``infeasible`` means: the exact optimum needs
@@ -161,7 +163,8 @@ from . import barriers as bar
 from . import kernels as kern
 from .config import FilterConfig
 from .obstacle_rows import ObstacleRows
-from .qp import OSQPBank, QPLayout, QpsolversBank, check_solver
+from .qp import QPLayout
+from .solvers import make_bank
 
 ENV_NAMES = ("speed_min", "speed_max", "climb_rate", "descent_rate", "altitude_floor", "altitude_ceiling")
 BOX_NAMES = ("thrust", "bank", "load_factor")
@@ -285,7 +288,6 @@ class CBFSafetyFilter:
 
     def __init__(self, config: FilterConfig | None = None):
         self.config = config or FilterConfig()
-        check_solver(self.config.solver)
         self.vehicle = None
         self.last = {}
 
@@ -348,6 +350,10 @@ class CBFSafetyFilter:
         # surveillance picture (ADS-B): the sensing range plus what it covers in 2 look-aheads.
         speeds = np.array([float(np.hypot(*ob.velocity[:2])) for ob in self.obstacles])
         self._obstacle_reach = speeds * 2.0 * (cfg.look_ahead if cfg.look_ahead is not None else 5.0)
+        # a static cylinder under the side rule is sensed further out, so that a UAV meeting it on
+        # the wrong side still has room to turn to the prescribed one (obstacle_rows, "Side rule")
+        side = np.array([self.obstacle_rows.side_rule_applies(ob) for ob in self.obstacles], bool)
+        self._obstacle_reach = self._obstacle_reach + np.where(side, cfg.side_rule_reach, 0.0)
         self.sensing_range = (scenario.field_params.sensing_range if cfg.sensing_range is None else cfg.sensing_range)
         if cfg.geofence is not None:
             x0, x1, y0, y1 = (float(v) for v in cfg.geofence)
@@ -368,11 +374,7 @@ class CBFSafetyFilter:
         self._family_rows = [(f, slice(first[f], first[f + 1])) for f in range(3) if first[f + 1] > first[f]]
         self.barrier_families = BARRIER_FAMILIES
         """The family names of the report's ``active`` / ``relaxed_family`` columns (read by the simulator)."""
-        if cfg.solver == "osqp":
-            self.bank = OSQPBank(self.layout, n, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel, cfg.max_iter,
-                                 cfg.slack_linear, cfg.envelope_priority)
-        else:
-            self.bank = QpsolversBank(self.layout, cfg.solver, cfg.slack_quadratic, cfg.eps_abs)
+        self.bank = make_bank(cfg.solver, self.layout, n, cfg)
         if self.bank.wants_csc:
             eq = self.bank.equilibration
             self._qp_scales = (eq.col, eq.entry_row, eq.entry_col)
@@ -478,6 +480,7 @@ class CBFSafetyFilter:
         self.last = {"value": rows_out.value, "used": rows_out.used, "ids": rows_out.ids, "b": qp.b_hat,
                      "deficit": report_out.deficit, "z": report_out.z, "z_ref": qp.z_ref,
                      "dropped_neighbours": int(dropped), "solved": m,
+                     "resolved": getattr(self.bank, "last_resolved", self._none),
                      "edges": {"src": src, "dst": dst, "kept": edges.kept, "row": edges.row, "neighbour": edges.nb,
                                "radius": edges.radius, "scaled": edges.scaled}}
         return report_out.u, self._step_report(active, self._scratch, reasons, rescued, outside)

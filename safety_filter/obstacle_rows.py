@@ -44,7 +44,12 @@ or recovering (``h < 0``, the disc ahead, and the backup of :meth:`ObstacleRows.
 a turn towards the prescribed side at ``SIDE_BACKUP_SHARE`` of the guaranteed turn while
 slowing until compliant, flown forward, clears the keep-out: the row with its demand capped at
 ``SIDE_TURN_SHARE`` times the guaranteed turn). Otherwise the certified pieces. The recovery is
-checked by that simulated backup, not certified by a barrier of its own.
+checked by that simulated backup, not certified by a barrier of its own. Such a cylinder is
+sensed ``side_rule_reach`` further out than the other obstacles (``[methods.cbf]``, 30 m by
+default): at the field's sensing range (60 m on the paper's scenarios) a UAV that the separation
+rows have pushed 20 m to the wrong side, flying at 17 m/s, can no longer turn to the prescribed
+side at the guaranteed turn without entering the keep-out (``paper-exp2``, seed 2, measured with
+the ``active-set`` solver), and passes on the other side.
 """
 
 from __future__ import annotations
@@ -135,7 +140,7 @@ class ObstacleRows:
                     vertical = self.vertical_pieces(ob, st[idx, :3], fr_k)   # shared by the backups' pieces
                     pieces = tuple(self.piece_rows(ob, idx, st, fr_k, t, code, vertical) for code in BACKUPS)
                     use = np.zeros(len(idx), bool)
-                    if self.side_sign and ob.kind == "cylinder" and not np.any(ob.velocity):
+                    if self.side_rule_applies(ob):
                         # the side rule's half-plane where it is in use, whatever the backup
                         side_rows, use = self.side_piece(ob, idx, st, fr_k, t)
                         pieces = tuple(bar.BarrierRows(np.where(use, side_rows.value, p.value),
@@ -174,6 +179,11 @@ class ObstacleRows:
         self.last_backup_values = worst
         self.last_side_rule = on_side
         return np.isfinite(worst[:, 0]) & (worst.max(axis=1) < 0.0)
+
+    def side_rule_applies(self, ob) -> bool:
+        """Whether ``ob`` gets the side rule's half-plane (where it is usable): a static cylinder
+        under the scenario's side rule (see "Side rule")."""
+        return bool(self.side_sign) and ob.kind == "cylinder" and not np.any(ob.velocity)
 
     def static_solid(self, ob) -> bool:
         """Whether ``ob`` gets the certified pieces: a cylinder or prism, static or slower than v_min."""

@@ -355,28 +355,6 @@ class OSQPBank:
         return np.isin(status, self.ok_codes)
 
 
-def available_solvers() -> list[str]:
-    """Solver names the filter accepts here: ``osqp`` (persistent) and every installed qpsolvers backend."""
-    import qpsolvers
-
-    return ["osqp"] + [s for s in qpsolvers.available_solvers if s != "osqp"] + (
-        ["qpsolvers:osqp"] if "osqp" in qpsolvers.available_solvers else [])
-
-
-def check_solver(name: str) -> str:
-    """Validate a solver name; ``ValueError`` lists the available ones."""
-    avail = available_solvers()
-    if name not in avail:
-        import qpsolvers
-
-        known = {n[: -len("_solve_qp")] for n in dir(qpsolvers.solvers) if n.endswith("_solve_qp")}
-        hint = ""
-        if name in known:
-            hint = f" ({name!r} is a qpsolvers backend that is not installed here)"
-        raise ValueError(f"solver: unknown or unavailable QP solver {name!r}{hint}; available: {', '.join(avail)}")
-    return name
-
-
 class QpsolversBank:
     """The same QPs through :func:`qpsolvers.solve_qp` with backend ``name`` (dense, fresh each step).
 
@@ -444,5 +422,4 @@ class QpsolversBank:
         return np.isin(status, self.ok_codes)
 
 
-__all__ = ["INF", "N_VARS", "QPLayout", "osqp_settings", "OSQPBank", "QpsolversBank", "available_solvers",
-           "check_solver"]
+__all__ = ["INF", "N_VARS", "QPLayout", "osqp_settings", "OSQPBank", "QpsolversBank"]

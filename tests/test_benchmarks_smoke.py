@@ -46,8 +46,8 @@ def test_bench_vs_pyrvo_tiny():
     _header_lines_present(out)
     measured = [ln for ln in out.splitlines() if ln.startswith("# ours measured: ")]
     assert len(measured) == 1, out
-    # the cbf filter (batched by default) when registered, else the orca controller with a NOTE saying so
-    assert (measured[0] == "# ours measured: cbf: BatchedCBFSafetyFilter.filter(view, u_ref)"
+    # the cbf filter when registered, else the orca controller with a NOTE saying so
+    assert (measured[0] == "# ours measured: cbf: CBFSafetyFilter.filter(view, u_ref)"
             or ("orca: ORCAController.command(view)" in measured[0]
                 and "# NOTE: method 'cbf' is not registered" in out))
     header, rows = _table(out)

@@ -343,17 +343,16 @@ def test_set_reaches_the_run(tmp_path, capsys):
     assert scen["name"] == "circle-4"
 
 
-def test_set_methods_cbf_batched_selects_the_batched_filter():
+def test_set_methods_cbf_solver_selects_the_solver():
     from comparisons.methods import build_method
     from fieldctl.scenario import load_scenario, override_tables
-    from safety_filter.batched import BatchedCBFSafetyFilter
 
-    sc = load_scenario("circle-16").with_overrides(**override_tables(["methods.cbf.batched=true"]))
-    assert sc.methods == {"cbf": {"batched": True}}
+    sc = load_scenario("circle-16").with_overrides(**override_tables(["methods.cbf.solver=osqp"]))
+    assert sc.methods == {"cbf": {"solver": "osqp"}}
     _, flt = build_method("field+cbf", sc)
-    assert isinstance(flt, BatchedCBFSafetyFilter)
+    assert flt.config.solver == "osqp"
     _, flt = build_method("field+cbf", load_scenario("circle-16"))
-    assert not isinstance(flt, BatchedCBFSafetyFilter)
+    assert flt.config.solver == "active-set"
 
 
 def test_set_reaches_compare_scaling_and_encounters(tmp_path, capsys):

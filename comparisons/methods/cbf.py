@@ -6,10 +6,10 @@ No field: this isolates what the filter alone does. Filter options come from the
 
 from __future__ import annotations
 
-from safety_filter import FilterConfig
+from safety_filter import CBFSafetyFilter, FilterConfig
 
 from . import register
-from .field_cbf import filter_config, make_filter
+from .field_cbf import filter_config
 from .none import StraightToGoal
 
 
@@ -17,4 +17,4 @@ from .none import StraightToGoal
 def build(scenario, seed: int = 0):
     controller = StraightToGoal(scenario.cruise_speeds())
     controller.name = "cbf"
-    return controller, make_filter(filter_config(scenario))
+    return controller, CBFSafetyFilter(filter_config(scenario))

@@ -8,7 +8,6 @@ Filter options come from the scenario's ``[methods.cbf]`` table, with a
 from __future__ import annotations
 
 from safety_filter import CBFSafetyFilter, FilterConfig
-from safety_filter.batched import BatchedCBFSafetyFilter
 
 from . import register
 from .field import field_controller
@@ -30,13 +29,8 @@ def filter_config(scenario, *tables: str) -> FilterConfig:
     return FilterConfig.from_options(merged, where)
 
 
-def make_filter(config: FilterConfig) -> CBFSafetyFilter:
-    """The per-UAV OSQP filter, or the batched one when ``config.batched``."""
-    return BatchedCBFSafetyFilter(config) if config.batched else CBFSafetyFilter(config)
-
-
 @register("field+cbf", "the potential/vortex field through the CBF-QP safety filter", options=FilterConfig)
 def build(scenario, seed: int = 0):
     controller = field_controller(scenario)
     controller.name = "field+cbf"
-    return controller, make_filter(filter_config(scenario, "field+cbf"))
+    return controller, CBFSafetyFilter(filter_config(scenario, "field+cbf"))

@@ -43,11 +43,12 @@ from fieldctl.errors import UserError
 from fieldctl.guidance import goal_velocity
 from fieldctl.scenario import ScenarioError
 from fieldctl.scenario.options import check_options, flag, options_from_table, text, whole
+from safety_filter import CBFSafetyFilter
 
 from ..rl.observation import (DEFAULT_K_NEIGHBOURS, DEFAULT_K_OBSTACLES, MAX_SLOTS, ObservationLayout, action_limit,
                               build_observations)
 from . import ImportFailure, import_module_of, import_object, register
-from .field_cbf import filter_config, make_filter
+from .field_cbf import filter_config
 
 WHERE = "methods.policy"
 FORM = '"package.module:function", importable from the current directory or PYTHONPATH'
@@ -189,4 +190,4 @@ def build(scenario, seed: int = 0):
     except PolicyError as exc:
         raise ScenarioError(f"{exc} (on a batch of zeros when the method was built)") from None
     controller = PolicyController(policy, layout, options.callable)
-    return controller, (make_filter(filter_config(scenario)) if options.shield else None)
+    return controller, (CBFSafetyFilter(filter_config(scenario)) if options.shield else None)

@@ -24,8 +24,9 @@ from pettingzoo import ParallelEnv
 from fieldctl.guidance import goal_velocity
 from fieldctl.scenario import as_scenario
 from fieldctl.vehicle import row_norm
+from safety_filter import CBFSafetyFilter
 
-from ..methods.field_cbf import filter_config, make_filter
+from ..methods.field_cbf import filter_config
 from .observation import (DEFAULT_K_NEIGHBOURS, DEFAULT_K_OBSTACLES, ObservationError, ObservationLayout,
                           action_limit, build_observations)
 from .reward import RewardConfig, as_reward_config, envelope_excess, step_reward
@@ -36,7 +37,7 @@ AGENT_PREFIX = "uav_"
 
 def shield_filter(scenario):
     """The shield: the CBF-QP filter of ``field+cbf`` with the scenario's ``[methods.cbf]`` options."""
-    return make_filter(filter_config(scenario))
+    return CBFSafetyFilter(filter_config(scenario))
 
 
 class SwarmCore:

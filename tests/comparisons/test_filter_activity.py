@@ -88,15 +88,15 @@ def test_a_filter_without_family_record_is_unknown_not_zero(headon):
     assert m["filter_change_mean"] == pytest.approx(float(log.filter_reports["change"].mean()))
 
 
-def test_batched_filter_reports_the_same_families():
+def test_the_osqp_solver_reports_the_same_families():
     from comparisons.methods import build_method
     from fieldctl.simulator import simulate
 
     sc = two_uav_encounter("headon", jitter=False)
     sc = dataclasses.replace(sc, simulation=SimulationSettings(dt=0.05, t_max=16.0),
-                             methods={"cbf": {"batched": True}})
+                             methods={"cbf": {"solver": "osqp"}})
     ctrl, filt = build_method("field+cbf", sc)
-    assert type(filt).__name__ == "BatchedCBFSafetyFilter"
+    assert filt.config.solver == "osqp"
     log = simulate(sc, ctrl, filt, seed=0, method="field+cbf")
     assert log.extra["filter_families"] == BARRIER_FAMILIES
     m = M.compute_metrics(log)

@@ -374,7 +374,7 @@ def test_fingerprint_covers_the_method_the_simulator_the_metrics_versions_and_op
     assert parts["method_module"] == "comparisons.methods.field_cbf"
     for module in ("comparisons.methods.field_cbf", "comparisons.methods.field", "comparisons.methods",
                    "fieldctl.simulator", "fieldctl.vehicle", "comparisons.metrics", "fieldctl.field",
-                   "safety_filter.filter", "safety_filter.batched"):
+                   "safety_filter.filter", "safety_filter.active_set", "safety_filter.solvers"):
         assert module in sources, module
     assert all(len(h) == 16 for h in sources.values())
     none_sources = runner.fingerprint(sc, "none")[1]["sources"]

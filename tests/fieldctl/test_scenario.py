@@ -369,11 +369,11 @@ def test_to_document_parses_back_to_the_scenario(name):
 def test_override_tables_reads_keys_and_values_as_toml():
     from fieldctl.scenario import override_tables
 
-    tables = override_tables(["methods.cbf.batched=true", "simulation.log_every=10", "faults.latency_s=0.5",
+    tables = override_tables(["methods.cbf.look_ahead=4", "simulation.log_every=10", "faults.latency_s=0.5",
                               "envelope.roll_rate_max_deg=60", "methods.cbf.solver=osqp",
                               'methods."field+cbf".eps_abs=1e-6', "name = my run", "faults.latency_s=0.25",
                               'description="a = b"', "field.side_rule=left"])
-    assert tables == {"methods": {"cbf": {"batched": True, "solver": "osqp"}, "field+cbf": {"eps_abs": 1e-6}},
+    assert tables == {"methods": {"cbf": {"look_ahead": 4, "solver": "osqp"}, "field+cbf": {"eps_abs": 1e-6}},
                       "simulation": {"log_every": 10}, "faults": {"latency_s": 0.25},
                       "envelope": {"roll_rate_max_deg": 60}, "name": "my run", "description": "a = b",
                       "field": {"side_rule": "left"}}

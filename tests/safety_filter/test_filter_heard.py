@@ -16,7 +16,6 @@ from fieldctl.scenario import load_scenario, scenario_from_dict
 from fieldctl.simulator import SwarmView, make_vehicle, simulate
 from fieldctl.vehicle import CHI, V
 from safety_filter import CBFSafetyFilter, FilterConfig, FilterInputError
-from safety_filter.batched import BatchedCBFSafetyFilter
 from safety_filter.filter import SLACK_TOL
 
 
@@ -61,8 +60,8 @@ def fresh(sc, st, src, dst):
     return view(sc, st, graph(len(st), src, dst, st[np.asarray(dst)]))
 
 
-def make_filter(sc, veh, cls=CBFSafetyFilter, **options):
-    f = cls(FilterConfig(**options))
+def make_filter(sc, veh, **options):
+    f = CBFSafetyFilter(FilterConfig(**options))
     f.reset(sc, veh)
     return f
 
@@ -126,12 +125,12 @@ def test_a_stale_heard_state_changes_the_rows_and_the_command():
     assert abs(u_stale[0, 1] - u_true[0, 1]) > 1e-3
 
 
-@pytest.mark.parametrize("cls", [CBFSafetyFilter, BatchedCBFSafetyFilter], ids=["osqp", "batched"])
-def test_dead_reckoning_by_age_hand_computed(cls):
+@pytest.mark.parametrize("solver", ["osqp", "active-set"])
+def test_dead_reckoning_by_age_hand_computed(solver):
     """A neighbour heard 0.4 s ago, flying north at 15 m/s: rows from (50, 16, 100) and a wider ball."""
     sc = scenario([[0, 0, 100], [50, 10, 100]], [0, 90])
     veh, st = states(sc)
-    f = make_filter(sc, veh, cls, head_on_offset=0.0, look_ahead=None)
+    f = make_filter(sc, veh, solver=solver, head_on_offset=0.0, look_ahead=None)
     tau = 0.4
     msg = np.array([[50.0, 10.0, 100.0, 15.0, 0.0, math.pi / 2]])
     f.filter(view(sc, st, graph(2, [0], [1], msg, age=tau)), np.zeros((2, 3)))
@@ -247,11 +246,11 @@ def close_head_on(sc):
     return veh, st
 
 
-@pytest.mark.parametrize("cls", [CBFSafetyFilter, BatchedCBFSafetyFilter], ids=["osqp", "batched"])
-def test_a_separation_row_that_must_be_relaxed_is_a_possible_violation(cls):
+@pytest.mark.parametrize("solver", ["osqp", "active-set"])
+def test_a_separation_row_that_must_be_relaxed_is_a_possible_violation(solver):
     sc = scenario(*HEAD_ON)
     veh, st = close_head_on(sc)
-    f = make_filter(sc, veh, cls)
+    f = make_filter(sc, veh, solver=solver)
     _, rep = f.filter(fresh(sc, st, [0, 1], [1, 0]), np.zeros((2, 3)))
     assert rep.barrier_relaxed.all() and rep.infeasible.all()
     assert not rep.inaccurate.any()
@@ -277,7 +276,7 @@ def test_solver_inaccuracy_is_not_infeasibility():
     infeasible under the same settings."""
     sc = scenario([[0, 0, 100], [70, 2, 100]], [0, 180])
     veh, st = states(sc)
-    loose = make_filter(sc, veh, eps_abs=1.0, eps_rel=1.0)
+    loose = make_filter(sc, veh, solver="osqp", eps_abs=1.0, eps_rel=1.0)
     exact = make_filter(sc, veh, solver="daqp")
     u_ref = np.zeros((2, 3))
     _, rep_exact = exact.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
@@ -299,7 +298,7 @@ def test_a_qp_osqp_leaves_unfinished_flies_the_exact_solution():
     (no fallback, nothing relaxed), and its status says where it came from."""
     sc = scenario([[0, 0, 100], [70, 2, 100]], [0, 180])
     veh, st = states(sc)
-    capped = make_filter(sc, veh, max_iter=10)
+    capped = make_filter(sc, veh, solver="osqp", max_iter=10)
     exact = make_filter(sc, veh, solver="daqp")
     u_ref = np.zeros((2, 3))
     u_exact, _ = exact.filter(fresh(sc, st, [0, 1], [1, 0]), u_ref)
@@ -314,7 +313,7 @@ def test_a_qp_osqp_leaves_unfinished_flies_the_exact_solution():
 def test_judged_figures_reach_the_run_metrics():
     from comparisons.metrics import compute_metrics
     sc = scenario([[0, 0, 100], [70, 2, 100]], [0, 180], t_max=2.0,
-                  methods={"cbf": {"eps_abs": 1.0, "eps_rel": 1.0}})
+                  methods={"cbf": {"solver": "osqp", "eps_abs": 1.0, "eps_rel": 1.0}})
     c, f = build_method("cbf", sc)
     log = simulate(sc, c, f)
     m = compute_metrics(log)

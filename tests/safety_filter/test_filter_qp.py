@@ -10,7 +10,8 @@ from comparisons.methods import build_method
 from fieldctl.scenario import load_scenario
 from fieldctl.simulator import Simulator, make_vehicle
 from safety_filter import CBFSafetyFilter, FilterConfig, available_solvers
-from safety_filter.qp import INF, OSQPBank, QPLayout, QpsolversBank, check_solver, ruiz_equilibration
+from safety_filter.qp import INF, OSQPBank, QPLayout, QpsolversBank, ruiz_equilibration
+from safety_filter.solvers import check_solver
 
 
 def random_qps(layout, count, rng, infeasible_share=0.3):
@@ -96,10 +97,10 @@ def test_slack_of_two_contradictory_rows_is_the_minimal_violation():
 
 def test_solver_names():
     avail = available_solvers()
-    assert avail[0] == "osqp"
-    assert set(a for a in avail if ":" not in a) <= set(qpsolvers.available_solvers) | {"osqp"}
+    assert avail[:2] == ["active-set", "osqp"]
+    assert set(a for a in avail if ":" not in a) <= set(qpsolvers.available_solvers) | {"active-set", "osqp"}
     assert check_solver("daqp") == "daqp"
-    with pytest.raises(ValueError, match=r"unknown or unavailable QP solver 'nosuch'.*available: osqp"):
+    with pytest.raises(ValueError, match=r"unknown or unavailable QP solver 'nosuch'.*available: active-set, osqp"):
         check_solver("nosuch")
     if "proxqp" not in qpsolvers.available_solvers:
         with pytest.raises(ValueError, match="not installed here"):
@@ -207,7 +208,7 @@ def test_equilibrated_qp_has_unit_rows_and_the_same_solution():
 
 def test_osqp_bank_is_handed_the_equilibrated_qp_the_filter_builds():
     """The kernel's QP data equal the layout's own QP of the same rows, equilibrated by the bank."""
-    sc = load_scenario("circle-16")
+    sc = load_scenario("circle-16").with_overrides(methods={"cbf": {"solver": "osqp"}})
     sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=3.0))
     controller, f = build_method("cbf", sc)
     handed, rows_used = [], []
@@ -247,7 +248,7 @@ def test_qps_osqp_leaves_unfinished_are_solved_exactly_not_flown_as_fallbacks():
     from fieldctl.scenario import load_scenario
     from fieldctl.simulator import simulate
 
-    sc = load_scenario("circle-8").with_overrides(simulation={"t_max": 8.0})
+    sc = load_scenario("circle-8").with_overrides(simulation={"t_max": 8.0}, methods={"cbf": {"solver": "osqp"}})
     controller, filt = build_method("field+cbf", sc, 0)
     filt.config = replace(filt.config, max_iter=25)
     log = simulate(sc, controller, filt, seed=0)

@@ -80,7 +80,7 @@ def test_report_fields_for_every_uav():
     assert rep.intervened[0] and rep.intervened[1] and not rep.intervened[2]
     assert "separation:1" in rep.active_barriers[0] and "separation:0" in rep.active_barriers[1]
     assert "separation:1" in rep.violated_barriers[0]  # h < 0: the pair starts inside the cone
-    assert rep.status[2] == "solved"
+    assert rep.status[2] == "active set: solved"
     np.testing.assert_array_equal(u[2], u_ref[2])
     lo, hi = veh.rate_bounds(st)
     assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
@@ -92,7 +92,7 @@ def test_a_report_read_later_keeps_its_own_step():
     f, veh, st = setup_filter(sc)
     _, first = f.filter(view_of(sc, st), np.zeros((3, 3)))
     f.filter(view_of(sc, st, active=np.array([True, True, False])), np.zeros((3, 3)))  # UAV 2 lost
-    assert first.status[2] == "solved"  # not "inactive", which the later step would say
+    assert first.status[2] == "active set: solved"  # not "inactive", which the later step would say
     assert "separation:1" in first.active_barriers[0] and first.active_barriers[2] == ()
 
 

@@ -8,7 +8,6 @@ from comparisons.methods import build_method
 from fieldctl.scenario import ScenarioError, load_scenario
 from fieldctl.simulator import simulate
 from safety_filter import CBFSafetyFilter, FilterConfig
-from safety_filter.batched import BatchedCBFSafetyFilter
 from fieldctl.neighbours import NeighbourGraph
 from fieldctl.scenario import scenario_from_dict
 from fieldctl.simulator import SwarmView, make_vehicle
@@ -39,8 +38,8 @@ def fresh(sc, st, src, dst):
                      scenario=sc)
 
 
-def make_filter(sc, veh, cls=CBFSafetyFilter, **options):
-    f = cls(FilterConfig(**options))
+def make_filter(sc, veh, **options):
+    f = CBFSafetyFilter(FilterConfig(**options))
     f.reset(sc, veh)
     return f
 
@@ -52,16 +51,16 @@ def side_by_side():
     return sc, veh, st, fresh(sc, st, [0, 1], [1, 0])
 
 
-@pytest.mark.parametrize("cls", [CBFSafetyFilter, BatchedCBFSafetyFilter])
-def test_a_pair_not_in_conflict_is_held_by_default_and_left_alone_with_conflicts(cls):
+@pytest.mark.parametrize("solver", ["active-set", "osqp"])
+def test_a_pair_not_in_conflict_is_held_by_default_and_left_alone_with_conflicts(solver):
     sc, veh, st, v = side_by_side()
     towards = np.zeros((2, 3))
     towards[0, 1] = 0.3   # UAV 0 turns left, towards UAV 1 (chi' in rad/s)
     towards[1, 1] = -0.3  # UAV 1 turns right, towards UAV 0
-    held = make_filter(sc, veh, cls, batched=cls is BatchedCBFSafetyFilter)
+    held = make_filter(sc, veh, solver=solver)
     _, rep = held.filter(v, towards)
     assert rep.intervened.all()  # the cone holds the pair on its boundary
-    left = make_filter(sc, veh, cls, batched=cls is BatchedCBFSafetyFilter, separation_hold="conflicts")
+    left = make_filter(sc, veh, solver=solver, separation_hold="conflicts")
     u, rep = left.filter(v, towards)
     assert not rep.intervened.any() and np.allclose(u, towards)
 

@@ -1,10 +1,8 @@
-"""The CBF-QP safety filter with every UAV's QP solved in one compiled pass (exact dual active set).
+"""The ``active-set`` solver of the filter (the default): every UAV's QP solved exactly in one compiled pass.
 
-:class:`BatchedCBFSafetyFilter` builds exactly the QPs of
-:class:`safety_filter.filter.CBFSafetyFilter` (it *is* that filter: the barrier rows, the
-look-ahead phasing, the capping, the fallback and the report are inherited unchanged) and only
-swaps the per-UAV OSQP bank for :class:`BatchedActiveSetBank`, which solves all the small QPs in
-one call of :func:`safety_filter.kernels.solve_batch`.
+:class:`ActiveSetBank` solves all the small QPs that :class:`safety_filter.filter.CBFSafetyFilter`
+builds in one call of :func:`safety_filter.kernels.solve_batch`; it is registered as
+``active-set`` in :mod:`safety_filter.solvers`.
 
 The solver is the dual active-set method of Goldfarb and Idnani ("A numerically stable dual
 method for solving strictly convex quadratic programs", Math. Prog. 27, 1983), the method of
@@ -17,27 +15,27 @@ it cannot stall; its cost grows with the active rows, not with the conditioning.
 
 A QP the active-set pass does not solve (status ``infeasible``: the rate box is empty or the
 rows are numerically inconsistent; or the iteration cap) is re-solved by the reference path, a
-persistent per-UAV OSQP solver (:class:`safety_filter.qp.OSQPBank`, the reference filter's
+persistent per-UAV OSQP solver (:class:`safety_filter.qp.OSQPBank`, the ``osqp`` solver's
 settings, created for that UAV the first time it is needed). Those re-solves are counted
-(:attr:`BatchedActiveSetBank.resolved`) and their status text says why they happened; if OSQP
-fails too, the filter's usual fallback manoeuvre follows, exactly as in the reference filter.
+(:attr:`ActiveSetBank.resolved`) and their status text says why they happened; if OSQP
+fails too, the filter's usual fallback manoeuvre follows, as with every solver.
 
-Timing: the report's ``solve_time_s`` of a UAV is the batched pass's wall time divided by the
+Timing: the report's ``solve_time_s`` of a UAV is the pass's wall time divided by the
 number of UAVs in the batch (the amortised cost), plus its own OSQP re-solve time if it had one.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 
 from . import kernels as kern
-from .config import FilterConfig
-from .filter import CBFSafetyFilter
 from .qp import OSQP_OK, OSQP_STATUS, OSQPBank, QPLayout
 
+ACTIVE_SET_MAX_ITER = 100
+"""Cap on the constraints the pass adds per QP (each addition is one outer step; a QP of this
+filter, five variables, needs at most a few times five); a QP over the cap is re-solved by OSQP."""
 SOLVED = 1
 """The active-set pass solved the QP (shares OSQP's code for ``solved`` so reports read alike)."""
 RESOLVED_MAXITER = 100
@@ -46,7 +44,7 @@ RESOLVED_INFEASIBLE = 200
 """Offset of a status code: the pass found the QP infeasible, OSQP re-solved."""
 
 
-class BatchedActiveSetBank:
+class ActiveSetBank:
     """All UAVs' filter QPs solved exactly in one compiled pass (see the module docstring).
 
     Same interface as the filter's banks: :meth:`solve` (the barrier rows ``rows_z`` are given as
@@ -80,16 +78,16 @@ class BatchedActiveSetBank:
     (the filter's slack judge re-solves only the others, see ``CBFSafetyFilter._judge``)."""
 
     def __init__(self, layout: QPLayout, count: int, slack_quadratic: float, eps_abs: float = 1e-3,
-                 eps_rel: float = 1e-3, max_iter: int = 100, reference_max_iter: int = 4000,
+                 eps_rel: float = 1e-3, max_iter: int = ACTIVE_SET_MAX_ITER, reference_max_iter: int = 4000,
                  slack_linear: float = 0.0, envelope_priority: float = 1.0):
         for key, v, lo in (("max_iter", max_iter, 1), ("reference_max_iter", reference_max_iter, 10)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{key}: must be a whole number >= {lo}, got {v!r}")
         if not slack_quadratic > 0.0:
-            raise ValueError(f"slack_quadratic: the exact batched solver needs a strictly convex QP, so > 0; "
+            raise ValueError(f"slack_quadratic: the exact active-set solver needs a strictly convex QP, so > 0; "
                              f"got {slack_quadratic!r}")
         self.layout = layout
-        self.name = "batched-active-set"
+        self.name = "active-set"
         self.count = count
         self.slack_quadratic = float(slack_quadratic)
         self.eps_abs, self.eps_rel = float(eps_abs), float(eps_rel)
@@ -134,65 +132,15 @@ class BatchedActiveSetBank:
     def status_text(self, code: int) -> str:
         code = int(code)
         if code == SOLVED:
-            return "batched active set: solved"
+            return "active set: solved"
         if code >= RESOLVED_INFEASIBLE:
-            why, c = "batched active set: infeasible", code - RESOLVED_INFEASIBLE
+            why, c = "active set: infeasible", code - RESOLVED_INFEASIBLE
         else:
-            why, c = "batched active set: iteration limit", code - RESOLVED_MAXITER
+            why, c = "active set: iteration limit", code - RESOLVED_MAXITER
         return f"{why}; osqp re-solve: {OSQP_STATUS.get(c, f'osqp status {c}')}"
 
     def ok(self, status: np.ndarray) -> np.ndarray:
         return np.isin(status, self.ok_codes)
 
 
-class BatchedCBFSafetyFilter(CBFSafetyFilter):
-    """:class:`CBFSafetyFilter` with all UAVs' QPs solved in one compiled active-set pass.
-
-    Same protocol, same QPs (the rows are built by the inherited code), same reports and
-    fallback; only the solver differs (:class:`BatchedActiveSetBank`; see the module docstring).
-    ``config.solver`` must be ``"osqp"``: it names the reference path that re-solves a UAV whose
-    batched solve failed. After each :meth:`filter` call ``self.last`` also holds
-    ``batched_resolved`` (the UAVs re-solved by OSQP this step) and ``batched_time_s`` (the wall
-    time of the batched pass).
-
-    Parameters
-    ----------
-    config : FilterConfig, optional
-    max_iter : int
-        Cap on the active-set pass's outer steps per QP (default 100; OSQP's own cap,
-        ``config.max_iter``, applies to the re-solves).
-    """
-
-    def __init__(self, config: FilterConfig | None = None, max_iter: int = 100):
-        super().__init__(config)
-        if self.config.solver != "osqp":
-            raise ValueError(f"solver: the batched filter re-solves with the reference OSQP path, so it needs "
-                             f"solver = 'osqp'; got {self.config.solver!r}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
-            raise ValueError(f"max_iter: must be a whole number >= 1, got {max_iter!r}")
-        self.max_iter = max_iter
-
-    def reset(self, scenario, vehicle) -> None:
-        """As :meth:`CBFSafetyFilter.reset`, then the batched bank in place of the per-UAV OSQP one."""
-        cfg = self.config
-        # the parent's reset sets up one OSQP solver per UAV for solver = "osqp" (about a millisecond
-        # each, seconds at N = 4096) that this filter never uses: it is run with a qpsolvers name,
-        # whose bank costs nothing to build, and the re-solve path creates OSQP solvers on demand
-        self.config = replace(cfg, solver="daqp", batched=False)
-        try:
-            super().reset(scenario, vehicle)
-        finally:
-            self.config = cfg
-        self.bank = BatchedActiveSetBank(self.layout, self.count, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel,
-                                         max_iter=self.max_iter, reference_max_iter=cfg.max_iter,
-                                         slack_linear=cfg.slack_linear, envelope_priority=cfg.envelope_priority)
-
-    def filter(self, view, u_ref: np.ndarray):
-        """Filter ``u_ref`` (N, 3) of one step; returns ``(u, FilterStepReport)`` (see the class docstring)."""
-        u, report = super().filter(view, u_ref)
-        self.last["batched_resolved"] = self.bank.last_resolved
-        self.last["batched_time_s"] = self.bank.last_batch_time
-        return u, report
-
-
-__all__ = ["BatchedActiveSetBank", "BatchedCBFSafetyFilter"]
+__all__ = ["ACTIVE_SET_MAX_ITER", "ActiveSetBank"]

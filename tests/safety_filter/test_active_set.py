@@ -1,10 +1,10 @@
-"""BatchedCBFSafetyFilter against the per-UAV OSQP filter, the active-set pass on hand-computed QPs, and closed loop.
+"""The ``active-set`` solver against ``osqp``, the pass on hand-computed QPs, the solver registry, and closed loop.
 
 Tolerances. OSQP stops at a criterion whose dual tolerance is relative to ``|q|_inf`` (3000
 here: the envelope's exact slack penalty), so a "solved" acceleration is only accurate to about
 ``eps_rel * 3000 / 2``. The equivalence tests therefore run the OSQP filter at
 ``eps_abs = eps_rel = 1e-7`` (accurate to about 2e-4 m/s^2) and require the commands to agree within
-``U_TOL = 1e-3`` (in m/s^2 for V', rad/s for chi' and gamma'). The batched pass is exact, so it
+``U_TOL = 1e-3`` (in m/s^2 for V', rad/s for chi' and gamma'). The active-set pass is exact, so it
 must agree with another exact active-set solver (DAQP through the filter's qpsolvers path) to
 ``EXACT_TOL``.
 """
@@ -16,11 +16,12 @@ import pytest
 
 from comparisons.methods import build_method
 from fieldctl.neighbours import NeighbourGraph
-from fieldctl.scenario import load_scenario, scenario_from_dict
+from fieldctl.scenario import ScenarioError, load_scenario, scenario_from_dict
 from fieldctl.simulator import SwarmView, make_vehicle, simulate
 from fieldctl.vehicle import CHI, GAMMA, H, V
-from safety_filter import CBFSafetyFilter, FilterConfig
-from safety_filter.batched import BatchedActiveSetBank, BatchedCBFSafetyFilter
+from safety_filter import CBFSafetyFilter, FilterConfig, available_solvers, register_solver
+from safety_filter import solvers
+from safety_filter.active_set import ActiveSetBank
 from safety_filter.filter import ACTIVE_TOL
 from safety_filter.qp import INF, QPLayout
 
@@ -35,7 +36,7 @@ def random_scenario(count=48, side=220.0, seed=3):
     pos = rng.uniform(0.0, side, (count, 2))
     uavs = [dict(position=[float(p[0]), float(p[1]), 100.0], speed=15.0, heading_deg=0.0,
                  destination=[float(side - p[0]), float(side - p[1]), 100.0]) for p in pos]
-    doc = dict(name="batched-random", uavs=uavs, simulation=dict(dt=0.05, t_max=5.0),
+    doc = dict(name="active-set-random", uavs=uavs, simulation=dict(dt=0.05, t_max=5.0),
                jitter=dict(position_std=0.0, heading_std_deg=0.0),
                field=dict(preset="gas", sensing_range=80.0))
     return scenario_from_dict(doc)
@@ -60,9 +61,9 @@ def random_view(sc, veh, rng):
     return view, rng.uniform(lo, hi)
 
 
-def filters(sc, veh, **batched_options):
-    ref = CBFSafetyFilter(FilterConfig(**TIGHT))
-    bat = BatchedCBFSafetyFilter(FilterConfig(**TIGHT), **batched_options)
+def filters(sc, veh):
+    ref = CBFSafetyFilter(FilterConfig(solver="osqp", **TIGHT))
+    bat = CBFSafetyFilter(FilterConfig(solver="active-set", **TIGHT))
     exact = CBFSafetyFilter(FilterConfig(solver="daqp"))
     for f in (ref, bat, exact):
         f.reset(sc, veh)
@@ -91,7 +92,7 @@ def well_conditioned(f, view, report):
 
 
 # ------------------------------------------------------------------------------------------
-def test_batched_equals_per_uav_osqp_on_random_views():
+def test_active_set_equals_per_uav_osqp_on_random_views():
     sc = random_scenario()
     veh = make_vehicle(sc)
     ref, bat, exact = filters(sc, veh)
@@ -104,10 +105,10 @@ def test_batched_equals_per_uav_osqp_on_random_views():
         ub, rb = bat.filter(view, u_ref)
         ue, re_ = exact.filter(view, u_ref)
         # every UAV solved by the active-set pass itself, exactly
-        resolved = bat.last["batched_resolved"]
+        resolved = bat.last["resolved"]
         n_resolved += len(resolved)
         mine = np.flatnonzero(~rb.fallback)
-        assert all(rb.status[i].startswith("batched active set: solved") for i in mine)
+        assert all(rb.status[i].startswith("active set: solved") for i in mine)
         assert np.abs(ub - ua).max() <= U_TOL
         assert np.abs(ub - ue).max() <= EXACT_TOL and np.abs(ua - ue).max() <= U_TOL
         # the same report wherever the answer is not borderline
@@ -129,7 +130,7 @@ def test_active_set_on_hand_computed_qps():
     """One row ``z_V >= 2`` from ``z_ref = (1, 0, 0)``; a row the box cannot meet (slack 2); and three
     rows that only a shared slack reconciles: ``z_V >= 2``, ``z_chi >= 1``, ``z_V + z_chi <= 2.5``."""
     lay = QPLayout(n_env=1, n_sep=3, n_obs=0, n_geo=0)
-    bank = BatchedActiveSetBank(lay, 3, slack_quadratic=100.0)
+    bank = ActiveSetBank(lay, 3, slack_quadratic=100.0)
     z_ref = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     rows = np.zeros((3, 4, 3))
     b = np.full((3, 4), -INF)
@@ -158,52 +159,95 @@ def test_active_set_on_hand_computed_qps():
 def test_active_set_reports_an_empty_box_and_osqp_confirms():
     """A rate box with ``z_lo > z_hi``: the pass reports infeasible, and OSQP's re-solve rejects the data."""
     lay = QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0)
-    bank = BatchedActiveSetBank(lay, 1, slack_quadratic=100.0)
+    bank = ActiveSetBank(lay, 1, slack_quadratic=100.0)
     lower, upper = lay.bounds(np.array([[2.0, 0.0, 0.0]]), np.array([[1.0, 1.0, 1.0]]), np.full((1, 2), -INF))
     q = lay.linear_cost(np.zeros((1, 3)), 300.0, 10.0)
     _, status, _ = bank.solve(np.arange(1), q, lower, upper, np.zeros((1, 2, 3)))
     assert bank.status_text(status[0]).startswith(
-        "batched active set: infeasible; osqp re-solve: problem data rejected")
+        "active set: infeasible; osqp re-solve: problem data rejected")
     assert not bank.ok(status).any() and bank.resolved == 1
 
 
 def test_unconverged_uavs_are_re_solved_by_osqp_and_counted():
     sc = random_scenario(count=16, side=120.0, seed=8)
     veh = make_vehicle(sc)
-    ref = CBFSafetyFilter(FilterConfig())
-    bat = BatchedCBFSafetyFilter(FilterConfig(), max_iter=1)
+    ref = CBFSafetyFilter(FilterConfig(solver="osqp"))
+    bat = CBFSafetyFilter(FilterConfig())
     ref.reset(sc, veh)
     bat.reset(sc, veh)
+    cfg = bat.config
+    bat.bank = ActiveSetBank(bat.layout, sc.count, cfg.slack_quadratic, cfg.eps_abs, cfg.eps_rel, max_iter=1,
+                             reference_max_iter=cfg.max_iter, slack_linear=cfg.slack_linear,
+                             envelope_priority=cfg.envelope_priority)
     view, u_ref = random_view(sc, veh, np.random.default_rng(4))
     ua, ra = ref.filter(view, u_ref)
     ub, rb = bat.filter(view, u_ref)
     # one step adds one row: a UAV whose reference meets every row is solved by the first scan,
     # every other one goes to its own OSQP solver, which starts cold like the reference's, so
     # all the answers are the reference's
-    resolved = bat.last["batched_resolved"]
+    resolved = bat.last["resolved"]
     assert len(resolved) == bat.bank.resolved and set(np.flatnonzero(ra.intervened)) <= set(resolved.tolist())
-    assert all(rb.status[i].startswith("batched active set: iteration limit; osqp re-solve: solved") for i in resolved)
-    assert all(rb.status[i] == "batched active set: solved" for i in set(range(sc.count)) - set(resolved.tolist()))
+    assert all(rb.status[i].startswith("active set: iteration limit; osqp re-solve: solved") for i in resolved)
+    assert all(rb.status[i] == "active set: solved" for i in set(range(sc.count)) - set(resolved.tolist()))
     np.testing.assert_allclose(ub, ua, atol=1e-9)
     np.testing.assert_array_equal(ra.intervened, rb.intervened)
     assert np.all(rb.solve_time_s > 0.0)
 
 
 def test_options_are_validated():
-    with pytest.raises(ValueError, match="solver"):
-        BatchedCBFSafetyFilter(FilterConfig(solver="daqp"))
     with pytest.raises(ValueError, match="max_iter"):
-        BatchedCBFSafetyFilter(max_iter=0)
+        ActiveSetBank(QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0), 1, slack_quadratic=100.0, max_iter=0)
     with pytest.raises(ValueError, match="max_iter"):
-        BatchedCBFSafetyFilter(max_iter=1.5)
+        ActiveSetBank(QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0), 1, slack_quadratic=100.0, max_iter=1.5)
+    with pytest.raises(ValueError, match="slack_quadratic"):
+        ActiveSetBank(QPLayout(n_env=1, n_sep=1, n_obs=0, n_geo=0), 1, slack_quadratic=0.0)
 
 
-def test_cbf_with_batched_filter_keeps_circle_16_separated():
+def test_the_default_solver_is_active_set_and_each_name_picks_its_bank():
+    sc = random_scenario(count=4, side=60.0)
+    veh = make_vehicle(sc)
+    banks = {}
+    for name in (None, "active-set", "osqp", "daqp", "qpsolvers:osqp"):
+        f = CBFSafetyFilter(FilterConfig() if name is None else FilterConfig(solver=name))
+        f.reset(sc, veh)
+        banks[name] = type(f.bank).__name__
+    assert banks == {None: "ActiveSetBank", "active-set": "ActiveSetBank", "osqp": "OSQPBank",
+                     "daqp": "QpsolversBank", "qpsolvers:osqp": "QpsolversBank"}
+    assert available_solvers()[:2] == ["active-set", "osqp"]
+
+
+def test_an_unknown_solver_is_a_scenario_error_listing_the_available_ones():
+    with pytest.raises(ScenarioError, match=r"methods.cbf.solver: unknown or unavailable QP solver 'nosuch'; "
+                                            r"available: active-set, osqp, "):
+        FilterConfig.from_options({"solver": "nosuch"})
+
+
+def test_a_registered_solver_is_chosen_by_its_name(monkeypatch):
+    monkeypatch.setattr(solvers, "_REGISTRY", dict(solvers._REGISTRY))   # the registration ends with the test
+    calls = []
+
+    def factory(layout, count, cfg):
+        calls.append((count, cfg.solver))
+        return ActiveSetBank(layout, count, cfg.slack_quadratic)
+
+    register_solver("my-active-set", factory)
+    sc = random_scenario(count=4, side=60.0)
+    veh = make_vehicle(sc)
+    f = CBFSafetyFilter(FilterConfig.from_options({"solver": "my-active-set"}))
+    f.reset(sc, veh)
+    view, u_ref = random_view(sc, veh, np.random.default_rng(0))
+    u, rep = f.filter(view, u_ref)
+    assert calls == [(4, "my-active-set")] and np.isfinite(u).all() and "my-active-set" in available_solvers()
+    with pytest.raises(ValueError, match="built in"):
+        register_solver("osqp", factory)
+
+
+def test_cbf_with_the_active_set_solver_keeps_circle_16_separated():
     """circle-16 through the crossing (16 s: every pair meets near the centre at about 10 s)."""
     sc = load_scenario("circle-16")
     sc = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, t_max=16.0))
-    controller, ref = build_method("cbf", sc)
-    filt = BatchedCBFSafetyFilter(ref.config)
+    controller, filt = build_method("cbf", sc)
+    assert filt.config.solver == "active-set"
     log = simulate(sc, controller, filt, seed=0, method="cbf")
     assert log.error is None
     p = log.states[:, :, :3]
