@@ -59,7 +59,20 @@ Sampled data. The simulator holds (phi, n, T) over a step of ``dt``. For an enve
 with ``|h''| <= c`` over a hold, ``k dt <= 1`` gives
 ``h_{t+1} - m >= (1 - k dt)(h_t - m) - c dt^2 / 2``, so shrinking the safe set by
 ``m = c dt / (2 k)`` keeps the true one (``c`` is estimated once from eq. 1 over the envelope's
-corners). For the cones the relative path bends away from the straight line by at most
+corners). The climb and descent rows need less: the argument uses only ``h'' >= -c``, and
+only while the vertical rate ``w = V sin g`` is near its limit. Over a hold ``|w'| <= a_max``
+and ``|w''| <= c_all`` (the two-sided bound), so a UAV whose ``w`` is below ``climb_max - r``,
+``r = a_max dt + c_all dt^2 / 2``, at any instant of a hold stays below ``climb_max`` for the
+rest of it; ``c`` is therefore the largest ``w''`` under a held command of the rate box at the
+states with ``w`` in ``[climb_max - r, climb_max]`` (the descent row's is its mirror image). Under
+a hold eq. 1 gives ``w'' = V' (cos g gamma' - sin g D_V / m) - V sin g gamma'^2`` (``D_V`` the
+drag's speed derivative): climbing, the centripetal term only lowers it, so ``c`` is about
+1.4 m/s^3 against ``c_all`` = 9.2 (dt = 0.1 s), and the climb row's bound 2.96 m/s, not 2.77,
+lies above the autopilot's own guard (``0.98 climb_max`` = 2.94 m/s): at equal gains
+(``envelope_gain`` = ``guard_gain``) a reference that meets the guard meets the row and is not
+cut. (A longer hold widens the band and ``c`` with it: from dt = 0.13 s on the row lies below
+the guard again, still certified.)
+For the cones the relative path bends away from the straight line by at most
 ``a_rel dt^2 / 2`` per hold and a deficit decays by ``k dt`` per step, so the keep-out radius
 is enlarged by ``m = a_rel dt (dt + 1/k) / 2``. The walls and the geofence take their normal
 speed at the middle of the hold.
@@ -217,13 +230,18 @@ class FilterInputError(UserError):
     """Numbers reaching the filter that it cannot act on (a non-finite state or reference)."""
 
 
-def sampled_data_bounds(vehicle, samples: int = 5) -> dict:
+def sampled_data_bounds(vehicle, samples: int = 5, dt: float | None = None) -> dict:
     """Bounds used for the sampled-data margins, estimated from eq. 1 over the envelope.
 
     For states across the speed band and the admissible flight-path angles, and every corner of
     the rate box held as constant (phi, n, T) (the simulator's zero-order hold), the second time
     derivative of each envelope barrier is taken by finite differences along eq. 1; the maxima are
     returned with the largest acceleration magnitude ``|a|`` (m/s^2) the box allows.
+
+    With the hold ``dt`` [s] also ``"climb_rate"`` and ``"descent_rate"``: the one-sided bounds
+    of the climb and descent rows (module docstring, "Sampled data"), the largest rise of the
+    vertical rate's acceleration towards the limit over the states one hold can take to it
+    (:func:`_near_limit_bound`); without ``dt`` both are ``"vertical_rate"``.
     """
     env = vehicle.envelope
     speeds = np.linspace(env.v_min, env.v_max, samples)
@@ -257,7 +275,43 @@ def sampled_data_bounds(vehicle, samples: int = 5) -> dict:
         r = vehicle.rates(st, ctrl)
         acc = np.sqrt(r[:, 0] ** 2 + (st[:, V] * np.cos(st[:, GAMMA]) * r[:, 1]) ** 2 + (st[:, V] * r[:, 2]) ** 2)
         out["accel"] = max(out["accel"], float(acc.max()))
+    out["climb_rate"] = out["descent_rate"] = out["vertical_rate"]
+    if dt is not None:
+        reach = out["accel"] * dt + 0.5 * out["vertical_rate"] * dt**2
+        out["climb_rate"] = min(out["vertical_rate"], _near_limit_bound(vehicle, 1.0, reach, samples))
+        out["descent_rate"] = min(out["vertical_rate"], _near_limit_bound(vehicle, -1.0, reach, samples))
     return out
+
+
+def _near_limit_bound(vehicle, sense: float, reach: float, samples: int) -> float:
+    """The largest ``sense * w''`` (``w = V sin g``, m/s^3) under a held command of the rate box,
+    over the states whose ``sense * w`` lies within ``reach`` of the climb (``sense`` 1) or descent
+    (-1) limit.
+
+    The box is sampled inside as well as at its corners: ``w''`` is quadratic in gamma' (the
+    centripetal ``-V sin g gamma'^2``), so its maximum may lie between them.
+    """
+    env = vehicle.envelope
+    limit = env.climb_rate_max if sense > 0 else env.descent_rate_max
+    rows = []
+    for v in np.linspace(env.v_min, env.v_max, 2 * samples + 1):
+        for w in np.linspace(limit - reach, limit, samples):
+            g = sense * math.asin(min(max(w / v, -1.0), 1.0))
+            rows.append((0.0, 0.0, 0.5 * (env.h_min + env.h_max), v, g, 0.3))
+    levels = np.linspace(0.0, 1.0, samples)
+    frac = np.array(np.meshgrid(levels, levels, levels)).reshape(3, -1).T
+    st = np.repeat(np.array(rows), len(frac), axis=0)   # every state with every sampled command
+    lo, hi = vehicle.rate_bounds(st)
+    ctrl = vehicle.controls_for_rates(st, lo + (hi - lo) * np.tile(frac, (len(rows), 1)))
+    d = vehicle.derivatives(st, ctrl)
+
+    def w_dot(s):
+        r = vehicle.rates(s, ctrl)
+        return r[:, 0] * np.sin(s[:, GAMMA]) + s[:, V] * np.cos(s[:, GAMMA]) * r[:, 2]
+
+    delta = 1e-5
+    w_dd = (w_dot(st + delta * d) - w_dot(st - delta * d)) / (2.0 * delta)
+    return max(0.0, float(np.max(sense * w_dd)))
 
 
 class CBFSafetyFilter:
@@ -315,11 +369,13 @@ class CBFSafetyFilter:
         self.cooperative = np.ones(n, bool) if cfg.cooperative is None else np.array(cfg.cooperative, bool)
         env = vehicle.envelope
         self.envelope = env
-        bounds = sampled_data_bounds(vehicle)
+        bounds = sampled_data_bounds(vehicle, dt=dt)
         self.bounds = bounds
         ke = cfg.envelope_gain
         self.margin_speed = bounds["speed"] * dt / (2.0 * ke)
-        self.margin_vrate = bounds["vertical_rate"] * dt / (2.0 * ke)
+        # one-sided and near the limit (module docstring, "Sampled data"): 0.04 m/s, not 0.23, at dt = 0.1 s
+        self.margin_climb = bounds["climb_rate"] * dt / (2.0 * ke)
+        self.margin_descent = bounds["descent_rate"] * dt / (2.0 * ke)
         self.margin_alt = bounds["altitude"] * dt / (2.0 * ke)
         # guaranteed accelerations at level flight (the rate box is widest there for chi' and gamma')
         level = np.array([[0.0, 0.0, 0.5 * (env.h_min + env.h_max), env.v_min, 0.0, 0.0]])
@@ -381,7 +437,7 @@ class CBFSafetyFilter:
         self.weights_sqrt = np.sqrt([cfg.weight_speed, cfg.weight_turn, cfg.weight_climb])
         # the envelope rows' bounds, in ENV_NAMES order, with their sampled-data margins
         env_bounds = (env.v_min + self.margin_speed, env.v_max - self.margin_speed,
-                      env.climb_rate_max - self.margin_vrate, env.descent_rate_max - self.margin_vrate,
+                      env.climb_rate_max - self.margin_climb, env.descent_rate_max - self.margin_descent,
                       env.h_min + self.margin_alt, env.h_max - self.margin_alt)
         look_ahead = 0.0 if cfg.look_ahead is None else float(cfg.look_ahead)
         # a neighbour's deviation from its dead-reckoned message, in the ball's coordinates (x, y, s h)
