@@ -42,7 +42,7 @@ from fieldctl.scenario import Scenario, as_scenario
 from fieldctl.simulator import simulate
 
 from .methods import build_method, check_method_tables, get_method
-from .metrics import METRIC_KEYS, TIMING_KEYS, compute_metrics, dep, empty_metrics
+from .metrics import METRIC_KEYS, TIMING_KEYS, TrackMetrics, compute_metrics, dep, empty_metrics
 from .pool import failure_text, run_tasks
 from .store import (NO_FINGERPRINT, STORE_NAME, ResultStore, RunRecord, _version, atomic_write_text, machine_info,
                     provenance, software_versions, write_csv_atomic)
@@ -91,8 +91,9 @@ class _Deadline:
 
 
 def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None = None, *, progress=None,
-        sink=None):
-    """Build ``method`` and fly it once (``progress``, ``sink``: those of :func:`fieldctl.simulator.simulate`).
+        sink=None, track=None):
+    """Build ``method`` and fly it once (``progress``, ``sink``, ``track``: those of
+    :func:`fieldctl.simulator.simulate`).
 
     Returns ``(log, None, wall_s)``, or ``(None, error text, wall_s)`` on failure, with ``wall_s``
     the wall time spent building and flying. Failures caught: the method cannot be built for the
@@ -114,7 +115,8 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
         if safety_filter is not None:
             safety_filter = _Deadline(safety_filter, deadline, time_limit_s)
     try:
-        log = simulate(scenario, controller, safety_filter, seed=seed, method=method, progress=progress, sink=sink)
+        log = simulate(scenario, controller, safety_filter, seed=seed, method=method, progress=progress, sink=sink,
+                       track=track)
     except RunTimeout as exc:
         return None, f"timeout: {exc}", time.perf_counter() - start
     except Exception as exc:
@@ -132,7 +134,7 @@ def fly(scenario: Scenario, method: str, seed: int, time_limit_s: float | None =
 
 
 def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_limit_s: float | None = None,
-            keep_log: bool = True, progress=None, sink=None):
+            keep_log: bool = True, progress=None, sink=None, stream_metrics: bool | None = None):
     """Fly one method on one scenario with one seed and compute its metrics.
 
     Parameters
@@ -158,6 +160,15 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     sink : object, optional
         Streams the run of ``method`` to its files as it goes (:class:`fieldctl.stream.RunFiles`,
         as ``fieldctl run`` does; :func:`fieldctl.simulator.simulate`).
+    stream_metrics : bool, optional
+        Judge the metrics that need the logged rows as the run goes
+        (:class:`comparisons.metrics.track.TrackMetrics`, the simulator's ``track``) instead of
+        keeping its full-resolution log, for the method's run and the reference run: memory
+        bounded by the swarm size and a chunk of rows, not by the run's length (the returned log
+        then holds a thinned copy of the rows and ``track_summary``). The integer, minimum and
+        maximum metrics are those of the full log, the sums equal up to rounding. Default: True
+        when ``sink`` does not keep the log (its ``keep_log`` False, as
+        :class:`fieldctl.stream.RunFiles` by default), else False.
 
     Returns
     -------
@@ -176,11 +187,14 @@ def run_one(scenario, method: str, seed: int, *, reference: bool = True, time_li
     sc = as_scenario(scenario)
     get_method(method)
     check_method_tables(sc)
+    if stream_metrics is None:
+        stream_metrics = sink is not None and not getattr(sink, "keep_log", True)
     ref = None
     if reference and method != REFERENCE_METHOD:
         # flown first: its log is freed before the method's run, so that the two are never in memory together
-        _, ref = run_one(sc, REFERENCE_METHOD, seed, reference=False, keep_log=False)
-    log, error, wall = fly(sc, method, seed, time_limit_s, progress=progress, sink=sink)
+        _, ref = run_one(sc, REFERENCE_METHOD, seed, reference=False, keep_log=False, stream_metrics=stream_metrics)
+    track = TrackMetrics(sc) if stream_metrics else None
+    log, error, wall = fly(sc, method, seed, time_limit_s, progress=progress, sink=sink, track=track)
     if log is None:
         return None, empty_metrics(error, wall_time_s=wall)
     try:

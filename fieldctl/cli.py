@@ -457,9 +457,11 @@ def _cmd_run(args) -> int:
     show = args.progress if args.progress is not None else _is_terminal(sys.stderr)
     display = RunProgress(scenario, bar=show)
     out.mkdir(parents=True, exist_ok=True)
-    # the trajectory and the filter record are streamed to their files as the run goes, and the
-    # filter's figures kept as running sums (the figures of --plot still need its reports)
-    sink = RunFiles(out, args.format, run_metadata(scenario, args.method, seed), keep_filter_reports=args.plot)
+    # the trajectory and the filter record are streamed to their files as the run goes, the
+    # filter's figures kept as running sums and the metrics judged chunk by chunk (memory bounded
+    # by the swarm and a chunk; the figures of --plot still need the full log and the reports)
+    sink = RunFiles(out, args.format, run_metadata(scenario, args.method, seed), keep_filter_reports=args.plot,
+                    keep_log=args.plot)
     try:
         with _compile_notice(display.say, filtered) as built:
             if show and args.method != REFERENCE_METHOD:  # the bar opens with the method's own run

@@ -55,18 +55,40 @@ from .stream import FilterTally
 from .vehicle import STATE_DIM
 
 
+TRACK_CHUNK_ROWS = 1 << 16
+"""UAV-rows of the logged rows handed to a ``track`` at a time (:class:`Simulator`)."""
+
+THINNED_ROWS = 128
+"""About this many logged rows (evenly spaced, the first and the last included) are kept in the
+log of a run whose rows went to a ``track`` (:class:`Simulator`)."""
+
+
 class _Rows:
     """The logged rows, written in place into arrays that grow by doubling (``ndarray.resize``:
     a ``realloc``, which for large blocks remaps the pages rather than copying them), trimmed to
     the rows logged at the end (:meth:`trimmed`): no list of per-step arrays to stack at the end,
-    which held the log twice. At most ``capacity`` rows are ever needed."""
+    which held the log twice. At most ``capacity`` rows are ever needed.
+
+    With ``flush`` (a callable taking the arrays of some consecutive rows, ``(t, states, controls,
+    rates_ref, rates)``) the rows are not kept: they are buffered in chunks of some
+    :data:`TRACK_CHUNK_ROWS` UAV-rows handed to ``flush`` when the next row comes (so that a row
+    goes once the flight has logged the one after it) and at :meth:`trimmed`, which then returns
+    a thinned copy: every ``capacity / THINNED_ROWS``-th row, and the last."""
 
     NAMES = ("t", "states", "controls", "rates_ref", "rates")
 
-    def __init__(self, capacity: int, n: int):
+    def __init__(self, capacity: int, n: int, flush: Callable | None = None):
         self.k = 0
         self.capacity = max(1, int(capacity))
-        rows = min(self.capacity, max(16, (1 << 24) // max(1, n * 120)))  # some 16 MB to begin with
+        self.flush = flush
+        self.last_t = float("nan")  # the time of the last row logged
+        if flush is None:
+            rows = min(self.capacity, max(16, (1 << 24) // max(1, n * 120)))  # some 16 MB to begin with
+        else:
+            rows = min(self.capacity, max(1, TRACK_CHUNK_ROWS // max(1, n)))
+            self.thin = max(1, -(-self.capacity // THINNED_ROWS))
+            self.logged = 0  # rows logged, flushed or not
+            self.kept: list = []  # the thinned rows (index, t, state, controls, rates_ref, rates)
         self.t = np.empty(rows)
         self.states = np.empty((rows, n, STATE_DIM))
         self.controls = np.empty((rows, n, 3))
@@ -78,21 +100,46 @@ class _Rows:
             a = getattr(self, name)
             a.resize((rows,) + a.shape[1:], refcheck=False)  # no view of these arrays exists
 
+    def _flush(self) -> None:
+        if self.k:
+            self.flush(*(getattr(self, name)[:self.k] for name in self.NAMES))
+            self.k = 0
+
     def add(self, t, s, c, ur, u):
         k = self.k
         if k == len(self.t):
-            self._resize(max(2 * k, min(self.capacity, k + 16)) if k < self.capacity else 2 * k)
+            if self.flush is not None:
+                self._flush()
+                k = 0
+            else:
+                self._resize(max(2 * k, min(self.capacity, k + 16)) if k < self.capacity else 2 * k)
         self.t[k] = t
         self.states[k] = s
         self.controls[k] = c
         self.rates_ref[k] = ur
         self.rates[k] = u
         self.k = k + 1
+        self.last_t = t
+        if self.flush is not None:
+            if self.logged % self.thin == 0:
+                self.kept.append((self.logged, t, np.array(s), np.array(c), np.array(ur), np.array(u)))
+            self.logged += 1
 
     def trimmed(self) -> tuple[np.ndarray, ...]:
-        """The arrays of the rows logged, (t, states, controls, rates_ref, rates)."""
-        self._resize(self.k)
-        return tuple(getattr(self, name) for name in self.NAMES)
+        """The arrays of the rows logged, (t, states, controls, rates_ref, rates) (with ``flush``:
+        of the thinned rows, the rest flushed)."""
+        if self.flush is None:
+            self._resize(self.k)
+            return tuple(getattr(self, name) for name in self.NAMES)
+        if self.k and (not self.kept or self.kept[-1][0] != self.logged - 1):
+            j = self.k - 1
+            self.kept.append((self.logged - 1, self.t[j], *(np.array(getattr(self, name)[j])
+                                                            for name in self.NAMES[1:])))
+        self._flush()
+        n = self.states.shape[1]
+        shapes = ((), (n, STATE_DIM), (n, 3), (n, 3), (n, 3))
+        return tuple(np.array([row[1 + i] for row in self.kept], float).reshape((len(self.kept),) + shape)
+                     for i, shape in enumerate(shapes))
 
 
 @dataclass
@@ -123,6 +170,14 @@ class RunLog:
     does not keep them (``fieldctl run``, :class:`fieldctl.stream.RunFiles`): the running figures
     of the same reports over the flying UAV-steps (:class:`fieldctl.stream.FilterTally`), from
     which :mod:`comparisons.metrics` computes the same ``filter_*`` values; None otherwise.
+
+    ``track_summary`` is set in a run flown with a ``track`` (:class:`Simulator`; e.g.
+    :class:`comparisons.metrics.track.TrackMetrics`, which ``fieldctl run`` uses): what the
+    track's ``finish`` returned, the running figures of the logged rows, from which
+    :mod:`comparisons.metrics` computes the metrics that need them. The rows themselves went to
+    the track and are not kept: ``t``, ``states``, ``controls``, ``rates_ref`` and ``rates``
+    then hold a thinned copy (some :data:`THINNED_ROWS` evenly spaced logged rows, the first and
+    the last included), for a look at the track, not for metrics. None otherwise.
     """
 
     scenario: Scenario
@@ -146,6 +201,7 @@ class RunLog:
     separation_interp_bound_m: float = float("nan")
     extra: dict = field(default_factory=dict)
     removal_time: np.ndarray | None = None
+    track_summary: dict | None = None
 
     @property
     def count(self) -> int:
@@ -202,13 +258,23 @@ class Simulator:
         run ended (also with an ``error``) and ``abort()`` when it raised. A sink whose
         ``keep_filter_reports`` is False makes the log keep the filter's running figures
         (:attr:`RunLog.filter_summary`) instead of its (steps, N) reports. None: nothing streamed.
+    track : object, optional
+        Takes the logged rows instead of the log (a full-resolution log is then not kept): the
+        simulator calls ``add(t, states, controls, rates_ref, rates, active, removal_time,
+        arrival_time)`` with chunks of consecutive logged rows ((k,), (k, N, 6), (k, N, 3) x 3;
+        arrays of the simulator's, to copy if kept) and the flight's (N,) flags as they stand,
+        a row only once the next one is logged or the run ended (when which UAVs flew it is
+        final), and ``finish(active, arrival_time)`` when the run ended, whose result is
+        :attr:`RunLog.track_summary`; the log keeps a thinned copy of the rows.
+        :class:`comparisons.metrics.track.TrackMetrics` is one. None: the log keeps every row.
     """
 
     def __init__(self, scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None,
                  seed: int = 0, method: str = "",
-                 progress: Callable[[float, float], object] | None = None, sink=None):
+                 progress: Callable[[float, float], object] | None = None, sink=None, track=None):
         self.scenario = scenario
         self.sink = sink
+        self.track = track
         self.progress = progress
         self.controller = controller
         self.safety_filter = safety_filter
@@ -245,7 +311,12 @@ class Simulator:
         n_steps = flight.n_steps
 
         log_every = sim.log_every
-        rows = _Rows(n_steps // log_every + 2, n)  # the logged rows, filled in place (no list to stack)
+        track = self.track
+        flush = None
+        if track is not None:  # the rows go to the track chunk by chunk, with the flight's flags as they stand
+            def flush(*chunk):
+                track.add(*chunk, active, removal_time, arrival_time)
+        rows = _Rows(n_steps // log_every + 2, n, flush)  # the logged rows, filled in place (no list to stack)
         ctrl_time, filt_time = [], []
         reports = {"intervened": [], "infeasible": [], "fallback": [], "slack": [], "solve_time_s": [],
                    "inaccurate": [], "barrier_relaxed": [], "rows_dropped": [], "one_way_rows": [],
@@ -333,7 +404,7 @@ class Simulator:
                     break
                 check_done = False
         wall = time.perf_counter() - start
-        if rows.t[rows.k - 1] != t and error is None:
+        if rows.last_t != t and error is None:
             record(t, state, controls, u_ref, u)
         rep_arrays = {k: (np.stack(v) if v else np.zeros((0, n))) for k, v in reports.items()}
         extra = {}
@@ -354,20 +425,21 @@ class Simulator:
         if saturation is not None:
             extra["saturation"] = saturation.totals()  # SaturationTally.totals; read by comparisons.metrics
         log_t, log_s, log_c, log_uref, log_u = rows.trimmed()
+        track_summary = None if track is None else track.finish(active, arrival_time)
         return RunLog(scenario=sc, seed=self.seed, method=self.method, t=log_t,
                       states=log_s, controls=log_c, rates_ref=log_uref,
                       rates=log_u, arrival_time=arrival_time, active=active.copy(),
                       removal_time=removal_time, steps=step,
                       wall_time_s=wall, controller_time_s=np.array(ctrl_time), filter_time_s=np.array(filt_time),
                       filter_reports=rep_arrays, error=error, extra=extra,
-                      filter_summary=None if tally is None else tally.summary(),
+                      filter_summary=None if tally is None else tally.summary(), track_summary=track_summary,
                       separation=separation.summary(),
                       separation_interp_bound_m=interpolation_error_bound(vehicle.acceleration_bound(), dt))
 
 
 def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFilter | None = None, seed: int = 0,
              method: str = "", *,
-             progress: Callable[[float, float], object] | None = None, sink=None) -> RunLog:
+             progress: Callable[[float, float], object] | None = None, sink=None, track=None) -> RunLog:
     """Fly ``scenario`` once (see :class:`Simulator`).
 
     Parameters
@@ -397,6 +469,9 @@ def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFi
     sink : object, optional
         Streams the run's rows as it goes (the ``sink`` of :class:`Simulator`; e.g.
         :class:`fieldctl.stream.RunFiles`, which writes ``trajectory.parquet`` in chunks).
+    track : object, optional
+        Takes the logged rows chunk by chunk instead of the log (the ``track`` of
+        :class:`Simulator`; e.g. :class:`comparisons.metrics.track.TrackMetrics`).
 
     Returns
     -------
@@ -414,8 +489,10 @@ def simulate(scenario: Scenario, controller: Controller, safety_filter: SafetyFi
     >>> log.error is None, log.states.shape[1]
     (True, 4)
     """
-    return Simulator(scenario, controller, safety_filter, seed, method, progress=progress, sink=sink).run()
+    return Simulator(scenario, controller, safety_filter, seed, method, progress=progress, sink=sink,
+                     track=track).run()
 
 
 __all__ = ["Simulator", "SimulationError", "SwarmView", "FilterStepReport", "RunLog", "simulate", "Flight",
-           "own_estimate", "make_vehicle", "Controller", "SafetyFilter", "BARRIER_FAMILIES", "STATE_DIM"]
+           "own_estimate", "make_vehicle", "Controller", "SafetyFilter", "BARRIER_FAMILIES", "STATE_DIM",
+           "TRACK_CHUNK_ROWS", "THINNED_ROWS"]

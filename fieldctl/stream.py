@@ -162,6 +162,12 @@ class RunFiles:
         Tell the simulator to keep the filter's per-step arrays in the log as well
         (``RunLog.filter_reports``; the figures need them); False (the default) keeps only their
         running figures (``RunLog.filter_summary``, :class:`FilterTally`).
+    keep_log : bool
+        Tell :func:`comparisons.runner.run_one` to keep the run's full-resolution log (the
+        figures need it); False (the default) has the metrics judged as the run streams
+        (``stream_metrics``: :class:`comparisons.metrics.track.TrackMetrics`), the log holding a
+        thinned copy of the rows. (:func:`fieldctl.simulator.simulate` itself keeps every row
+        unless it is handed a ``track``.)
     chunk_rows : int
         Rows buffered before a chunk is written.
 
@@ -172,12 +178,13 @@ class RunFiles:
     """
 
     def __init__(self, folder, format: str = "parquet", metadata: dict[str, str] | None = None, *,
-                 keep_filter_reports: bool = False, chunk_rows: int = CHUNK_ROWS):
+                 keep_filter_reports: bool = False, keep_log: bool = False, chunk_rows: int = CHUNK_ROWS):
         if format not in FORMATS:
             raise ValueError(f"format {format!r}: expected one of {', '.join(FORMATS)}")
         self.folder, self.format = Path(folder), format
         self.metadata = dict(metadata or {})
         self.keep_filter_reports = bool(keep_filter_reports)
+        self.keep_log = bool(keep_log)
         self.chunk_rows = max(1, int(chunk_rows))
         self.written: list[str] = []
         self._traj: _TableFile | None = None
@@ -290,6 +297,127 @@ class RunFiles:
 
 
 # --------------------------------------------------------------------------------------------
+# a large sample kept on disk, with its exact percentiles
+def _order_keys(values: np.ndarray) -> np.ndarray:
+    """uint64 keys of float64 values in the order of the values (-0.0 before 0.0; no NaN)."""
+    bits = np.ascontiguousarray(values, float).view(np.uint64)
+    return np.where(bits >> np.uint64(63), ~bits, bits | np.uint64(1 << 63))
+
+
+def _linear_quantile(n: int, q: float, order_stat) -> float:
+    """numpy's ``percentile(a, q)`` (method ``"linear"``) of a sample of ``n`` values, from
+    ``order_stat(k)``, the k-th smallest value (0-based), with numpy's own arithmetic: the virtual
+    index ``(n - 1) q / 100`` and its ``lerp``, which interpolates from the upper value when the
+    weight is at least 1/2 (so that equal neighbours give that value exactly)."""
+    virtual = (n - 1) * float(np.true_divide(q, 100))
+    prev = int(min(max(np.floor(virtual), 0), n - 1))
+    nxt = min(prev + 1, n - 1)
+    t = virtual - prev
+    a, b = float(order_stat(prev)), float(order_stat(nxt))
+    diff = b - a
+    return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
+
+
+class SpilledSample:
+    """A one-dimensional float sample appended as it comes and kept in an anonymous temporary
+    file (8 bytes per value on disk; a buffer of some :data:`CHUNK_ROWS` values in memory), with
+    its exact percentiles and mean: what :class:`FilterTally` keeps of the filter's solve times and
+    changes, one value per UAV-step, so that a long run of a large swarm does not hold them.
+
+    :meth:`percentile` equals :func:`numpy.percentile` (method ``"linear"``) of the finite values
+    to the bit: the two order statistics it interpolates are found by a radix selection over the
+    file (a few passes, each reading it in blocks). :meth:`mean` is a running sum over the blocks,
+    equal to :func:`numpy.mean` up to rounding. :meth:`values` reads the whole sample back.
+    """
+
+    BLOCK = 1 << 20
+
+    def __init__(self):
+        import tempfile
+
+        self._file = tempfile.TemporaryFile()
+        self._buf: list = []
+        self._buffered = 0
+        self.size = 0  # values appended
+        self.finite = 0  # finite values among them
+
+    def append(self, values) -> None:
+        """Append the values of the 1-D array ``values``."""
+        v = np.asarray(values, float).ravel()
+        if not v.size:
+            return
+        self._buf.append(v.copy())
+        self._buffered += v.size
+        self.size += v.size
+        self.finite += int(np.count_nonzero(np.isfinite(v)))
+        if self._buffered >= CHUNK_ROWS:
+            self._flush()
+
+    def __len__(self) -> int:
+        return self.size
+
+    def _flush(self) -> None:
+        if self._buf:
+            self._file.seek(0, os.SEEK_END)
+            self._file.write(np.concatenate(self._buf).data)
+            self._buf, self._buffered = [], 0
+
+    def blocks(self):
+        """The sample in order, in blocks of at most :attr:`BLOCK` values."""
+        self._flush()
+        f = self._file
+        f.seek(0)
+        while True:
+            raw = f.read(self.BLOCK * 8)
+            if not raw:
+                return
+            yield np.frombuffer(raw, float)
+
+    def values(self) -> np.ndarray:
+        """The whole sample, in the order appended (in memory)."""
+        parts = list(self.blocks())
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def mean(self) -> float:
+        """Mean of the finite values (NaN if none)."""
+        if not self.finite:
+            return float("nan")
+        total = 0.0
+        for b in self.blocks():
+            total += float(np.sum(b[np.isfinite(b)]))
+        return total / self.finite
+
+    def _order_stat(self, k: int) -> float:
+        """The k-th smallest finite value (0-based), by 16-bit digits of its order key."""
+        prefix, shift, rank = np.uint64(0), 64, int(k)  # the digits found so far, the bits left, the rank in them
+        while shift > 0:
+            shift -= 16
+            counts = np.zeros(1 << 16, np.int64)
+            for b in self.blocks():
+                key = _order_keys(b[np.isfinite(b)])
+                if shift < 48:
+                    key = key[(key >> np.uint64(shift + 16)) == prefix]
+                counts += np.bincount(((key >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp),
+                                      minlength=1 << 16)
+            cum = np.cumsum(counts)
+            digit = int(np.searchsorted(cum, rank, side="right"))
+            rank -= int(cum[digit - 1]) if digit else 0
+            prefix = (prefix << np.uint64(16)) | np.uint64(digit)
+        bits = np.array([prefix], np.uint64)
+        bits = np.where(bits >> np.uint64(63), bits & ~np.uint64(1 << 63), ~bits)
+        return float(bits.view(float)[0])
+
+    def percentile(self, q: float) -> float:
+        """:func:`numpy.percentile` of the finite values (method ``"linear"``), exactly; NaN if none."""
+        if not self.finite:
+            return float("nan")
+        return _linear_quantile(self.finite, q, self._order_stat)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+# --------------------------------------------------------------------------------------------
 # the safety filter's figures, accumulated step by step
 _FLAG_KEYS = ("intervened", "infeasible", "inaccurate", "fallback", "barrier_relaxed", "outside_safe_set",
               "certified_relaxed")
@@ -301,14 +429,15 @@ class FilterTally:
     :mod:`comparisons.metrics` computes from ``RunLog.filter_reports``, without the (steps, N)
     arrays: per report flag a count, per integer report a sum, the largest finite slack, the
     per-family activity counts, and the two distributions whose percentiles the metrics take (the
-    positive solve times and the changes ``|u - u_ref|``, one float each per flying UAV-step).
+    positive solve times and the changes ``|u - u_ref|``, one float each per flying UAV-step,
+    kept on disk: :class:`SpilledSample`).
 
     :meth:`summary` gives the dict ``RunLog.filter_summary`` holds:
     ``steps``, ``counts`` (flag -> int), ``sums`` (int report -> int, None for a report that
-    carried no array), ``slack_max`` (float or None), ``solve_time_s`` and ``change`` (1-D arrays
-    in step then UAV order), ``family_rows`` (flying UAV-steps counted for the shares, None when
-    the filter did not report its families at every step), ``active`` and ``relaxed_family``
-    ((F,) counts) and ``families``.
+    carried no array), ``slack_max`` (float or None), ``solve_time_s`` and ``change``
+    (:class:`SpilledSample`, in step then UAV order), ``family_rows`` (flying UAV-steps counted
+    for the shares, None when the filter did not report its families at every step), ``active``
+    and ``relaxed_family`` ((F,) counts) and ``families``.
     """
 
     def __init__(self, n: int, families: tuple):
@@ -317,8 +446,8 @@ class FilterTally:
         self.counts = dict.fromkeys(_FLAG_KEYS, 0)
         self.sums: dict = dict.fromkeys(_SUM_KEYS, 0)
         self.slack_max = None
-        self._solve: list = []
-        self._change: list = []
+        self._solve = SpilledSample()
+        self._change = SpilledSample()
         self.family_ok = bool(self.families)
         self.family_rows = 0
         self.fam = {k: np.zeros(len(self.families), np.int64) for k in ("active", "relaxed_family")}
@@ -364,15 +493,12 @@ class FilterTally:
             self.family_rows += rows
 
     def summary(self) -> dict:
-        def cat(parts):
-            return np.concatenate(parts) if parts else np.zeros(0)
-
         return {"steps": self.steps, "counts": dict(self.counts), "sums": dict(self.sums),
                 "slack_max": None if self.slack_max is None else float(self.slack_max),
-                "solve_time_s": cat(self._solve), "change": cat(self._change),
+                "solve_time_s": self._solve, "change": self._change,
                 "family_rows": self.family_rows if self.family_ok else None,
                 "active": self.fam["active"].copy(), "relaxed_family": self.fam["relaxed_family"].copy(),
                 "families": self.families}
 
 
-__all__ = ["FORMATS", "RunFiles", "FilterTally", "run_metadata", "read_metadata"]
+__all__ = ["FORMATS", "RunFiles", "FilterTally", "SpilledSample", "run_metadata", "read_metadata"]

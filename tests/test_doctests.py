@@ -7,7 +7,8 @@ import pytest
 
 MODULES = ("fieldctl.scenario", "fieldctl.simulator", "comparisons.runner", "safety_filter.filter",
            "comparisons.tables", "fieldctl.scenario.options", "fieldctl.runs", "fieldctl.lazy",
-           "comparisons.rl.observation", "comparisons.rl.env", "comparisons.rl.reward", "comparisons.rl.single")
+           "comparisons.rl.observation", "comparisons.rl.env", "comparisons.rl.reward", "comparisons.rl.single",
+           "comparisons.metrics.track", "safety_filter.solvers")
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -65,14 +65,22 @@ Margins to every limit
     UAV-seconds (pair-seconds for separation) within 10 % of the range. Clamped limits (bank,
     load factor, thrust, roll rate) are judged on the demand (the tally's tightest demand over
     every simulation step). The comment of the "margins" section below defines them.
+Streamed runs
+    The metrics that need the logged rows are made of tallies fed chunk by chunk
+    (:class:`~comparisons.metrics.track.TrackMetrics` and the ``*Tally`` classes of each module):
+    a function given a log feeds them the whole log as one chunk; a run flown with a
+    ``TrackMetrics`` as the simulator's ``track`` (``fieldctl run``) fed them as it went and keeps
+    no full-resolution log (``RunLog.track_summary``), and the functions read its tallies. The
+    counts, minima and maxima are the same either way; the sums over rows may differ in the last
+    digits (summation order).
 """
 
 # The package's modules, each importing only those before it: keys (the metric keys and
 # constants), _common (time weights, taking part, pair searches, scan_pairs), separation (LoS,
 # intrusion, conflicts), paths (arrival, paths, clearance, work, effort), envelope, margins (with
 # the section comment that defines the margin keys), filters (the safety filter's figures),
-# swarm, and record (compute_metrics, the empty row, JSON); this module re-exports their public
-# names.
+# swarm, record (compute_metrics, the empty row, JSON) and track (TrackMetrics, the tallies of a
+# streamed run); this module re-exports their public names.
 from fieldctl.simulator import BARRIER_FAMILIES
 from fieldctl.vehicle import MARGIN_NEAR_FRACTION, SATURATION_LIMITS
 
@@ -94,6 +102,8 @@ from .separation import (ConflictScan, conflict_episodes, conflict_pair_keys, co
                          intrusion_severity_max, intrusion_severity_mean, ipr, los_pairs, los_time,
                          min_scaled_separation, min_separation, scan_conflicts)
 from .swarm import equilibrium_distance, formation_shape_error, steady_samples, swarm_order, swarm_union
+from .track import (ClearanceTally, ConflictTally, EffortTally, EnvelopeTally, MarginTally, PathTally, SwarmTally,
+                    TrackMetrics)
 
 
 __all__ = [
@@ -109,5 +119,6 @@ __all__ = [
     "filter_solve_us", "steady_samples", "swarm_order", "swarm_union", "equilibrium_distance",
     "formation_shape_error", "compute_us_per_uav_step", "planner_solve_times", "flying", "flying_at",
     "MARGIN_LIMITS", "MARGIN_PARTS", "MARGIN_UNITS", "MARGIN_NEAR_FRACTION", "margins", "margin_ranges",
-    "flown_margins", "obstacle_clearances", "margin_series",
+    "flown_margins", "obstacle_clearances", "margin_series", "TrackMetrics", "EnvelopeTally", "MarginTally",
+    "ClearanceTally", "PathTally", "EffortTally", "ConflictTally", "SwarmTally",
 ]

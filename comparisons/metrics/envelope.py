@@ -7,7 +7,7 @@ import numpy as np
 
 from fieldctl.vehicle import ENVELOPE_TOLERANCE, GAMMA, H, SATURATION_LIMITS, V
 
-from ._common import flying, time_weights
+from ._common import Chunk, flying, log_chunk, streamed
 from .keys import ENVELOPE_LIMITS, NAN
 
 
@@ -33,9 +33,12 @@ def limit_excess(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | 
     """One limit's array of :func:`envelope_excess` (one (K, N) array at a time:
     :func:`envelope_violations` holds a single limit's temporaries); ``mask`` is :func:`flying`
     if known."""
-    sc = log.scenario
+    return _excess(log.scenario, lim, np.asarray(log.states), flying(log) if mask is None else mask)
+
+
+def _excess(sc, lim: str, s: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+    """:func:`limit_excess` of the states ``s`` (k, N, 6) of some rows and their mask (k, N)."""
     env = sc.envelope
-    s = np.asarray(log.states)
     ex: np.ndarray | None
     if lim == "h":
         h = s[:, :, H]
@@ -50,14 +53,67 @@ def limit_excess(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | 
         ex = vs - env.climb_rate_max if lim == "climb_rate" else -vs - env.descent_rate_max
     if ex is None:
         return None
-    return np.where(flying(log) if mask is None else mask, ex, -np.inf)
+    return np.where(mask, ex, -np.inf)
 
 
-def _limit_scale(log, lim: str) -> float:
-    env = log.scenario.envelope
+def _limit_scale(sc, lim: str) -> float:
+    env = sc.envelope
     scale = {"V": env.v_max, "climb_rate": env.climb_rate_max, "descent_rate": env.descent_rate_max,
              "h": env.h_max}[lim]
     return max(1.0, abs(scale))
+
+
+class EnvelopeTally:
+    """The running figures of :func:`envelope_violations`, fed chunk by chunk (:class:`Chunk`):
+    per flown limit the samples in violation, their UAV-seconds and the largest finite excess.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    """
+
+    key = "envelope"
+
+    def __init__(self, scenario):
+        self.scenario = scenario
+        self.count = dict.fromkeys(ENVELOPE_LIMITS, 0)
+        self.time_s = dict.fromkeys(ENVELOPE_LIMITS, 0.0)
+        self.worst = dict.fromkeys(ENVELOPE_LIMITS, -np.inf)  # the largest finite excess, in violation or not
+        self.applies = dict.fromkeys(ENVELOPE_LIMITS, True)
+
+    def add(self, chunk: Chunk) -> EnvelopeTally:
+        """Take the rows of ``chunk``."""
+        sc = self.scenario
+        w = chunk.weights()
+        for lim in ENVELOPE_LIMITS:
+            ex = _excess(sc, lim, chunk.states, chunk.fly)
+            if ex is None:
+                self.applies[lim] = False
+                continue
+            bad = ex > ENVELOPE_TOLERANCE * _limit_scale(sc, lim)
+            self.count[lim] += int(bad.sum())
+            self.time_s[lim] += float(np.sum(bad * w[:, None]))
+            finite = ex[np.isfinite(ex)]
+            if len(finite):
+                self.worst[lim] = max(self.worst[lim], float(finite.max()))
+        return self
+
+    def result(self) -> dict[str, float]:
+        """The dict of :func:`envelope_violations`."""
+        res: dict[str, float] = {}
+        total = 0
+        for lim in ENVELOPE_LIMITS:
+            if not self.applies[lim]:
+                res[f"{lim}_count"], res[f"{lim}_time_s"], res[f"{lim}_excess"] = 0, 0.0, NAN
+                continue
+            cnt = self.count[lim]
+            res[f"{lim}_count"] = cnt
+            res[f"{lim}_time_s"] = self.time_s[lim]
+            worst = self.worst[lim]
+            res[f"{lim}_excess"] = float(max(0.0, worst)) if cnt and np.isfinite(worst) else 0.0
+            total += cnt
+        res["total"] = total
+        return res
 
 
 def envelope_violations(log) -> dict[str, float]:
@@ -69,26 +125,13 @@ def envelope_violations(log) -> dict[str, float]:
     A value beyond its limit by more than ``ENVELOPE_TOLERANCE * max(1, |limit|)`` violates it.
     Bank, load factor, thrust and roll rate cannot be flown beyond their limits (the vehicle
     clips them); the commands that had to be clipped are reported beside this total, not in
-    it, by :func:`envelope_saturations`.
+    it, by :func:`envelope_saturations`. The figures are those of an :class:`EnvelopeTally` fed
+    the whole log (or, for a streamed run, fed its chunks as it went).
     """
-    w = time_weights(log.t)
-    res: dict[str, float] = {}
-    total = 0
-    mask = flying(log)
-    for lim in ENVELOPE_LIMITS:
-        ex = limit_excess(log, lim, mask)
-        if ex is None:
-            res[f"{lim}_count"], res[f"{lim}_time_s"], res[f"{lim}_excess"] = 0, 0.0, NAN
-            continue
-        bad = ex > ENVELOPE_TOLERANCE * _limit_scale(log, lim)
-        cnt = int(bad.sum())
-        res[f"{lim}_count"] = cnt
-        res[f"{lim}_time_s"] = float(np.sum(bad * w[:, None]))
-        finite = ex[np.isfinite(ex)]
-        res[f"{lim}_excess"] = float(max(0.0, finite.max())) if cnt and len(finite) else 0.0
-        total += cnt
-    res["total"] = total
-    return res
+    tally = streamed(log, EnvelopeTally.key)
+    if tally is None:
+        tally = EnvelopeTally(log.scenario).add(log_chunk(log))
+    return tally.result()
 
 
 def envelope_saturations(log) -> dict[str, float]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fieldctl.simulator import BARRIER_FAMILIES
+from fieldctl.stream import SpilledSample
 
 from ._common import _step_mask
 from .keys import NAN
@@ -106,7 +107,10 @@ def filter_solve_us(log, q: float) -> float:
     """
     summary = _summary(log)
     if summary is not None:
-        s = np.asarray(summary["solve_time_s"], float)
+        s = summary["solve_time_s"]
+        if isinstance(s, SpilledSample):  # kept on disk: its exact percentile
+            return float(s.percentile(q) * 1e6) if s.finite else NAN
+        s = np.asarray(s, float)
     else:
         s = _filter_array(log, "solve_time_s").astype(float)
         s = s[np.isfinite(s) & (s > 0.0)]
@@ -118,7 +122,8 @@ def filter_change(log) -> np.ndarray | None:
     or None without a filter (no ``change`` record)."""
     summary = _summary(log)
     if summary is not None:
-        return np.asarray(summary["change"], float)
+        ch = summary["change"]
+        return ch.values() if isinstance(ch, SpilledSample) else np.asarray(ch, float)
     if "change" not in log.filter_reports:
         return None
     return _filter_array(log, "change").astype(float)
@@ -129,10 +134,16 @@ def filter_activity(log) -> dict[str, float]:
     :data:`fieldctl.simulator.BARRIER_FAMILIES`) and ``filter_change_mean`` / ``_p99`` (see
     the section comment); NaN where the log has no such record."""
     out = {f"filter_{part}_share_{fam}": NAN for fam in BARRIER_FAMILIES for part in ("active", "relaxed")}
-    ch = filter_change(log)
-    ch = None if ch is None else ch[np.isfinite(ch)]
-    out["filter_change_mean"] = float(ch.mean()) if ch is not None and ch.size else NAN
-    out["filter_change_p99"] = float(np.percentile(ch, 99)) if ch is not None and ch.size else NAN
+    summary = _summary(log)
+    spilled = None if summary is None else summary["change"]
+    if isinstance(spilled, SpilledSample):  # kept on disk: its exact percentile, its mean up to rounding
+        out["filter_change_mean"] = spilled.mean() if spilled.finite else NAN
+        out["filter_change_p99"] = spilled.percentile(99) if spilled.finite else NAN
+    else:
+        ch = filter_change(log)
+        ch = None if ch is None else ch[np.isfinite(ch)]
+        out["filter_change_mean"] = float(ch.mean()) if ch is not None and ch.size else NAN
+        out["filter_change_p99"] = float(np.percentile(ch, 99)) if ch is not None and ch.size else NAN
     names = tuple(log.extra.get("filter_families", ())) if isinstance(log.extra, dict) else ()
     n = len(log.active)
     summary = _summary(log)

@@ -8,11 +8,12 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from fieldctl.obstacles import is_manned, obstacle_distances
-from fieldctl.separation import SeparationSummary, track_separation
+from fieldctl.obstacles import is_manned
+from fieldctl.separation import SeparationMonitor, SeparationSummary
 from fieldctl.vehicle import GAMMA, H, MARGIN_NEAR_FRACTION, N_LOAD, PHI, SATURATION_LIMITS, THRUST, V
 
-from ._common import _scan, flying, time_weights
+from ._common import Chunk, _scan, flying, log_chunk, streamed
+from .paths import ClearanceTally, _clearance_tally, _clearances
 from .keys import MARGIN_LIMITS, MARGIN_SERIES_REACH, NAN
 
 
@@ -95,7 +96,10 @@ from .keys import MARGIN_LIMITS, MARGIN_SERIES_REACH, NAN
 def margin_ranges(log) -> dict[str, float]:
     """The range of each limit of :data:`MARGIN_LIMITS` (the width of its admissible interval,
     r_pr for separation and clearances; see the section comment above); NaN if it does not apply."""
-    sc = log.scenario
+    return _ranges(log.scenario)
+
+
+def _ranges(sc) -> dict[str, float]:
     env = sc.envelope
     r_pr = float(sc.protection_radius)
     out = dict.fromkeys(MARGIN_LIMITS, NAN)
@@ -118,17 +122,22 @@ def flown_margins(log) -> dict[str, np.ndarray | None]:
     """(K, N) margins of the flown values at the logged samples, NaN where a UAV does not fly;
     None for a limit that does not apply. The state limits (v_min ... alt_ceiling) and, for the
     fixed-wing, the flown controls (bank, load_factor, thrust; roll_rate with roll_rate_max_deg)."""
-    mask = flying(log)
-    return {lim: flown_margin(log, lim, mask) for lim in MARGIN_LIMITS[:10]}
+    chunk = log_chunk(log)
+    return {lim: _flown(log.scenario, lim, chunk) for lim in MARGIN_LIMITS[:10]}
 
 
 def flown_margin(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | None:
     """One limit's array of :func:`flown_margins` (one (K, N) array at a time: :func:`margins`
     holds a single limit's temporaries, not all ten); ``mask`` is :func:`flying` if known."""
-    sc = log.scenario
+    return _flown(log.scenario, lim, log_chunk(log, mask))
+
+
+def _flown(sc, lim: str, chunk: Chunk) -> np.ndarray | None:
+    """:func:`flown_margin` of the rows of ``chunk`` (k, N); the roll rate of its first row
+    from the chunk's ``prev`` (wings level at the log's row 0)."""
     env = sc.envelope
-    s = np.asarray(log.states, float)
-    mask = flying(log) if mask is None else mask
+    s = np.asarray(chunk.states, float)
+    mask = chunk.fly
     v: np.ndarray | None = None
     if lim == "alt_floor":
         v = s[:, :, H] - env.h_min
@@ -144,7 +153,7 @@ def flown_margin(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | 
         vs = s[:, :, V] * np.sin(s[:, :, GAMMA])
         v = env.climb_rate_max - vs if lim == "climb" else env.descent_rate_max + vs
     else:
-        c = np.asarray(log.controls, float)
+        c = np.asarray(chunk.controls, float)
         if lim == "bank":
             v = env.bank_max - np.abs(c[:, :, PHI])
         elif lim == "load_factor":
@@ -152,15 +161,18 @@ def flown_margin(log, lim: str, mask: np.ndarray | None = None) -> np.ndarray | 
         elif lim == "thrust":
             v = np.minimum(c[:, :, THRUST], env.thrust_max - c[:, :, THRUST])
         elif lim == "roll_rate" and env.roll_rate_max is not None:
+            c = np.asarray(chunk.extended("controls"), float)  # the previous row in front
+            mask_x = chunk.extended("fly")
             bank = np.where(np.isfinite(c[:, :, PHI]), c[:, :, PHI], 0.0)
-            bank[:1] = 0.0  # wings level at the start (row 0 has no control)
+            if chunk.prev is None or chunk.prev.start == 0:
+                bank[:1] = 0.0  # wings level at the start (row 0 has no control)
             rate = np.full(bank.shape, np.nan)
-            dt = np.diff(np.asarray(log.t, float))
+            dt = np.diff(np.asarray(chunk.extended("t"), float))
             with np.errstate(divide="ignore", invalid="ignore"):
                 rate[1:] = np.abs(np.diff(bank, axis=0)) / dt[:, None]
-            rate[1:][~(mask[1:] & mask[:-1])] = np.nan
+            rate[1:][~(mask_x[1:] & mask_x[:-1])] = np.nan
             rate[1:][~np.isfinite(c[1:, :, PHI])] = np.nan
-            v = env.roll_rate_max - rate
+            v = env.roll_rate_max - (rate if chunk.prev is None else rate[1:])
     return None if v is None else np.where(mask, v, np.nan)
 
 
@@ -172,35 +184,93 @@ def obstacle_clearances(log, obstacles=None, chunk_points: int = 200_000) -> np.
     obstacles = log.scenario.obstacles if obstacles is None else tuple(obstacles)
     if not obstacles:
         return None
-    states = np.asarray(log.states, float)
-    mask = flying(log)
-    out = np.full(mask.shape, np.nan)
-    if not mask.any():
-        return out
-    if any(np.any(np.asarray(ob.velocity, float) != 0.0) for ob in obstacles):
-        for k in range(len(states)):
-            if mask[k].any():
-                d, _ = obstacle_distances(obstacles, states[k, mask[k], :3], float(log.t[k]))
-                out[k, mask[k]] = d.min(axis=1)
-        return out
-    pts = states[:, :, :3][mask]
-    vals = np.empty(len(pts))
-    for lo in range(0, len(pts), chunk_points):
-        d, _ = obstacle_distances(obstacles, pts[lo:lo + chunk_points])
-        vals[lo:lo + chunk_points] = d.min(axis=1)
-    out[mask] = vals
-    return out
+    return _clearances(obstacles, log_chunk(log), chunk_points)
 
 
-def _margin_figures(values: np.ndarray | None, w: np.ndarray, rng: float) -> tuple[float, float, float]:
-    """(min, min / range, time near) of a (K, N) margin array (NaN: not flying); all NaN for None."""
-    if values is None or not math.isfinite(rng):
-        return NAN, NAN, NAN
-    finite = values[np.isfinite(values)]
-    lo = float(finite.min()) if len(finite) else NAN
-    with np.errstate(invalid="ignore"):
-        near = values < MARGIN_NEAR_FRACTION * rng
-    return lo, lo / rng, float(np.sum(near * w[:, None]))
+class MarginTally:
+    """The running figures of the flown margins of :func:`margins`, fed chunk by chunk
+    (:class:`Chunk`): per limit of ``MARGIN_LIMITS[:10]`` the tightest finite margin and the
+    UAV-seconds near the limit (the section comment above), and the pair-seconds of the logged
+    track within ``(1 + MARGIN_NEAR_FRACTION) r_pr`` horizontally while vertically within h_pr,
+    judged in continuous time between the logged samples (a
+    :class:`fieldctl.separation.SeparationMonitor` fed the consecutive rows, as
+    :func:`fieldctl.separation.track_separation` does).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    n : int
+        UAVs.
+    near_separation : bool
+        Judge the separation's time near (False: not needed, e.g. when the run's closest
+        approach is known to stay beyond the near band).
+    """
+
+    key = "margins"
+
+    def __init__(self, scenario, n: int, near_separation: bool = True):
+        self.scenario = scenario
+        self.ranges = _ranges(scenario)
+        self.lo = dict.fromkeys(MARGIN_LIMITS[:10], NAN)
+        self.near = dict.fromkeys(MARGIN_LIMITS[:10], 0.0)
+        self.applies = dict.fromkeys(MARGIN_LIMITS[:10], True)
+        self.monitor = None
+        if near_separation and n >= 2:
+            self.monitor = SeparationMonitor(n, (1.0 + MARGIN_NEAR_FRACTION) * float(scenario.protection_radius),
+                                             float(scenario.protection_height))
+        self.rows = 0
+        self._first = None  # (positions, mask) of row 0, for a log of a single row
+
+    def add(self, chunk: Chunk) -> MarginTally:
+        """Take the rows of ``chunk``."""
+        if not len(chunk):
+            return self
+        w = chunk.weights()
+        for lim in MARGIN_LIMITS[:10]:
+            rng = self.ranges[lim]
+            if not math.isfinite(rng):
+                continue
+            values = _flown(self.scenario, lim, chunk)
+            if values is None:
+                self.applies[lim] = False
+                continue
+            finite = values[np.isfinite(values)]
+            if len(finite):
+                lo = float(finite.min())
+                self.lo[lim] = lo if not self.lo[lim] <= lo else self.lo[lim]  # (NaN: none yet)
+            with np.errstate(invalid="ignore"):
+                near = values < MARGIN_NEAR_FRACTION * rng
+            self.near[lim] += float(np.sum(near * w[:, None]))
+            del values, near
+        if self.monitor is not None:
+            if self.rows == 0:
+                self._first = (np.array(chunk.states[0, :, :3]), np.array(chunk.fly[0]))
+            t0, t1 = chunk.steps("t")
+            p0, p1 = chunk.steps("states")
+            fly0, _ = chunk.steps("fly")
+            for k in range(len(t0)):
+                self.monitor.update(p0[k, :, :3], p1[k, :, :3], float(t1[k] - t0[k]), fly0[k])
+        self.rows += len(chunk)
+        return self
+
+    def figures(self, lim: str) -> tuple[float, float, float]:
+        """(min, min / range, time near) of a flown limit (all NaN where it does not apply)."""
+        rng = self.ranges[lim]
+        if not self.applies[lim] or not math.isfinite(rng):
+            return NAN, NAN, NAN
+        lo = self.lo[lim]
+        return lo, lo / rng, self.near[lim]
+
+    def separation_near_s(self) -> float:
+        """Pair-seconds of the logged track within the separation's near band."""
+        mon = self.monitor
+        if mon is None:
+            return NAN
+        if self.rows == 1 and self._first is not None:  # a single row: judged where it stands
+            p, fly = self._first
+            mon.update(p, p, 0.0, fly)
+            self._first = None
+        return float(mon.summary().los_time_s)
 
 
 def margins(log, scan: SeparationSummary | None = None) -> dict[str, float]:
@@ -208,50 +278,51 @@ def margins(log, scan: SeparationSummary | None = None) -> dict[str, float]:
     :data:`MARGIN_UNITS`], ``<limit>_min_norm`` (over :func:`margin_ranges`) and
     ``<limit>_time_near_s`` (UAV-seconds, pair-seconds for separation), as the section comment
     above defines them; NaN where a limit does not apply (or, for the clamped limits, was not
-    measured)."""
+    measured). The flown figures are those of a :class:`MarginTally` fed the whole log (or a
+    streamed run's chunks), the clearances those of a :class:`ClearanceTally`."""
     sc = log.scenario
     ranges = margin_ranges(log)
-    w = time_weights(log.t)
-    mask = flying(log)
     res: dict[str, float] = {}
+    r_pr = float(sc.protection_radius)
+    n = np.asarray(log.states).shape[1]
+    d = _scan(log, scan).min_separation_m if n >= 2 else NAN
+    near_band = d < (1.0 + MARGIN_NEAR_FRACTION) * r_pr
+    tally = streamed(log, MarginTally.key)
+    if tally is None:
+        tally = MarginTally(sc, n, near_separation=near_band).add(log_chunk(log))
 
     def put(lim, figs):
         res[f"{lim}_min"], res[f"{lim}_min_norm"], res[f"{lim}_time_near_s"] = figs
 
     for lim in MARGIN_LIMITS[:6]:
-        put(lim, _margin_figures(flown_margin(log, lim, mask), w, ranges[lim]))
-    tally = log.extra.get("saturation") if isinstance(log.extra, dict) else None
+        put(lim, tally.figures(lim))
+    sat = log.extra.get("saturation") if isinstance(log.extra, dict) else None
     for lim, key in zip(MARGIN_LIMITS[6:10], SATURATION_LIMITS):
         rng = ranges[lim]
-        flown = None if tally is None or not math.isfinite(rng) else flown_margin(log, lim, mask)
-        if flown is None:
+        if sat is None or not math.isfinite(rng) or not tally.applies[lim]:
             put(lim, (NAN, NAN, NAN))
             continue
-        lo, _, near = _margin_figures(flown, w, rng)
-        del flown
-        worst = tally.get("demand_worst", {}).get(key)
+        lo, _, near = tally.figures(lim)
+        worst = sat.get("demand_worst", {}).get(key)
         if worst is not None and math.isfinite(worst):
             lo = -float(worst)  # the tightest demand of every step, beyond the limit or not
-        elif int(tally["count"][key]) > 0:
-            lo = -float(tally["demand_excess"][key])  # the worst demand, beyond the limit
+        elif int(sat["count"][key]) > 0:
+            lo = -float(sat["demand_excess"][key])  # the worst demand, beyond the limit
         put(lim, (lo, lo / rng, near))
     # separation, in continuous time
-    r_pr, h_pr = float(sc.protection_radius), float(sc.protection_height)
-    if np.asarray(log.states).shape[1] < 2:
+    if n < 2:
         put("separation", (NAN, NAN, NAN))
     else:
-        d = _scan(log, scan).min_separation_m
-        near = 0.0
-        if d < (1.0 + MARGIN_NEAR_FRACTION) * r_pr:
-            near = track_separation(log.t, np.asarray(log.states)[:, :, :3], (1.0 + MARGIN_NEAR_FRACTION) * r_pr,
-                                    h_pr, flying(log)).los_time_s
+        near = tally.separation_near_s() if near_band else 0.0
         put("separation", (d - r_pr, d / r_pr - 1.0, float(near)))
-    manned = [ob for ob in sc.obstacles if is_manned(ob)]
-    others = [ob for ob in sc.obstacles if not is_manned(ob)]
-    for lim, obs in (("obstacle", others), ("manned", manned)):
-        put(lim, _margin_figures(obstacle_clearances(log, obs) if obs else None, w, r_pr))
+    clear = _clearance_tally(log)
+    for lim in ClearanceTally.GROUPS:
+        if clear.obstacles[lim]:
+            lo = clear.lo[lim]
+            put(lim, (lo, lo / r_pr, clear.near[lim]))
+        else:
+            put(lim, (NAN, NAN, NAN))
     return res
-
 
 
 def margin_series(log) -> dict[str, np.ndarray | None]:

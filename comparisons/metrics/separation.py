@@ -9,7 +9,7 @@ import numpy as np
 
 from fieldctl.vehicle import velocity_vectors
 
-from ._common import PairScan, _glob, _members, _pairs_within, _scan, _take, flying
+from ._common import Chunk, PairScan, _glob, _members, _pairs_within, _scan, _take, log_chunk, streamed
 from .keys import CONFLICT_INTERVAL_S, CONFLICT_LOOKAHEAD_S, NAN
 
 
@@ -70,6 +70,77 @@ class ConflictScan:
     episodes: int
 
 
+class ConflictTally:
+    """The running figures of :func:`scan_conflicts`, fed chunk by chunk (:class:`Chunk`): the
+    detection samples' conflict pairs so far (their union, not each sample's list) and the
+    episodes begun; :meth:`result` adds the pairs in LoS.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    n : int
+        UAVs.
+    lookahead_s, interval_s : float
+        The look-ahead and the detection interval of :func:`scan_conflicts`.
+    """
+
+    key = "conflicts"
+
+    def __init__(self, scenario, n: int, lookahead_s: float = CONFLICT_LOOKAHEAD_S,
+                 interval_s: float = CONFLICT_INTERVAL_S):
+        self.scenario, self.n = scenario, int(n)
+        self.lookahead_s, self.interval_s = float(lookahead_s), float(interval_s)
+        self.episodes = 0
+        self.next_t = -np.inf
+        self.previous = np.zeros(0, np.int64)
+        self.seen = np.zeros(0, np.int64)
+        self._pending: list = []  # detected keys not merged into ``seen`` yet
+        self._pending_size = 0
+
+    def add(self, chunk: Chunk) -> ConflictTally:
+        """Take the rows of ``chunk``: detect at those due (the first row, then every interval)."""
+        from comparisons.conflicts import detect_conflicts
+
+        sc = self.scenario
+        r_pr, h_pr, lookahead_s, n = sc.protection_radius, sc.protection_height, self.lookahead_s, self.n
+        states, mask, t = chunk.states, chunk.fly, np.asarray(chunk.t, float)
+        for k in range(len(t)):
+            if t[k] < self.next_t - 1e-9:
+                continue
+            self.next_t = t[k] + self.interval_s
+            idx = _members(mask[k])
+            s = _take(states[k], idx)
+            current = np.zeros(0, np.int64)
+            if len(s) >= 2:
+                vel = velocity_vectors(s)
+                vmax = float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
+                pairs = _pairs_within(s[:, :2], r_pr + lookahead_s * 2.0 * vmax)
+                if len(pairs):
+                    cs = detect_conflicts(s[:, :3], vel, pairs[:, 0], pairs[:, 1], r_pr, h_pr, lookahead_s)
+                    hit = np.asarray(cs.conflict, bool)
+                    i, j = _glob(idx, pairs[hit, 0]), _glob(idx, pairs[hit, 1])
+                    current = np.unique(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
+            self.episodes += int(len(np.setdiff1d(current, self.previous, assume_unique=True)))
+            self._pending.append(current)
+            self._pending_size += len(current)
+            if self._pending_size > max(1 << 16, 4 * len(self.seen)):
+                self._merge()
+            self.previous = current
+        return self
+
+    def _merge(self) -> None:
+        if self._pending:
+            self.seen = np.unique(np.concatenate([self.seen, *self._pending]))
+            self._pending, self._pending_size = [], 0
+
+    def result(self, los_keys: np.ndarray) -> ConflictScan:
+        """The :class:`ConflictScan`, the pairs in LoS (keys ``i * N + j``) added."""
+        self._merge()
+        los_keys = np.unique(los_keys)
+        only_los = np.setdiff1d(los_keys, self.seen, assume_unique=True)
+        return ConflictScan(np.union1d(self.seen, los_keys), self.episodes + int(len(only_los)))
+
+
 def scan_conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: float = CONFLICT_INTERVAL_S,
                    scan: PairScan | None = None) -> ConflictScan:
     """The pairs in conflict over a run, and its conflict episodes.
@@ -89,42 +160,19 @@ def scan_conflicts(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S, interval_s: f
     episode. Episodes >= unique pairs; a resolution that lets a pair fall back into conflict
     (the secondary conflicts of the domino effect) adds episodes but not pairs, and in scenarios
     where every pair starts in conflict (circle-N) only the episodes can grow.
-    """
-    from comparisons.conflicts import detect_conflicts
 
-    sc = log.scenario
-    r_pr, h_pr = sc.protection_radius, sc.protection_height
-    states = np.asarray(log.states)
-    k_steps, n = states.shape[:2]
-    mask = flying(log)
-    los_keys = np.unique(_scan(log, scan).los_keys)
-    detected = []
-    episodes = 0
-    previous = np.zeros(0, np.int64)
-    t = np.asarray(log.t, float)
-    next_t = -np.inf
-    for k in range(k_steps):
-        if t[k] < next_t - 1e-9:
-            continue
-        next_t = t[k] + interval_s
-        idx = _members(mask[k])
-        s = _take(states[k], idx)
-        current = np.zeros(0, np.int64)
-        if len(s) >= 2:
-            vel = velocity_vectors(s)
-            vmax = float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
-            pairs = _pairs_within(s[:, :2], r_pr + lookahead_s * 2.0 * vmax)
-            if len(pairs):
-                cs = detect_conflicts(s[:, :3], vel, pairs[:, 0], pairs[:, 1], r_pr, h_pr, lookahead_s)
-                hit = np.asarray(cs.conflict, bool)
-                i, j = _glob(idx, pairs[hit, 0]), _glob(idx, pairs[hit, 1])
-                current = np.unique(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
-        episodes += int(len(np.setdiff1d(current, previous, assume_unique=True)))
-        detected.append(current)
-        previous = current
-    seen = np.unique(np.concatenate(detected)) if detected else np.zeros(0, np.int64)
-    only_los = np.setdiff1d(los_keys, seen, assume_unique=True)
-    return ConflictScan(np.union1d(seen, los_keys), episodes + int(len(only_los)))
+    A :class:`ConflictTally` fed the whole log; a streamed run's tally (fed as it went) is used
+    when its look-ahead and interval are the ones asked for (others need the logged rows).
+    """
+    los_keys = _scan(log, scan).los_keys
+    tally = streamed(log, ConflictTally.key)
+    if tally is not None:
+        if (tally.lookahead_s, tally.interval_s) != (float(lookahead_s), float(interval_s)):
+            raise ValueError(f"scan_conflicts: the streamed run was judged with lookahead_s={tally.lookahead_s:g}, "
+                             f"interval_s={tally.interval_s:g}; its logged rows are gone")
+        return tally.result(los_keys)
+    n = np.asarray(log.states).shape[1]
+    return ConflictTally(log.scenario, n, lookahead_s, interval_s).add(log_chunk(log)).result(los_keys)
 
 
 def conflict_pair_keys(log, lookahead_s: float = CONFLICT_LOOKAHEAD_S,

@@ -141,11 +141,17 @@ def test_a_failed_run_leaves_no_half_written_file(scenario, tmp_path, fmt, error
 def test_run_one_streams_the_methods_run_and_not_the_reference_run(scenario, tmp_path):
     from comparisons.runner import run_one
 
-    sink = RunFiles(tmp_path, "parquet")
+    sink = RunFiles(tmp_path, "parquet", keep_log=True)
     log, metrics = run_one(scenario, "field", 0, sink=sink)
     assert sink.written == ["trajectory.parquet"] and log.method == "field" and log.filter_summary is None
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "trajectory.parquet"), log.to_dataframe())
     assert math.isfinite(metrics["dep"])  # the reference run was flown (for DEP), unstreamed
+    assert log.track_summary is None
+    # by default the metrics are judged as the run streams: the log keeps a thinned copy of the rows
+    lean, lean_metrics = run_one(scenario, "field", 0, sink=RunFiles(tmp_path / "lean", "parquet"))
+    assert lean.track_summary is not None and 2 <= len(lean.t) < len(log.t) and lean.t[-1] == log.t[-1]
+    assert pd.read_parquet(tmp_path / "lean" / "trajectory.parquet").shape == (len(log.t) * 4, 12)
+    assert [k for k in metrics if k not in TIMING_KEYS and not same(metrics[k], lean_metrics[k])] == []
 
 
 def test_cli_run_writes_parquet_by_default_and_csv_on_request(tmp_path, capsys):
