@@ -69,8 +69,9 @@ class FilterConfig:
         a pair in conflict, whose straight relative path enters the keep-out (the exact cone
         ``h < 0``): a pair whose path misses it is not held and is ranked after every conflict
         under ``max_neighbour_rows``, so formation neighbours flying near the cone's boundary are
-        left to the field. Fewer interventions at the price of smaller separation margins in dense
-        traffic (docs/limitations.md). Experimental.
+        left to the field. A quarter to a third of the interventions on the paper's formation
+        flights, at the price of smaller separation margins and more relaxed rows in dense traffic
+        (docs/limitations.md). Experimental.
     weight_speed, weight_turn, weight_climb : float
         Weights of the along-track, lateral and normal acceleration changes in the cost
         ``sum w_k (a_k - a_ref,k)^2``.
