@@ -114,3 +114,13 @@ def test_bench_env_tiny():
     head, rows = _table(out)
     assert head[0] == "N" and [r[0] for r in rows] == ["4"]
     assert float(rows[0][1]) > 0 and float(rows[0][4]) == pytest.approx(4 * float(rows[0][1]), rel=0.01)
+
+
+def test_bench_large_runs_tiny():
+    out = _run("bench_large_runs.py", "--scenarios", "circle-4")
+    _header_lines_present(out)
+    header, rows = _table(out)
+    assert header[:3] == ["scenario", "wall [min]", "peak memory [GB]"] and len(rows) == 1
+    row = dict(zip(header, rows[0]))
+    assert row["scenario"] == "circle-4" and row["LoS pairs"] == "0" and row["arrived"] == "1.000"
+    assert 0.05 < float(row["peak memory [GB]"]) < 4.0   # the child's own peak, read by wait4
