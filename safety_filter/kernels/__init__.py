@@ -27,7 +27,7 @@ compiled loop over the UAVs (or the sensing edges), so the overhead scales with 
   of the UAVs to solve; :func:`equilibrate` applies the fixed scaling under which OSQP solves
   them;
 * :mod:`.solve`: :func:`solve_batch` solves those QPs exactly by the dual active-set method of
-  Goldfarb and Idnani (1983) (the batched filter's solver); :func:`settle` turns the solutions
+  Goldfarb and Idnani (1983) (the ``active-set`` solver's); :func:`settle` turns the solutions
   (and any fallback command) into the commands, the slack, the active and violated rows and
   the flags of the report.
 

@@ -1,7 +1,7 @@
 """The QPs solved exactly (the dual active set of Goldfarb and Idnani), and the solutions settled.
 
 * :func:`solve_batch` solves the filter's QPs exactly by the dual active-set method of
-  Goldfarb and Idnani (1983) (:func:`_gi_solve`; the batched filter's solver, and the exact
+  Goldfarb and Idnani (1983) (:func:`_gi_solve`; the ``active-set`` solver's, and the exact
   re-solve of the slack judge and of a QP OSQP leaves unfinished);
 * :func:`settle` turns the solutions (and any fallback command) into the commands, the slack,
   the active and violated rows and the flags of the report.

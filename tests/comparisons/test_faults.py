@@ -13,9 +13,9 @@ from fieldctl.scenario import load_scenario
 
 LATENCY_LOSES = pytest.mark.xfail(
     strict=True, reason="measured: with the filter's rows built from messages 0.5 s old (dead-reckoned, the "
-    "keep-out widened by the age), the circle-16 super-conflict becomes infeasible at 970 UAV-steps and 7 pairs "
-    "lose separation (closest 0.36 m); strict, so a filter that keeps them apart turns this into a failure to "
-    "update")
+    "keep-out widened by the age), the circle-16 super-conflict becomes infeasible at 983 UAV-steps and 5 pairs "
+    "lose separation (closest 0.21 m; runs/faults2, 2026-12-18); strict, so a filter that keeps them apart turns "
+    "this into a failure to update")
 
 
 @pytest.mark.parametrize("spec", ["paper-exp1+manned", "paper-exp1+lose3", "circle-16+drop30",
