@@ -304,18 +304,28 @@ def _order_keys(values: np.ndarray) -> np.ndarray:
     return np.where(bits >> np.uint64(63), ~bits, bits | np.uint64(1 << 63))
 
 
-def _linear_quantile(n: int, q: float, order_stat) -> float:
+def _linear_quantile(n: int, q: float, order_pair) -> float:
     """numpy's ``percentile(a, q)`` (method ``"linear"``) of a sample of ``n`` values, from
-    ``order_stat(k)``, the k-th smallest value (0-based), with numpy's own arithmetic: the virtual
+    ``order_pair(k)``, the k-th and (k+1)-th smallest values (0-based; the k-th twice for the
+    last), with numpy's own arithmetic: the virtual
     index ``(n - 1) q / 100`` and its ``lerp``, which interpolates from the upper value when the
     weight is at least 1/2 (so that equal neighbours give that value exactly)."""
     virtual = (n - 1) * float(np.true_divide(q, 100))
     prev = int(min(max(np.floor(virtual), 0), n - 1))
     nxt = min(prev + 1, n - 1)
     t = virtual - prev
-    a, b = float(order_stat(prev)), float(order_stat(nxt))
+    a, b = order_pair(prev)
+    if nxt == prev:
+        b = a
     diff = b - a
     return b - diff * (1.0 - t) if t >= 0.5 else a + diff * t
+
+
+def _from_order_key(key) -> float:
+    """The float64 value of an order key of :func:`_order_keys`."""
+    bits = np.array([key], np.uint64)
+    bits = np.where(bits >> np.uint64(63), bits & ~np.uint64(1 << 63), ~bits)
+    return float(bits.view(float)[0])
 
 
 class SpilledSample:
@@ -387,8 +397,10 @@ class SpilledSample:
             total += float(np.sum(b[np.isfinite(b)]))
         return total / self.finite
 
-    def _order_stat(self, k: int) -> float:
-        """The k-th smallest finite value (0-based), by 16-bit digits of its order key."""
+    def _order_pair(self, k: int) -> tuple[float, float]:
+        """The k-th and (k+1)-th smallest finite values (0-based; the k-th twice when it is the
+        largest), by 16-bit digits of their order keys: four passes for the k-th, and one more for
+        the next only when the k-th value is not repeated beyond it."""
         prefix, shift, rank = np.uint64(0), 64, int(k)  # the digits found so far, the bits left, the rank in them
         while shift > 0:
             shift -= 16
@@ -403,15 +415,18 @@ class SpilledSample:
             digit = int(np.searchsorted(cum, rank, side="right"))
             rank -= int(cum[digit - 1]) if digit else 0
             prefix = (prefix << np.uint64(16)) | np.uint64(digit)
-        bits = np.array([prefix], np.uint64)
-        bits = np.where(bits >> np.uint64(63), bits & ~np.uint64(1 << 63), ~bits)
-        return float(bits.view(float)[0])
+        value = _from_order_key(prefix)
+        if rank + 1 < counts[digit] or k + 1 >= self.finite:   # the next one is the same value (or none)
+            return value, value
+        above = [key[key > prefix].min() for key in (_order_keys(b[np.isfinite(b)]) for b in self.blocks())
+                 if (key > prefix).any()]
+        return value, _from_order_key(min(above))
 
     def percentile(self, q: float) -> float:
         """:func:`numpy.percentile` of the finite values (method ``"linear"``), exactly; NaN if none."""
         if not self.finite:
             return float("nan")
-        return _linear_quantile(self.finite, q, self._order_stat)
+        return _linear_quantile(self.finite, q, self._order_pair)
 
     def close(self) -> None:
         self._file.close()

@@ -18,6 +18,8 @@ from fieldctl.scenario.options import (check_number, check_options, given, numbe
 
 SEPARATION_BARRIERS = ("cone", "turn")
 """The values of ``separation_barrier``."""
+BUILT_IN_SOLVERS = ("active-set", "osqp")
+"""The ``solver`` names of :mod:`safety_filter.solvers` that need no import to check (the first the default)."""
 
 
 
@@ -114,7 +116,7 @@ class FilterConfig:
         solver's re-solves of the QPs its pass leaves).
     """
 
-    solver: str = "active-set"
+    solver: str = BUILT_IN_SOLVERS[0]
     max_neighbour_rows: int = 12
     max_obstacle_rows: int = 4
     separation_gain: float = 1.0
@@ -176,7 +178,7 @@ class FilterConfig:
 
 def _check_combinations(cfg: FilterConfig, where: str) -> None:
     """What the per-key rules cannot say: the solver's name, the shapes of the lists."""
-    if cfg.solver not in ("active-set", "osqp"):   # the others need qpsolvers imported to check
+    if cfg.solver not in BUILT_IN_SOLVERS:   # the others need qpsolvers imported to check
         from .solvers import check_solver
 
         try:

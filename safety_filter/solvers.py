@@ -36,6 +36,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from .active_set import ActiveSetBank
+from .config import BUILT_IN_SOLVERS
 from .qp import OSQPBank, QPLayout, QpsolversBank
 
 class QPBank(Protocol):
@@ -77,7 +78,7 @@ def _osqp(layout: QPLayout, count: int, cfg) -> QPBank:
                     cfg.envelope_priority)
 
 
-_REGISTRY: dict[str, BankFactory] = {"active-set": _active_set, "osqp": _osqp}
+_REGISTRY: dict[str, BankFactory] = dict(zip(BUILT_IN_SOLVERS, (_active_set, _osqp)))
 
 
 def register_solver(name: str, factory: BankFactory) -> None:
@@ -90,7 +91,7 @@ def register_solver(name: str, factory: BankFactory) -> None:
     factory : callable
         ``factory(layout, count, config) -> bank`` (:class:`QPBank`), called at each reset.
     """
-    if name in ("active-set", "osqp"):
+    if name in BUILT_IN_SOLVERS:
         raise ValueError(f"solver {name!r} is built in and cannot be replaced")
     if not callable(factory):
         raise TypeError(f"solver {name!r}: the factory must be callable, got {factory!r}")
